@@ -1,0 +1,50 @@
+# dc-control: two commands, `make demo` and `make test`. Both set themselves up on first use:
+# a virtual environment in .venv (pinned, hashed requirements) and the colcon workspace built
+# into ros_ws/install. A second run reuses both.
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+PYTHON ?= python3
+VENV := .venv
+VENV_STAMP := $(VENV)/.requirements-installed
+BUILD_STAMP := ros_ws/install/.built
+SOURCES := $(shell find ros_ws/src -type f -not -path '*/__pycache__/*' -not -name '*.pyc')
+# DDS discovery never leaves this machine unless the caller explicitly asks for a wider range.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+# Each run gets a ROS domain of its own (the tests and the demo pick theirs per process).
+ACTIVATE := source $(VENV)/bin/activate && source ros_ws/install/setup.bash
+
+.PHONY: demo test build venv lint lock clean
+
+demo: $(BUILD_STAMP)
+	$(ACTIVATE) && python tools/run_demo.py $(DEMO_ARGS)
+
+test: $(BUILD_STAMP)
+	$(ACTIVATE) && cd ros_ws && colcon test --return-code-on-test-failure \
+	    --event-handlers console_cohesion+ --pytest-args -q -p no:cacheprovider \
+	    || { colcon test-result --verbose; exit 1; }
+	$(ACTIVATE) && cd ros_ws && colcon test-result --verbose
+	$(ACTIVATE) && python -m pytest -q -p no:cacheprovider tests $(PYTEST_ARGS)
+
+venv: $(VENV_STAMP)
+
+$(VENV_STAMP): requirements.txt
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --require-hashes --no-deps -r requirements.txt
+	touch $@
+
+build: $(BUILD_STAMP)
+
+$(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
+	source $(VENV)/bin/activate && cd ros_ws && colcon build --event-handlers console_cohesion- \
+	    summary+
+	touch $@
+
+# Re-pin requirements.txt from requirements.in (needs pip-tools; not part of the normal flow).
+lock:
+	$(VENV)/bin/python -m pip install --quiet pip-tools
+	$(VENV)/bin/pip-compile --allow-unsafe --generate-hashes --output-file=requirements.txt \
+	    requirements.in
+	sed -i '/^--extra-index-url/d;/^--find-links/d' requirements.txt
+
+clean:
+	rm -rf ros_ws/build ros_ws/install ros_ws/log

@@ -1,0 +1,366 @@
+"""
+The design core: data -> statistics -> vertices -> hull -> SDP -> certificate -> gain.
+
+Sign convention: the gain ``K`` is applied as ``u = K x + v`` (no minus sign), so the LQR
+gain of a linear model is ``K = -(R + B'PB)^-1 B'PA``.
+
+A gain is returned only when the solver reports ``optimal`` and the independent
+certificate (:mod:`dc_designer.certificate`) holds over ``certified_scope``; otherwise
+``K`` is ``None`` and ``reason`` says why. This module never imports rclpy.
+"""
+
+from dataclasses import dataclass, field
+import time
+from typing import Optional
+
+from dc_designer.certificate import certify, DEFAULT_REL_TOL
+from dc_designer.hull import hull_vertex_indices
+from dc_designer.moments import (check_data, data_statistics, design_covariance,
+                                 jeffreys_divergence)
+from dc_designer.sdp import FORMULATIONS, SdpSpec, solve_spec
+from dc_plant.validation import check_psd
+import numpy as np
+
+VARIANTS = ('paper', 'published')
+RELAXATIONS = ('none',)
+STATUSES = ('optimal', 'infeasible', 'inaccurate', 'uncertified', 'bad_input', 'solver_error')
+
+
+@dataclass
+class DesignConfig:
+    """
+    Settings of one design.
+
+    Attributes
+    ----------
+    formulation : {'lqr', 'robust', 'dc'}
+        LQR about the origin, robust LQR over the hull, data-conforming robust LQR.
+    gamma : float
+        DC regularisation weight (``>= 0``; ignored unless ``formulation == 'dc'``).
+    Q, R, V, W : array_like or None
+        Cost weights, exploration covariance and the design's process noise covariance;
+        ``None`` takes the model's default. Flat row-major lists are accepted.
+    variant : {'paper', 'published'}
+        ``'published'`` switches on the authors' departures that concern the design
+        (DESIGN.md section 5 items 1, 2 and 4): ``W = 0`` in the SDP, their ``Z1`` block and
+        ``Upsilon``, statistics divided by ``N``. Their margins ``Sigma >= 1e-5 I`` (LQR,
+        robust) and ``1e-6 I`` (DC) come with it; the paper variant uses ``1e-6 I``.
+    relax : str
+        ``'none'`` (strict). Relaxations extend :data:`RELAXATIONS`.
+    normalisation : {'n_plus_1', 'n'} or None
+        Override the variant's normalisation of the statistics.
+    min_samples : int
+        Fewer recorded pairs is ``bad_input``.
+    cert_tol : float
+        Relative tolerance of the certificate's LMI check.
+    solver_options : dict
+        Passed to Clarabel through cvxpy.
+
+    """
+
+    formulation: str = 'dc'
+    gamma: float = 10.0
+    Q: Optional[object] = None
+    R: Optional[object] = None
+    V: Optional[object] = None
+    W: Optional[object] = None
+    variant: str = 'paper'
+    relax: str = 'none'
+    normalisation: Optional[str] = None
+    min_samples: int = 1
+    cert_tol: float = DEFAULT_REL_TOL
+    solver_options: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        """Check the fields that do not need the model."""
+        if self.formulation not in FORMULATIONS:
+            raise ValueError('formulation: expected one of %s but found %r'
+                             % (FORMULATIONS, self.formulation))
+        if self.variant not in VARIANTS:
+            raise ValueError('variant: expected one of %s but found %r'
+                             % (VARIANTS, self.variant))
+        if self.relax not in RELAXATIONS:
+            raise ValueError('relax: expected one of %s but found %r'
+                             % (RELAXATIONS, self.relax))
+        try:
+            gamma = float(self.gamma)
+        except (TypeError, ValueError):
+            raise ValueError('gamma: expected a number >= 0 but found %r' % (self.gamma,)) \
+                from None
+        if not np.isfinite(gamma) or gamma < 0:
+            raise ValueError('gamma: expected a finite number >= 0 but found %r' % self.gamma)
+        self.gamma = gamma
+        if self.normalisation not in (None, 'n_plus_1', 'n'):
+            raise ValueError("normalisation: expected 'n_plus_1' or 'n' but found %r"
+                             % (self.normalisation,))
+        if int(self.min_samples) != self.min_samples or self.min_samples < 1:
+            raise ValueError('min_samples: expected an integer >= 1 but found %r'
+                             % (self.min_samples,))
+        if not (np.isfinite(self.cert_tol) and self.cert_tol >= 0):
+            raise ValueError('cert_tol: expected a finite number >= 0')
+
+    def weights(self, model):
+        """
+        Return ``(Q, R, V, W)`` checked against ``model``'s sizes.
+
+        ``W`` is the one used in the SDP: zero in the published variant.
+        """
+        n_x, n_u = model.n_x, model.n_u
+        defaults = model.defaults()
+        Q = check_psd('Q', defaults['Q'] if self.Q is None else self.Q, n_x)
+        R = check_psd('R', defaults['R'] if self.R is None else self.R, n_u, strict=True)
+        V = check_psd('V', defaults['V'] if self.V is None else self.V, n_u, strict=True)
+        W = check_psd('W', defaults['W'] if self.W is None else self.W, n_x)
+        if self.variant == 'published':
+            W = np.zeros((n_x, n_x))
+        return Q, R, V, W
+
+    @property
+    def resolved_normalisation(self):
+        """Normalisation in force: the override, else the variant's."""
+        if self.normalisation is not None:
+            return self.normalisation
+        return 'n' if self.variant == 'published' else 'n_plus_1'
+
+    @property
+    def sigma_min(self):
+        """Margin ``Sigma >= sigma_min I`` of the SDP."""
+        if self.variant == 'published' and self.formulation != 'dc':
+            return 1e-5
+        return 1e-6
+
+
+@dataclass
+class DesignResult:
+    """
+    Outcome of a design with its provenance.
+
+    ``K`` is set only when ``has_gain``: the solve was optimal and the certificate holds
+    over ``certified_scope``. ``Sigma``, ``objective`` and the certificate figures are kept
+    for failed designs too when the solver produced them, for diagnosis.
+    """
+
+    status: str
+    formulation: str
+    variant: str
+    relax: str
+    gamma: float
+    K: Optional[np.ndarray] = None
+    Sigma: Optional[np.ndarray] = None
+    objective: Optional[float] = None
+    certified: bool = False
+    certified_scope: str = 'none'
+    full_hull_certified: bool = False
+    reason: Optional[str] = None
+    n_samples: int = 0
+    n_points: int = 0
+    n_vertices: int = 0
+    vertex_indices: Optional[np.ndarray] = None
+    Gamma_des: Optional[np.ndarray] = None
+    Gamma_data: Optional[np.ndarray] = None
+    divergence: Optional[float] = None
+    max_spectral_radius: Optional[float] = None
+    worst_lmi_margin: Optional[float] = None
+    cert_tol: float = DEFAULT_REL_TOL
+    discarded: int = 0
+    max_violation: float = 0.0
+    solver: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def has_gain(self):
+        """Return whether a finite gain certified over its stated scope exists."""
+        return self.K is not None and self.certified and bool(np.all(np.isfinite(self.K)))
+
+    @property
+    def solve_time_s(self):
+        """Time inside the solver call (build excluded)."""
+        return self.timings.get('solve_s', 0.0)
+
+    @property
+    def total_time_s(self):
+        """Wall time of the whole design."""
+        return self.timings.get('total_s', 0.0)
+
+    def to_json_dict(self):
+        """Return the ``design --json`` object (JSON-serialisable, no NaN)."""
+        def matrix(value):
+            return None if value is None else np.asarray(value, dtype=float).tolist()
+
+        def number(value):
+            if value is None or not np.isfinite(value):
+                return None
+            return float(value)
+
+        return {
+            'status': self.status,
+            'certified': bool(self.certified),
+            'certified_scope': self.certified_scope,
+            'full_hull_certified': bool(self.full_hull_certified),
+            'K': matrix(self.K),
+            'objective': number(self.objective),
+            'n_samples': int(self.n_samples),
+            'n_vertices': int(self.n_vertices),
+            'solve_time_s': float(self.solve_time_s),
+            'total_time_s': float(self.total_time_s),
+            'divergence': number(self.divergence),
+            'reason': self.reason,
+            'formulation': self.formulation,
+            'variant': self.variant,
+            'gamma': float(self.gamma),
+            'relaxation': self.relax,
+            'discarded': int(self.discarded),
+            'max_violation': number(self.max_violation),
+            'max_spectral_radius': number(self.max_spectral_radius),
+            'worst_lmi_margin': number(self.worst_lmi_margin),
+            'cert_tol': float(self.cert_tol),
+            'Sigma': matrix(self.Sigma),
+            'Gamma_des': matrix(self.Gamma_des),
+            'solver': {key: (value if not isinstance(value, float) or np.isfinite(value)
+                             else None) for key, value in self.solver.items()},
+            'timings': {key: float(value) for key, value in self.timings.items()},
+        }
+
+
+def model_vertices(model, X, U, formulation):
+    """
+    Return the candidate linear models ``(A (N, n, n), B (N, n, m))`` for a design.
+
+    ``'lqr'``: the single Jacobian at the origin. Otherwise the Jacobians at the recorded
+    points (the gain-scheduling case, paper eq. "samples2vertex").
+    """
+    if formulation == 'lqr':
+        A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
+        return A, B
+    return model.jacobians(X, U)
+
+
+def hull_of_models(A, B):
+    """Return the indices of the models that are vertices of the hull of ``[A_i B_i]``."""
+    points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
+    return hull_vertex_indices(points)
+
+
+def _failure(config, status, reason, started, **extra):
+    """Build a result without a gain."""
+    result = DesignResult(status=status, formulation=config.formulation,
+                          variant=config.variant, relax=config.relax, gamma=config.gamma,
+                          reason=reason, cert_tol=config.cert_tol, **extra)
+    result.timings['total_s'] = time.perf_counter() - started
+    return result
+
+
+def design_from_data(X, U, model, config, X_next=None):
+    """
+    Design a gain from recorded data.
+
+    Parameters
+    ----------
+    X : array_like, shape (N, n_x)
+        Recorded states.
+    U : array_like, shape (N, n_u)
+        The inputs applied at them.
+    model : dc_plant.models.PlantModel
+        Supplies the Jacobians (gain-scheduling case) and default weights.
+    config : DesignConfig
+        Formulation, weights, variant and solver settings.
+    X_next : array_like, optional
+        Successor states; kept for the data-driven vertices of a later issue.
+
+    Returns
+    -------
+    DesignResult
+        ``status == 'bad_input'`` (with the reason) for data or weights that fail their
+        checks; no exception escapes for bad input.
+
+    """
+    started = time.perf_counter()
+    try:
+        weights = config.weights(model)
+        X, U = check_data(X, U, min_samples=config.min_samples)
+        if X.shape[1] != model.n_x or U.shape[1] != model.n_u:
+            raise ValueError('X, U: expected %d state and %d input columns for model %s but '
+                             'found %d and %d' % (model.n_x, model.n_u, model.name,
+                                                  X.shape[1], U.shape[1]))
+        stats = data_statistics(X, U, config.resolved_normalisation)
+        if config.formulation == 'dc' and np.min(np.linalg.eigvalsh(stats.Gamma)) <= 0:
+            raise ValueError('X, U: Gamma_data is singular (the data do not excite every '
+                             'state-input direction); the dc formulation needs it invertible')
+    except ValueError as error:
+        return _failure(config, 'bad_input', str(error), started,
+                        n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
+    t_stats = time.perf_counter()
+    A_all, B_all = model_vertices(model, X, U, config.formulation)
+    indices = hull_of_models(A_all, B_all)
+    t_hull = time.perf_counter()
+    result = design_from_vertices(A_all[indices], B_all[indices], stats, weights, config,
+                                  started=started)
+    result.n_points = A_all.shape[0]
+    result.vertex_indices = indices
+    result.timings['statistics_s'] = t_stats - started
+    result.timings['vertices_hull_s'] = t_hull - t_stats
+    return result
+
+
+def design_from_vertices(A, B, stats, weights, config, started=None):
+    """
+    Solve the SDP of ``config`` on the vertices ``A (m, n_x, n_x)``, ``B (m, n_x, n_u)``.
+
+    Parameters
+    ----------
+    A, B : ndarray
+        Vertices.
+    stats : DataStatistics
+        Data moments (regulariser of the DC formulation and the divergence report).
+    weights : tuple
+        ``(Q, R, V, W)`` as returned by :meth:`DesignConfig.weights`.
+    config : DesignConfig
+        Formulation, variant and solver settings.
+    started : float, optional
+        ``time.perf_counter()`` at the start of the enclosing design, for its total time.
+
+    """
+    started = time.perf_counter() if started is None else started
+    Q, R, V, W = weights
+    spec = SdpSpec(formulation=config.formulation, A=A, B=B, Q=Q, R=R, V=V, W=W,
+                   gamma=config.gamma, stats=stats,
+                   z1_block='published' if config.variant == 'published' else 'paper',
+                   sigma_min=config.sigma_min)
+    solution = solve_spec(spec, solver_options=config.solver_options)
+    common = {'n_samples': stats.n_samples, 'n_vertices': A.shape[0], 'Gamma_data': stats.Gamma,
+              'solver': dict(solution.stats, solver_status=solution.solver_status),
+              'Sigma': solution.Sigma, 'objective': solution.objective}
+    timings = {'build_s': solution.setup_time_s, 'solve_s': solution.solve_time_s}
+    if solution.status != 'optimal':
+        reason = {
+            'infeasible': 'the %s SDP is infeasible on %d vertices: no gain makes every '
+                          'vertex quadratically stable with one Lyapunov matrix'
+                          % (config.formulation, A.shape[0]),
+            'inaccurate': 'the solver stopped at reduced accuracy (%s); its iterate is not '
+                          'used' % solution.solver_status,
+        }.get(solution.status, 'solver failed: %s' % (solution.message or
+                                                      solution.solver_status))
+        result = _failure(config, solution.status, reason, started, **common)
+        result.timings.update(timings)
+        result.timings['total_s'] = time.perf_counter() - started
+        return result
+    K = solution.L @ np.linalg.inv(solution.Sigma)
+    certificate = certify(K, solution.Sigma, A, B, V, W, rel_tol=config.cert_tol)
+    Gamma_des = design_covariance(solution.Sigma, K, V)
+    n_vertices = A.shape[0]
+    result = DesignResult(
+        status='optimal' if certificate.certified else 'uncertified',
+        formulation=config.formulation, variant=config.variant, relax=config.relax,
+        gamma=config.gamma, K=K if certificate.certified else None,
+        certified=certificate.certified,
+        certified_scope=('full hull (%d of %d vertices)' % (n_vertices, n_vertices)
+                         if certificate.certified else 'none'),
+        full_hull_certified=certificate.certified,
+        reason=None if certificate.certified else 'certificate failed: ' + certificate.reason,
+        Gamma_des=Gamma_des, divergence=jeffreys_divergence(stats.Gamma, Gamma_des),
+        max_spectral_radius=certificate.max_spectral_radius,
+        worst_lmi_margin=certificate.worst_lmi_margin, cert_tol=config.cert_tol,
+        max_violation=max(0.0, -certificate.worst_lmi_margin), **common)
+    result.timings.update(timings)
+    result.timings['total_s'] = time.perf_counter() - started
+    return result

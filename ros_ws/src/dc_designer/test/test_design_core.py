@@ -1,0 +1,241 @@
+"""Design core against closed forms and independent algorithms (no rclpy)."""
+
+from dc_designer.certificate import certify, spectral_radii
+from dc_designer.design import (design_from_data, design_from_vertices, DesignConfig,
+                                hull_of_models, model_vertices)
+from dc_designer.moments import data_statistics, jeffreys_divergence
+from dc_designer.sdp import dc_regulariser_value
+from dc_plant.models import make_model
+import numpy as np
+import pytest
+import scipy.linalg
+
+
+def riccati_gain(A, B, Q, R):
+    """Return the discrete LQR gain in our convention u = K x."""
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    return -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def paper_protocol_data(rng, n=500):
+    """Return the paper's grid: x ~ N(0, .5 I), u ~ N(0, .5), independent."""
+    return rng.normal(size=(n, 2)) * np.sqrt(0.5), rng.normal(size=(n, 1)) * np.sqrt(0.5)
+
+
+def small_region_data(seed=9, scale=0.096, n=500):
+    """
+    Return a data cloud near the origin where the paper example's strict SDPs are feasible.
+
+    Feasibility is asserted by the tests that use it.
+    """
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, 2)) * scale, rng.normal(size=(n, 1)) * scale
+
+
+def test_statistics_normalisation_and_blocks():
+    rng = np.random.default_rng(0)
+    X, U = rng.normal(size=(7, 2)), rng.normal(size=(7, 1))
+    stats = data_statistics(X, U)
+    Z = np.hstack([X, U])
+    np.testing.assert_allclose(stats.Gamma, Z.T @ Z / 8)
+    np.testing.assert_allclose(stats.Sigma, X.T @ X / 8)
+    np.testing.assert_allclose(stats.H, X.T @ U / 8)
+    np.testing.assert_allclose(stats.M, U.T @ U / 8)
+    np.testing.assert_allclose(data_statistics(X, U, 'n').Gamma, Z.T @ Z / 7)
+    with pytest.raises(ValueError, match='normalisation'):
+        data_statistics(X, U, 'mean')
+
+
+def test_jeffreys_divergence_zero_at_equality_and_positive_otherwise():
+    G = np.array([[2.0, 0.3], [0.3, 1.0]])
+    assert abs(jeffreys_divergence(G, G)) < 1e-12
+    assert jeffreys_divergence(G, 2 * G) > 0
+    # closed form for scalars: 1/2 (a/b + b/a) - 1
+    assert jeffreys_divergence(np.array([[1.0]]), np.array([[4.0]])) == pytest.approx(
+        0.5 * (4 + 0.25) - 1)
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_single_vertex_robust_lqr_equals_riccati(seed):
+    rng = np.random.default_rng(seed)
+    n_x, n_u = 3, 2
+    A = rng.normal(size=(n_x, n_x)) * 0.6
+    B = rng.normal(size=(n_x, n_u))
+    Q = np.diag(rng.uniform(0.5, 2, n_x))
+    R = np.diag(rng.uniform(0.5, 2, n_u))
+    V = 0.05 * np.eye(n_u)
+    W = 0.1 * np.eye(n_x)
+    stats = data_statistics(rng.normal(size=(50, n_x)), rng.normal(size=(50, n_u)))
+    config = DesignConfig(formulation='robust')
+    result = design_from_vertices(A[None], B[None], stats, (Q, R, V, W), config)
+    assert result.status == 'optimal' and result.has_gain
+    np.testing.assert_allclose(result.K, riccati_gain(A, B, Q, R), atol=1e-4)
+
+
+def test_lqr_formulation_uses_origin_jacobian_of_paper_example():
+    model = make_model('paper_example')
+    X, U = paper_protocol_data(np.random.default_rng(1))
+    result = design_from_data(X, U, model, DesignConfig(formulation='lqr'))
+    A0 = np.array([[0.98, 0.1], [0.0, 0.95]])
+    B0 = np.array([[0.0], [0.1]])
+    assert result.has_gain and result.n_vertices == 1
+    np.testing.assert_allclose(result.K, riccati_gain(A0, B0, model.Q, model.R), atol=1e-4)
+
+
+def test_dc_with_gamma_zero_equals_robust():
+    model = make_model('paper_example')
+    X, U = small_region_data()
+    robust = design_from_data(X, U, model, DesignConfig(formulation='robust'))
+    dc = design_from_data(X, U, model, DesignConfig(formulation='dc', gamma=0.0))
+    assert robust.has_gain and dc.has_gain
+    assert robust.n_vertices == dc.n_vertices > 10
+    np.testing.assert_allclose(dc.K, robust.K, atol=1e-4)
+
+
+def uncertain_linear_example(seed=0, n_vertices=8, spread=0.05):
+    """Return a hull of perturbed linear models and data recorded under a cautious gain."""
+    rng = np.random.default_rng(seed)
+    A0 = np.array([[0.9, 0.2], [0.0, 0.8]])
+    B0 = np.array([[0.0], [1.0]])
+    A = A0 + spread * rng.uniform(-1, 1, (n_vertices, 2, 2))
+    B = B0 + spread * rng.uniform(-1, 1, (n_vertices, 2, 1))
+    K0 = np.array([[-0.1, -0.1]])
+    X = rng.normal(size=(400, 2)) * np.sqrt([0.05, 0.02])
+    U = X @ K0.T + rng.normal(size=(400, 1)) * np.sqrt(0.05)
+    weights = (np.eye(2), np.eye(1), 0.05 * np.eye(1), 0.01 * np.eye(2))
+    return A, B, data_statistics(X, U), weights
+
+
+def test_regulariser_non_increasing_in_gamma_and_divergence_drops():
+    A, B, stats, weights = uncertain_linear_example()
+    V = weights[2]
+    values, divergences = [], {}
+    for gamma in (0.0, 1.0, 10.0, 100.0):
+        result = design_from_vertices(A, B, stats, weights,
+                                      DesignConfig(formulation='dc', gamma=gamma))
+        assert result.has_gain, result.reason
+        if gamma > 0:
+            values.append(dc_regulariser_value(result.Sigma, result.K @ result.Sigma, stats, V))
+        divergences[gamma] = result.divergence
+    # Stated tolerance for solver accuracy: 1e-6 relative.
+    for lower, higher in zip(values, values[1:]):
+        assert higher <= lower * (1 + 1e-6), values
+    assert divergences[10.0] < divergences[0.0] - 0.1, divergences
+
+
+def test_paper_example_dc_divergence_not_above_robust():
+    model = make_model('paper_example')
+    X, U = small_region_data()
+    robust = design_from_data(X, U, model, DesignConfig(formulation='dc', gamma=0.0))
+    dc = design_from_data(X, U, model, DesignConfig(formulation='dc', gamma=10.0))
+    assert dc.divergence <= robust.divergence * (1 + 1e-6)
+
+
+def test_certified_gains_are_schur_at_every_vertex_and_perturbed_gain_fails():
+    model = make_model('paper_example')
+    X, U = small_region_data()
+    A_all, B_all = model_vertices(model, X, U, 'robust')
+    index = hull_of_models(A_all, B_all)
+    A, B = A_all[index], B_all[index]
+    for formulation in ('robust', 'dc'):
+        result = design_from_data(X, U, model, DesignConfig(formulation=formulation))
+        assert result.certified and result.full_hull_certified
+        assert np.all(spectral_radii(result.K, A, B) < 1)
+        # every recorded point's Jacobian lies in the hull: stable there too
+        assert np.all(spectral_radii(result.K, A_all, B_all) < 1)
+        Q, R, V, W = DesignConfig().weights(model)
+        # push the gain along a direction until some vertex goes unstable
+        direction = np.array([[1.0, 1.0]])
+        scale = 0.0
+        while np.max(spectral_radii(result.K + scale * direction, A, B)) < 1:
+            scale += 0.5
+            assert scale < 1e3
+        failed = certify(result.K + scale * direction, result.Sigma, A, B, V, W)
+        assert not failed.certified
+        assert 'spectral radius' in failed.reason and 'vertex' in failed.reason
+
+
+def test_paper_protocol_strict_designs_are_infeasible_with_no_gain():
+    model = make_model('paper_example')
+    X, U = paper_protocol_data(np.random.default_rng(2024))
+    B = model.jacobians(X, U)[1]
+    assert 0.2 < np.mean(B[:, 1, 0] < 0) < 0.4
+    for formulation in ('robust', 'dc'):
+        result = design_from_data(X, U, model, DesignConfig(formulation=formulation))
+        assert result.status == 'infeasible'
+        assert result.K is None and not result.has_gain and not result.certified
+        assert 'infeasible' in result.reason
+        assert result.to_json_dict()['K'] is None
+
+
+def test_linear_model_has_one_vertex_and_robust_equals_riccati():
+    A = np.array([[1.1, 0.2], [0.0, 0.9]])
+    B = np.array([[0.0], [1.0]])
+    model = make_model('linear', A=A.ravel(), B=B.ravel(), W=0.05 * np.eye(2))
+    rng = np.random.default_rng(3)
+    X, U = rng.normal(size=(100, 2)), rng.normal(size=(100, 1))
+    for formulation in ('lqr', 'robust'):
+        result = design_from_data(X, U, model, DesignConfig(formulation=formulation))
+        assert result.n_vertices == 1 and result.has_gain
+        np.testing.assert_allclose(result.K, riccati_gain(A, B, model.Q, model.R), atol=1e-4)
+
+
+def test_published_variant_uses_w_zero_and_division_by_n():
+    model = make_model('paper_example')
+    config = DesignConfig(variant='published')
+    assert np.all(config.weights(model)[3] == 0)
+    assert config.resolved_normalisation == 'n'
+    X, U = small_region_data()
+    result = design_from_data(X, U, model, config)
+    assert result.status in ('optimal', 'infeasible', 'uncertified')
+    np.testing.assert_allclose(result.Gamma_data, np.hstack([X, U]).T @ np.hstack([X, U])
+                               / X.shape[0])
+
+
+@pytest.mark.parametrize('field, value, message', [
+    ('Q', [1.0, 2.0, 3.0, 1.0], 'Q: expected a symmetric'),
+    ('Q', [-1.0, 0.0, 0.0, 1.0], 'Q: expected a positive semidefinite'),
+    ('R', [0.0], 'R: expected a positive definite'),
+    ('V', [1.0, 2.0], 'V: expected shape'),
+    ('W', [float('nan'), 0, 0, 1], 'W: expected finite'),
+])
+def test_bad_weights_are_bad_input_naming_the_argument(field, value, message):
+    model = make_model('paper_example')
+    X, U = small_region_data()
+    result = design_from_data(X, U, model, DesignConfig(**{field: value}))
+    assert result.status == 'bad_input' and result.K is None
+    assert message in result.reason
+
+
+def test_bad_data_and_config_are_refused_with_reasons():
+    model = make_model('paper_example')
+    X, U = small_region_data()
+    X_bad = X.copy()
+    X_bad[3, 1] = np.nan
+    result = design_from_data(X_bad, U, model, DesignConfig())
+    assert result.status == 'bad_input' and 'X: expected finite values but row 3' in \
+        result.reason
+    result = design_from_data(X[:, :1], U, model, DesignConfig())
+    assert result.status == 'bad_input' and 'columns' in result.reason
+    result = design_from_data(X[:5], U[:5], model, DesignConfig(min_samples=20))
+    assert result.status == 'bad_input' and 'at least 20 samples' in result.reason
+    result = design_from_data(X, U[:10], model, DesignConfig())
+    assert result.status == 'bad_input' and 'same number of rows' in result.reason
+    for kwargs, message in (({'formulation': 'h2'}, 'formulation'),
+                            ({'gamma': -1}, 'gamma'), ({'variant': 'x'}, 'variant'),
+                            ({'relax': 'magic'}, 'relax')):
+        with pytest.raises(ValueError, match=message):
+            DesignConfig(**kwargs)
+
+
+def test_result_json_carries_provenance():
+    model = make_model('paper_example')
+    X, U = small_region_data()
+    payload = design_from_data(X, U, model, DesignConfig()).to_json_dict()
+    for key in ('status', 'certified', 'certified_scope', 'full_hull_certified', 'K',
+                'objective', 'n_samples', 'n_vertices', 'solve_time_s', 'total_time_s',
+                'divergence', 'reason', 'solver', 'timings'):
+        assert key in payload
+    assert payload['status'] == 'optimal' and payload['n_samples'] == 500
+    assert payload['solver']['solver'] == 'CLARABEL' and payload['solver']['iterations'] > 0
+    assert payload['certified_scope'].startswith('full hull')

@@ -1,0 +1,72 @@
+"""Convex hull vertices against an independent LP membership test."""
+
+from dc_designer.hull import hull_vertex_indices, in_hull_lp
+import numpy as np
+import pytest
+
+
+def assert_is_vertex_set(points, indices):
+    """Every point lies in the hull of the vertices; no vertex lies in that of the others."""
+    vertices = points[indices]
+    for point in points:
+        assert in_hull_lp(vertices, point, tol=1e-7)
+    for position in range(len(indices)):
+        others = np.delete(vertices, position, axis=0)
+        if others.shape[0]:
+            assert not in_hull_lp(others, vertices[position], tol=1e-9)
+
+
+@pytest.mark.parametrize('seed, n, d', [(0, 60, 2), (1, 80, 3), (2, 40, 5), (3, 200, 3)])
+def test_random_clouds(seed, n, d):
+    points = np.random.default_rng(seed).normal(size=(n, d))
+    assert_is_vertex_set(points, hull_vertex_indices(points))
+
+
+def test_constant_entries_embedded_in_higher_dimension():
+    rng = np.random.default_rng(4)
+    varying = rng.normal(size=(100, 3))
+    points = np.zeros((100, 6))
+    points[:, [0, 3]] = [0.98, 0.95]
+    points[:, [1, 2, 5]] = varying
+    indices = hull_vertex_indices(points)
+    assert_is_vertex_set(points, indices)
+    np.testing.assert_array_equal(indices, hull_vertex_indices(varying))
+
+
+def test_rotated_plane_in_3d():
+    rng = np.random.default_rng(5)
+    planar = np.column_stack([rng.normal(size=(50, 2)), np.zeros(50)])
+    rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    points = planar @ rotation.T + np.array([1.0, -2.0, 0.5])
+    assert_is_vertex_set(points, hull_vertex_indices(points))
+
+
+def test_collinear_points():
+    t = np.random.default_rng(6).uniform(-1, 1, 30)
+    points = np.outer(t, [1.0, 2.0, -1.0]) + 3.0
+    indices = hull_vertex_indices(points)
+    assert set(indices) == {int(np.argmin(t)), int(np.argmax(t))}
+    assert_is_vertex_set(points, indices)
+
+
+def test_fewer_points_than_dimensions():
+    points = np.random.default_rng(7).normal(size=(3, 6))
+    indices = hull_vertex_indices(points)
+    np.testing.assert_array_equal(indices, [0, 1, 2])
+    assert_is_vertex_set(points, indices)
+
+
+def test_single_point_and_duplicates():
+    np.testing.assert_array_equal(hull_vertex_indices(np.ones((1, 4))), [0])
+    np.testing.assert_array_equal(hull_vertex_indices(np.ones((5, 4))), [0])
+    square = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [1, 1], [0.5, 0.5]], dtype=float)
+    indices = hull_vertex_indices(square)
+    assert len(indices) == 4 and 5 not in indices
+    assert_is_vertex_set(square, indices)
+
+
+def test_bad_points_refused():
+    with pytest.raises(ValueError, match='points'):
+        hull_vertex_indices(np.zeros((0, 3)))
+    with pytest.raises(ValueError, match='finite'):
+        hull_vertex_indices(np.array([[0.0, np.nan]]))

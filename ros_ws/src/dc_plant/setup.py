@@ -1,0 +1,28 @@
+"""Build script of the dc_plant ament_python package."""
+
+from setuptools import find_packages, setup
+
+package_name = 'dc_plant'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='dc-control developers',
+    maintainer_email='dev@dc-control.invalid',
+    description=(
+        'Simulated plants (the paper example and linear models) for the dc-control stack, '
+        'and the plant node.'),
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'plant = dc_plant.plant_node:main',
+        ],
+    },
+)
