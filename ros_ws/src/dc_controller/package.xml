@@ -7,7 +7,10 @@
   <maintainer email="dev@dc-control.invalid">dc-control developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>dc_plant</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

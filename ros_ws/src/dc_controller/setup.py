@@ -20,6 +20,7 @@ setup(
         'State-feedback controller node applying u = K x + v with validated, atomically '
         'swapped gains.'),
     license='Apache-2.0',
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'controller = dc_controller.controller_node:main',

@@ -25,6 +25,7 @@ setup(
         'Data-conforming robust LQR design core (statistics, vertices, hull, SDPs, '
         'certificate), the designer node and offline tools.'),
     license='Apache-2.0',
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'designer = dc_designer.designer_node:main',

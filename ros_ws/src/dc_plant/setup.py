@@ -20,6 +20,7 @@ setup(
         'Simulated plants (the paper example and linear models) for the dc-control stack, '
         'and the plant node.'),
     license='Apache-2.0',
+    extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'plant = dc_plant.plant_node:main',

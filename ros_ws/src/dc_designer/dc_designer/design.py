@@ -22,7 +22,7 @@ from dc_plant.validation import check_psd
 import numpy as np
 
 VARIANTS = ('paper', 'published')
-RELAXATIONS = ('none',)
+RELAXATIONS = ('none', 'soft', 'scenario', 'trim')
 STATUSES = ('optimal', 'infeasible', 'inaccurate', 'uncertified', 'bad_input', 'solver_error')
 
 
@@ -45,8 +45,9 @@ class DesignConfig:
         (DESIGN.md section 5 items 1, 2 and 4): ``W = 0`` in the SDP, their ``Z1`` block and
         ``Upsilon``, statistics divided by ``N``. Their margins ``Sigma >= 1e-5 I`` (LQR,
         robust) and ``1e-6 I`` (DC) come with it; the paper variant uses ``1e-6 I``.
-    relax : str
-        ``'none'`` (strict). Relaxations extend :data:`RELAXATIONS`.
+    relax : {'none', 'soft', 'scenario', 'trim'}
+        ``'none'``: strict. The others (:mod:`dc_designer.relax`) apply only when the strict
+        problem has no certified gain, and state what their gain is certified for.
     normalisation : {'n_plus_1', 'n'} or None
         Override the variant's normalisation of the statistics.
     min_samples : int
@@ -166,6 +167,7 @@ class DesignResult:
     max_violation: float = 0.0
     solver: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    extras: dict = field(default_factory=dict)
 
     @property
     def has_gain(self):
@@ -219,7 +221,23 @@ class DesignResult:
             'solver': {key: (value if not isinstance(value, float) or np.isfinite(value)
                              else None) for key, value in self.solver.items()},
             'timings': {key: float(value) for key, value in self.timings.items()},
+            'details': _jsonable(self.extras),
         }
+
+
+def _jsonable(value):
+    """Return ``value`` with arrays as lists and non-finite floats as ``None``."""
+    if isinstance(value, dict):
+        return {str(key): _jsonable(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(item) for item in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
 
 
 def model_vertices(model, X, U, formulation):
@@ -239,6 +257,11 @@ def hull_of_models(A, B):
     """Return the indices of the models that are vertices of the hull of ``[A_i B_i]``."""
     points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
     return hull_vertex_indices(points)
+
+
+def _violation(worst_margin, tol):
+    """Return the LMI violation ``-margin`` beyond the certificate's tolerance, else 0."""
+    return float(-worst_margin) if worst_margin < -tol else 0.0
 
 
 def _failure(config, status, reason, started, **extra):
@@ -291,6 +314,13 @@ def design_from_data(X, U, model, config, X_next=None):
                         n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
     t_stats = time.perf_counter()
     A_all, B_all = model_vertices(model, X, U, config.formulation)
+    if config.relax != 'none' and config.formulation != 'lqr':
+        from dc_designer.relax import design_relaxed
+
+        result = design_relaxed(A_all, B_all, X, U, stats, weights, config, started)
+        result.n_points = A_all.shape[0]
+        result.timings['statistics_s'] = t_stats - started
+        return result
     indices = hull_of_models(A_all, B_all)
     t_hull = time.perf_counter()
     result = design_from_vertices(A_all[indices], B_all[indices], stats, weights, config,
@@ -302,7 +332,7 @@ def design_from_data(X, U, model, config, X_next=None):
     return result
 
 
-def design_from_vertices(A, B, stats, weights, config, started=None):
+def design_from_vertices(A, B, stats, weights, config, started=None, slack_penalty=None):
     """
     Solve the SDP of ``config`` on the vertices ``A (m, n_x, n_x)``, ``B (m, n_x, n_u)``.
 
@@ -318,6 +348,10 @@ def design_from_vertices(A, B, stats, weights, config, started=None):
         Formulation, variant and solver settings.
     started : float, optional
         ``time.perf_counter()`` at the start of the enclosing design, for its total time.
+    slack_penalty : float, optional
+        Solve the soft problem instead (:mod:`dc_designer.relax`); the result then carries
+        no gain but ``extras['K_raw']`` and ``extras['slacks_rel']`` (slack / ||Sigma||)
+        for the relaxation to certify.
 
     """
     started = time.perf_counter() if started is None else started
@@ -325,7 +359,7 @@ def design_from_vertices(A, B, stats, weights, config, started=None):
     spec = SdpSpec(formulation=config.formulation, A=A, B=B, Q=Q, R=R, V=V, W=W,
                    gamma=config.gamma, stats=stats,
                    z1_block='published' if config.variant == 'published' else 'paper',
-                   sigma_min=config.sigma_min)
+                   sigma_min=config.sigma_min, slack_penalty=slack_penalty)
     solution = solve_spec(spec, solver_options=config.solver_options)
     common = {'n_samples': stats.n_samples, 'n_vertices': A.shape[0], 'Gamma_data': stats.Gamma,
               'solver': dict(solution.stats, solver_status=solution.solver_status),
@@ -345,6 +379,16 @@ def design_from_vertices(A, B, stats, weights, config, started=None):
         result.timings['total_s'] = time.perf_counter() - started
         return result
     K = solution.L @ np.linalg.inv(solution.Sigma)
+    if slack_penalty is not None:
+        result = _failure(config, 'optimal', 'soft solution, not yet certified', started,
+                          **common)
+        result.extras['K_raw'] = K
+        result.extras['slacks_rel'] = solution.slacks / np.linalg.norm(solution.Sigma, 2)
+        Gamma_des = design_covariance(solution.Sigma, K, V)
+        result.Gamma_des = Gamma_des
+        result.divergence = jeffreys_divergence(stats.Gamma, Gamma_des)
+        result.timings.update(timings)
+        return result
     certificate = certify(K, solution.Sigma, A, B, V, W, rel_tol=config.cert_tol)
     Gamma_des = design_covariance(solution.Sigma, K, V)
     n_vertices = A.shape[0]
@@ -360,7 +404,7 @@ def design_from_vertices(A, B, stats, weights, config, started=None):
         Gamma_des=Gamma_des, divergence=jeffreys_divergence(stats.Gamma, Gamma_des),
         max_spectral_radius=certificate.max_spectral_radius,
         worst_lmi_margin=certificate.worst_lmi_margin, cert_tol=config.cert_tol,
-        max_violation=max(0.0, -certificate.worst_lmi_margin), **common)
+        max_violation=_violation(certificate.worst_lmi_margin, config.cert_tol), **common)
     result.timings.update(timings)
     result.timings['total_s'] = time.perf_counter() - started
     return result

@@ -71,6 +71,10 @@ class SdpSpec:
         The paper's ``Z1`` block, or the authors' (``[Sigma_data; L]``, ``blkdiag(V, 0)``).
     sigma_min : float
         Margin making ``Sigma > 0`` a closed constraint ``Sigma >= sigma_min I``.
+    slack_penalty : float or None
+        ``None``: strict vertex LMIs. A number ``rho``: soft LMIs, a slack ``s_i >= 0`` per
+        vertex added as ``s_i I`` to the ``Sigma - W`` block, and ``rho * sum(s_i)`` added
+        to the objective (see :mod:`dc_designer.relax`).
 
     """
 
@@ -85,6 +89,7 @@ class SdpSpec:
     stats: Optional[DataStatistics] = None
     z1_block: str = 'paper'
     sigma_min: float = 1e-6
+    slack_penalty: Optional[float] = None
 
     @property
     def n_x(self):
@@ -120,6 +125,7 @@ class SdpSolution:
     solve_time_s: float
     stats: dict = field(default_factory=dict)
     message: Optional[str] = None
+    slacks: Optional[np.ndarray] = None
 
 
 @dataclass
@@ -130,6 +136,7 @@ class CvxpyProblem:
     Sigma: cp.Variable
     L: cp.Variable
     build_time_s: float
+    slacks: Optional[cp.Variable] = None
 
 
 def _sym(block):
@@ -137,10 +144,11 @@ def _sym(block):
     return 0.5 * (block + block.T)
 
 
-def vertex_lmi(Sigma, L, A, B, V_sqrt, W):
+def vertex_lmi(Sigma, L, A, B, V_sqrt, W, slack=None):
     """Return the (affine in A, B) vertex LMI matrix of the module docstring."""
     n_x, n_u = B.shape
-    top = cp.hstack([Sigma - W, A @ Sigma + B @ L, B @ V_sqrt])
+    corner = Sigma - W if slack is None else Sigma - W + slack * np.eye(n_x)
+    top = cp.hstack([corner, A @ Sigma + B @ L, B @ V_sqrt])
     middle = cp.hstack([(A @ Sigma + B @ L).T, Sigma, np.zeros((n_x, n_u))])
     bottom = cp.hstack([(B @ V_sqrt).T, np.zeros((n_u, n_x)), np.eye(n_u)])
     return _sym(cp.vstack([top, middle, bottom]))
@@ -174,14 +182,23 @@ def build_problem(spec):
         Sigma >> spec.sigma_min * np.eye(n_x),
         _sym(cp.bmat([[Z0, L], [L.T, Sigma]])) >> 0,
     ]
-    for A_i, B_i in zip(spec.A, spec.B):
-        constraints.append(vertex_lmi(Sigma, L, A_i, B_i, V_sqrt, spec.W) >> 0)
+    slacks = None
+    if spec.slack_penalty is not None:
+        slacks = cp.Variable(spec.n_vertices, nonneg=True, name='slack')
+        # Every strictly feasible Sigma satisfies Sigma >= W (the vertex LMI implies it);
+        # stating it keeps the slack from buying a smaller Sigma at every vertex.
+        constraints.append(Sigma - spec.W >> 0)
+    for index, (A_i, B_i) in enumerate(zip(spec.A, spec.B)):
+        slack = None if slacks is None else slacks[index]
+        constraints.append(vertex_lmi(Sigma, L, A_i, B_i, V_sqrt, spec.W, slack) >> 0)
     objective = cp.trace(spec.Q @ Sigma) + cp.trace(spec.R @ Z0)
+    if slacks is not None:
+        objective = objective + spec.slack_penalty * cp.sum(slacks)
     if spec.formulation == 'dc':
         objective = objective + spec.gamma * _dc_regulariser_terms(spec, Sigma, L, constraints)
     problem = cp.Problem(cp.Minimize(objective), constraints)
     return CvxpyProblem(problem=problem, Sigma=Sigma, L=L,
-                        build_time_s=time.perf_counter() - start)
+                        build_time_s=time.perf_counter() - start, slacks=slacks)
 
 
 def _dc_regulariser_terms(spec, Sigma, L, constraints):
@@ -294,7 +311,9 @@ def solve_problem(built, solver_options=None):
         status=status, Sigma=Sigma, L=np.array(built.L.value) if has_values else None,
         objective=float(problem.value) if has_values and problem.value is not None else None,
         solver_status=str(problem.status), setup_time_s=built.build_time_s,
-        solve_time_s=elapsed, stats=stats)
+        solve_time_s=elapsed, stats=stats,
+        slacks=(np.clip(np.array(built.slacks.value), 0.0, None)
+                if has_values and built.slacks is not None else None))
 
 
 def solve_spec(spec, backend='cvxpy', solver_options=None):

@@ -1,0 +1,71 @@
+"""Relaxations: strict data give the strict gain; infeasible data give a scoped answer."""
+
+from dc_designer.design import design_from_data, DesignConfig
+from dc_designer.relax import campi_garatti_epsilon, decision_variable_count
+from dc_plant.models import make_model
+import numpy as np
+import pytest
+from scipy.special import comb
+from scipy.stats import binom
+
+
+def small_region_data(seed=9, scale=0.096, n=500):
+    """Return data near the origin where the strict SDPs of the paper example are feasible."""
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, 2)) * scale, rng.normal(size=(n, 1)) * scale
+
+
+def paper_protocol_data(seed=0, n=500):
+    """Return the paper's grid, for which the strict SDPs are infeasible."""
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, 2)) * np.sqrt(0.5), rng.normal(size=(n, 1)) * np.sqrt(0.5)
+
+
+@pytest.mark.parametrize('relax', ['soft', 'scenario', 'trim'])
+def test_strict_feasible_data_give_the_strict_gain(relax):
+    model = make_model('paper_example')
+    X, U = small_region_data()
+    strict = design_from_data(X, U, model, DesignConfig(formulation='dc'))
+    relaxed = design_from_data(X, U, model, DesignConfig(formulation='dc', relax=relax))
+    assert strict.has_gain and relaxed.has_gain
+    np.testing.assert_allclose(relaxed.K, strict.K, atol=1e-9)
+    assert relaxed.discarded == 0 and relaxed.max_violation == 0.0
+    assert relaxed.full_hull_certified and relaxed.certified_scope.startswith('full hull')
+
+
+@pytest.mark.parametrize('relax', ['scenario', 'trim'])
+def test_infeasible_data_give_a_finite_gain_with_scope(relax):
+    model = make_model('paper_example')
+    X, U = paper_protocol_data()
+    result = design_from_data(X, U, model, DesignConfig(formulation='dc', relax=relax))
+    assert result.has_gain and np.all(np.isfinite(result.K))
+    assert not result.full_hull_certified
+    assert 0 < result.discarded < X.shape[0]
+    assert 'discarded' in result.certified_scope
+    payload = result.to_json_dict()
+    assert payload['relaxation'] == relax and payload['discarded'] == result.discarded
+    assert payload['details']['strict_status'] == 'infeasible'
+    assert 0.0 <= payload['details']['stable_point_fraction'] <= 1.0
+
+
+def test_soft_on_infeasible_data_states_its_outcome():
+    model = make_model('paper_example')
+    X, U = paper_protocol_data()
+    result = design_from_data(X, U, model, DesignConfig(formulation='dc', relax='soft'))
+    # Measured: on this grid the soft solution violates every hull vertex, so it has
+    # nothing to certify; it must then say so and return no gain.
+    if result.has_gain:
+        assert not result.full_hull_certified and 'soft' in result.certified_scope
+    else:
+        assert result.K is None and result.reason
+
+
+def test_campi_garatti_bound_matches_its_definition():
+    n, k, d, beta = 500, 20, 6, 1e-6
+    eps = campi_garatti_epsilon(n, k, d, beta)
+    value = comb(k + d - 1, k) * binom.cdf(k + d - 1, n, eps)
+    assert value == pytest.approx(beta, rel=1e-6)
+    assert campi_garatti_epsilon(n, 0, d, beta) < eps < campi_garatti_epsilon(n, 40, d, beta)
+    assert campi_garatti_epsilon(10, 10, d, beta) == 1.0
+    assert decision_variable_count('robust', 2, 1) == 3 + 2 + 1
+    assert decision_variable_count('dc', 2, 1) == 6 + 6 + 1 + 3

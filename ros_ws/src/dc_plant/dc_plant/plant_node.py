@@ -1,0 +1,330 @@
+"""
+The plant node ``dc_plant``: publishes ``/dc/state``, applies ``/dc/input`` (thin adapter).
+
+All simulation logic is in :class:`dc_plant.stepper.PlantStepper`; this node declares the
+parameters (DESIGN.md section 3), the QoS and the message conversion, and drives the stepper:
+
+- ``lockstep``: publish ``x_k``, step as soon as the ``u_k`` with the same stamp arrives
+  (from within the input callback, for latency); after ``input_timeout_s`` without it, step
+  with the held input (counted in ``late_inputs``).
+- ``realtime``: step on a timer at ``rate_hz`` with the input of the current step if it
+  arrived, else the held one (counted).
+
+Before the first step the node waits until the controller (a node publishing ``/dc/input``
+that subscribes ``/dc/state``) is matched and, with ``wait_for_designer``, until node
+``dc_designer`` subscribes ``/dc/state``, so that no step goes unrecorded.
+
+``~/reset`` (std_srvs/Trigger) restarts from ``x0``; the step counter goes on and skips one
+step number, so consecutive stamps always mean a real transition. A diverged state is never
+published.
+"""
+
+import array
+
+from dc_plant.stepper import (
+    PARAMETER_DEFAULTS, PARAMETER_DESCRIPTIONS, ParameterError, plant_config_from_parameters,
+    PlantStepper, REFUSALS, RUNTIME_PARAMETERS, validate_runtime_parameter)
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+NODE_NAME = 'dc_plant'
+DESIGNER_NODE = 'dc_designer'
+STATE_TOPIC = '/dc/state'
+INPUT_TOPIC = '/dc/input'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+PEER_CHECK_PERIOD_S = 0.05
+DIAGNOSTICS_PERIOD_S = 1.0
+REFUSAL_WARN_PERIOD_S = 5.0
+
+
+class StartupParameterError(SystemExit):
+    """
+    Invalid start-up parameter: exits the process with status 2 (after it was logged).
+
+    Attributes
+    ----------
+    parameter : str
+        Name of the invalid parameter.
+    message : str
+        What was expected and what was found.
+
+    """
+
+    def __init__(self, error):
+        super().__init__(2)
+        self.parameter = error.parameter
+        self.message = str(error)
+
+    def __str__(self):
+        """Return the message naming the parameter."""
+        return self.message
+
+
+def _flag(value):
+    return 'true' if value else 'false'
+
+
+class PlantNode(Node):
+    """
+    ROS 2 adapter around :class:`dc_plant.stepper.PlantStepper` (node name ``dc_plant``).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
+
+    Raises
+    ------
+    StartupParameterError
+        A parameter is invalid (logged first, naming the parameter).
+
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        for name, default in PARAMETER_DEFAULTS.items():
+            # Dynamic typing so that e.g. an integer array for x0 reaches our own checks,
+            # which say what is expected, instead of an rclpy type error.
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=PARAMETER_DESCRIPTIONS[name], dynamic_typing=True))
+        values = {name: self.get_parameter(name).value for name in PARAMETER_DEFAULTS}
+        try:
+            self.config = plant_config_from_parameters(values)
+            self.stepper = PlantStepper.from_config(self.config)
+        except ParameterError as error:
+            self.get_logger().error('invalid parameter %s' % error)
+            self.destroy_node()
+            raise StartupParameterError(error) from None
+        self.lockstep = self.config.mode == 'lockstep'
+        self.started = False
+        self._reported_divergence = False
+
+        self._state_msg = JointState()
+        self._state_msg.name = ['x%d' % (i + 1) for i in range(self.stepper.n_x)]
+        self._state_pub = self.create_publisher(JointState, STATE_TOPIC, LOOP_QOS)
+        self._input_sub = self.create_subscription(JointState, INPUT_TOPIC, self._on_input,
+                                                   LOOP_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
+        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S,
+                                                    self.publish_diagnostics)
+        self._step_timer = None
+        self._logged_wait = False
+        self._peer_timer = self.create_timer(PEER_CHECK_PERIOD_S, self._check_peers)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self.get_logger().info(
+            'plant %s, n_x=%d, n_u=%d, mode %s, dt %g s, seed %d'
+            % (self.config.model, self.stepper.n_x, self.stepper.n_u, self.config.mode,
+               self.config.dt, self.config.seed))
+
+    # -- start ------------------------------------------------------------------------------
+
+    def missing_peers(self):
+        """Return what the first step still waits for (empty when it can start)."""
+        publishers = {(info.node_namespace, info.node_name)
+                      for info in self.get_publishers_info_by_topic(INPUT_TOPIC)}
+        subscribers = {(info.node_namespace, info.node_name)
+                       for info in self.get_subscriptions_info_by_topic(STATE_TOPIC)}
+        missing = []
+        if not publishers & subscribers:
+            missing.append('the controller (a node publishing %s that subscribes %s)'
+                           % (INPUT_TOPIC, STATE_TOPIC))
+        wanted_subscriptions = 1
+        if self.config.wait_for_designer:
+            wanted_subscriptions = 2
+            if not any(name == DESIGNER_NODE for _, name in subscribers):
+                missing.append('node %s subscribing %s (wait_for_designer)'
+                               % (DESIGNER_NODE, STATE_TOPIC))
+        # The graph shows a peer before the endpoints are matched; a message published
+        # before the match would be lost, so wait for the matched counts too.
+        if self._input_sub.get_publisher_count() < 1:
+            missing.append('a matched %s publisher' % INPUT_TOPIC)
+        if self._state_pub.get_subscription_count() < wanted_subscriptions:
+            missing.append('%d matched %s subscription(s)' % (wanted_subscriptions, STATE_TOPIC))
+        return missing
+
+    def _check_peers(self):
+        missing = self.missing_peers()
+        if missing:
+            if not self._logged_wait:
+                self._logged_wait = True
+                self.get_logger().info('waiting before the first step for: %s'
+                                       % '; '.join(missing))
+            return
+        self._peer_timer.cancel()
+        self.destroy_timer(self._peer_timer)
+        self._peer_timer = None
+        self._start()
+
+    def _start(self):
+        self.started = True
+        self.get_logger().info('peers matched; publishing step %d' % self.stepper.k)
+        self._publish_state()
+        if self.lockstep:
+            self._step_timer = self.create_timer(self.config.input_timeout_s, self._advance)
+        else:
+            self._step_timer = self.create_timer(1.0 / self.config.rate_hz, self._advance)
+
+    # -- loop (hot path: no logging, no allocation beyond the stepper's) ----------------------
+
+    def _publish_state(self):
+        msg = self._state_msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = self.stepper.stamp()
+        msg.position = array.array('d', self.stepper.x.tolist())
+        self._state_pub.publish(msg)
+
+    def _on_input(self, msg):
+        if not self.started:
+            return
+        stepper = self.stepper
+        stamp = msg.header.stamp
+        stamp_k = stepper.stamp_to_k(stamp.sec, stamp.nanosec)
+        taken, reason = stepper.offer_input(msg.effort, stamp_k)
+        if taken:
+            if self.lockstep:
+                self._advance()
+        elif reason in REFUSALS:
+            self.get_logger().warning(
+                'refused input (%s) stamped %d.%09d at step %d; %d refused so far'
+                % (reason, stamp.sec, stamp.nanosec, stepper.k, stepper.refused_inputs),
+                throttle_duration_sec=REFUSAL_WARN_PERIOD_S)
+
+    def _advance(self):
+        """Step once (timer: with the held input unless a fresh one came) and publish."""
+        stepper = self.stepper
+        stepped = stepper.step()
+        if stepper.diverged and not self._reported_divergence:
+            self._report_divergence()
+        if stepped:
+            self._publish_state()
+            if self.lockstep:
+                self._step_timer.reset()  # the timeout counts from the latest state
+        else:
+            self._step_timer.cancel()
+            if stepper.finished:
+                self.get_logger().info('max_steps=%d reached; stopped stepping at step %d'
+                                       % (stepper.max_steps, stepper.k))
+            self.publish_diagnostics()
+
+    def _report_divergence(self):
+        stepper = self.stepper
+        self._reported_divergence = True
+        self.get_logger().error(
+            'state diverged at step %d (|x|_inf=%g, bound %g): %s'
+            % (stepper.diverged_at_step, stepper.max_abs_x, stepper.divergence_bound,
+               'halted (call ~/reset to restart)' if stepper.halted
+               else 'restarting from x0 (on_divergence=reset)'))
+        self.publish_diagnostics()
+
+    # -- service, parameters, diagnostics -----------------------------------------------------
+
+    def _on_reset(self, request, response):
+        stepper = self.stepper
+        if not self.started:
+            response.success = False
+            response.message = ('not started (waiting for: %s); the state is x0 at step %d'
+                                % ('; '.join(self.missing_peers()) or 'the next check',
+                                   stepper.k))
+            return response
+        if stepper.finished:
+            response.success = False
+            response.message = 'max_steps=%d reached at step %d; not stepping any more' % (
+                stepper.max_steps, stepper.k)
+            return response
+        stepper.reset()
+        self._reported_divergence = False
+        self._publish_state()
+        self._step_timer.reset()  # re-enables it after a halt
+        sec, nanosec = stepper.stamp()
+        response.success = True
+        response.message = 'state reset to x0 at step %d (stamp %d.%09d)' % (stepper.k, sec,
+                                                                             nanosec)
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_set_parameters(self, parameters):
+        for parameter in parameters:
+            if parameter.name not in PARAMETER_DEFAULTS:
+                continue  # not ours (e.g. use_sim_time)
+            try:
+                validate_runtime_parameter(parameter.name, parameter.value)
+            except ParameterError as error:
+                return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, parameters):
+        for parameter in parameters:
+            if parameter.name not in RUNTIME_PARAMETERS:
+                continue
+            value = validate_runtime_parameter(parameter.name, parameter.value)
+            setattr(self.config, parameter.name, value)
+            if self._step_timer is None:
+                continue
+            if parameter.name == 'rate_hz' and not self.lockstep:
+                self._step_timer.timer_period_ns = int(round(1e9 / value))
+            elif parameter.name == 'input_timeout_s' and self.lockstep:
+                self._step_timer.timer_period_ns = int(round(1e9 * value))
+            self.get_logger().info('%s set to %g' % (parameter.name, value))
+
+    def diagnostic_status(self):
+        """Return the plant's DiagnosticStatus (ERROR while diverged)."""
+        stepper = self.stepper
+        status = DiagnosticStatus(name=self.get_name(), hardware_id=NODE_NAME)
+        if stepper.diverged:
+            status.level = DiagnosticStatus.ERROR
+            status.message = 'diverged at step %d%s' % (
+                stepper.diverged_at_step, ', halted' if stepper.halted else ', restarted')
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = ('finished' if stepper.finished else
+                              'stepping' if self.started else 'waiting for peers')
+        values = {
+            'step': str(stepper.k),
+            'max_abs_x': '%.9g' % stepper.max_abs_x,
+            'diverged': _flag(stepper.diverged),
+            'late_inputs': str(stepper.late_inputs),
+            'refused_inputs': str(stepper.refused_inputs),
+            'mode': self.config.mode,
+            'halted': _flag(stepper.halted),
+            'finished': _flag(stepper.finished),
+            'started': _flag(self.started),
+            'stale_inputs': str(stepper.stale_inputs),
+            'divergences': str(stepper.divergences),
+        }
+        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+        return status
+
+    def publish_diagnostics(self):
+        """Publish one DiagnosticArray with :meth:`diagnostic_status` on ``/diagnostics``."""
+        message = DiagnosticArray(status=[self.diagnostic_status()])
+        message.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(message)
+
+
+def main(args=None):
+    """Run the plant node until shut down (exit status 2 on an invalid parameter)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlantNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,159 @@
+"""Tests of dc_plant.models, dc_plant.simulation and dc_plant.validation."""
+
+from dc_plant.models import LinearModel, make_model
+from dc_plant.simulation import simulate_closed_loop
+from dc_plant.validation import as_matrix, as_vector, check_psd, DimensionError
+import numpy as np
+import pytest
+
+
+def central_differences(model, x, u, h=1e-6):
+    """Return ``(A, B)`` of ``model.drift`` at ``(x, u)`` by central differences."""
+    A = np.empty((model.n_x, model.n_x))
+    B = np.empty((model.n_x, model.n_u))
+    for j in range(model.n_x):
+        e = np.zeros(model.n_x)
+        e[j] = h
+        A[:, j] = (model.drift(x + e, u) - model.drift(x - e, u)) / (2 * h)
+    for j in range(model.n_u):
+        e = np.zeros(model.n_u)
+        e[j] = h
+        B[:, j] = (model.drift(x, u + e) - model.drift(x, u - e)) / (2 * h)
+    return A, B
+
+
+def test_paper_example_jacobians_match_finite_differences():
+    model = make_model('paper_example')
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        x = rng.uniform(-3.0, 3.0, 2)
+        u = rng.uniform(-3.0, 3.0, 1)
+        A, B = model.jacobians(x, u)
+        A_fd, B_fd = central_differences(model, x, u)
+        np.testing.assert_allclose(A, A_fd, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(B, B_fd, rtol=0, atol=1e-6)
+
+
+def test_paper_example_dynamics_and_batches():
+    model = make_model('paper_example')
+    x, u = np.array([0.4, -1.5]), np.array([2.0])
+    expected = [0.98 * 0.4 + 0.1 * -1.5 + 0.25 * 1.5 ** 2,
+                0.95 * -1.5 + (0.1 + 0.25 * np.tanh(0.4)) * 2.0]
+    np.testing.assert_allclose(model.step(x, u), expected, rtol=1e-15)
+    np.testing.assert_allclose(model.step(x, u, [0.1, -0.2]),
+                               np.array(expected) + [0.1, -0.2], rtol=1e-15)
+    rng = np.random.default_rng(2)
+    X, U = rng.normal(size=(4, 3, 2)), rng.normal(size=(4, 3, 1))
+    A, B = model.jacobians(X, U)
+    assert A.shape == (4, 3, 2, 2) and B.shape == (4, 3, 2, 1)
+    assert model.step(X, U).shape == (4, 3, 2)
+    for i in range(4):
+        for j in range(3):
+            A_ij, B_ij = model.jacobians(X[i, j], U[i, j])
+            np.testing.assert_array_equal(A[i, j], A_ij)
+            np.testing.assert_array_equal(B[i, j], B_ij)
+            np.testing.assert_array_equal(model.step(X, U)[i, j], model.step(X[i, j], U[i, j]))
+    # The input gain changes sign at x1 = atanh(-0.4).
+    assert abs(model.jacobians([np.arctanh(-0.4), 0.0], [0.0])[1][1, 0]) < 1e-15
+    weights = model.defaults()
+    np.testing.assert_array_equal(weights['W'], np.diag([0.2, 0.1]))
+    np.testing.assert_array_equal(weights['Q'], np.diag([1.0, 0.5]))
+    assert weights['R'][0, 0] == 1.0 and weights['V'][0, 0] == 0.05
+
+
+def test_linear_model_step_and_jacobians():
+    rng = np.random.default_rng(3)
+    A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 2))
+    model = make_model('linear', A=A.reshape(-1), B=B.reshape(-1))
+    assert (model.n_x, model.n_u) == (3, 2)
+    np.testing.assert_array_equal(model.A, A)
+    np.testing.assert_array_equal(model.B, B)
+    x, u, w = rng.normal(size=3), rng.normal(size=2), rng.normal(size=3)
+    np.testing.assert_allclose(model.step(x, u, w), A @ x + B @ u + w, rtol=1e-12)
+    X, U = rng.normal(size=(5, 3)), rng.normal(size=(5, 2))
+    np.testing.assert_allclose(model.step(X, U), X @ A.T + U @ B.T, rtol=1e-12)
+    A_batch, B_batch = model.jacobians(X, U)
+    assert A_batch.shape == (5, 3, 3) and B_batch.shape == (5, 3, 2)
+    np.testing.assert_array_equal(A_batch[4], A)
+    A_fd, B_fd = central_differences(model, x, u)
+    np.testing.assert_allclose(A_fd, A, atol=1e-6)
+    np.testing.assert_allclose(B_fd, B, atol=1e-6)
+    np.testing.assert_array_equal(model.W, 0.01 * np.eye(3))
+    rebuilt = make_model('linear', **model.params())
+    np.testing.assert_array_equal(rebuilt.A, A)
+
+
+@pytest.mark.parametrize('call, prefix', [
+    (lambda: make_model('pendulum'), 'model:'),
+    (lambda: make_model('paper_example', A=1), 'model paper_example'),
+    (lambda: make_model('linear', A=[1.0]), 'model linear: expected parameters A and B'),
+    (lambda: make_model('linear', A=[1.0, 2.0, 3.0], B=[1.0]), 'linear.A:'),
+    (lambda: make_model('linear', A=[1.0, 0.0, 0.0, 1.0], B=[1.0, 2.0, 3.0]), 'linear.B:'),
+    (lambda: make_model('linear', A=[1.0], B=[1.0], W=[[-1.0]]), 'W:'),
+    (lambda: make_model('linear', A=[1.0], B=[1.0], R=[[0.0]]), 'R:'),
+    (lambda: LinearModel(A=np.ones((2, 3)), B=np.ones((2, 1))), 'A:'),
+    (lambda: LinearModel(A=np.eye(2), B=np.ones((3, 1))), 'B:'),
+])
+def test_make_model_errors_name_the_parameter(call, prefix):
+    with pytest.raises(ValueError) as caught:
+        call()
+    assert str(caught.value).startswith(prefix)
+
+
+def test_validation_helpers():
+    assert as_matrix('M', 2.0).shape == (1, 1)
+    assert as_matrix('M', [1.0, 2.0], rows=2).shape == (2, 1)
+    assert as_matrix('M', [1.0, 2.0]).shape == (1, 2)
+    with pytest.raises(DimensionError, match=r'M: expected shape \(3, 3\) but found \(2, 2\)'):
+        as_matrix('M', np.eye(2), 3, 3)
+    with pytest.raises(ValueError, match='M: expected finite'):
+        as_matrix('M', [[np.nan]])
+    with pytest.raises(ValueError, match='M: expected a numeric matrix'):
+        as_matrix('M', [['a']])
+    with pytest.raises(DimensionError, match='v: expected 3 values but found 2'):
+        as_vector('v', [1, 2], 3)
+    np.testing.assert_array_equal(check_psd('S', [1.0, 2.0], 2), np.diag([1.0, 2.0]))
+    np.testing.assert_array_equal(check_psd('S', [1, 0, 0, 0], 2), np.diag([1.0, 0.0]))
+    with pytest.raises(ValueError, match='S: expected a positive definite'):
+        check_psd('S', np.diag([1.0, 0.0]), 2, strict=True)
+    assert issubclass(DimensionError, ValueError)
+
+
+def test_zero_gain_on_stable_linear_model_stays_bounded():
+    model = make_model('linear', A=[0.5, 0.1, 0.0, 0.8], B=[0.0, 1.0])
+    run = simulate_closed_loop(model, np.zeros((1, 2)), steps=300,
+                               rng=np.random.default_rng(4), trials=50)
+    assert run.stable.all()
+    assert np.all(np.isfinite(run.X)) and np.max(np.abs(run.X)) < 2.0
+    assert np.all(np.isfinite(run.cost))
+    assert run.X.shape == (50, 301, 2) and run.U.shape == (50, 300, 1)
+
+
+def test_unstable_gain_is_flagged_unstable():
+    model = make_model('linear', A=[0.5], B=[1.0])
+    gains = np.array([[[0.0]], [[2.0]]])  # closed loop 0.5 and 2.5
+    run = simulate_closed_loop(model, gains, steps=100, rng=np.random.default_rng(5),
+                               trials=2, W=[[0.0]], V=[[0.0]], x0=[1.0])
+    assert run.stable.tolist() == [True, False]
+    assert run.cost[1] == np.inf and np.isfinite(run.cost[0])
+    diverged = run.X[1, :, 0]
+    last = np.flatnonzero(np.isfinite(diverged))[-1]
+    assert abs(diverged[last]) < 100.0 <= abs(2.5 * diverged[last])
+    assert np.all(np.isnan(diverged[last + 1:]))
+
+
+def test_cost_formula_on_a_deterministic_case():
+    model = make_model('linear', A=[0.5], B=[1.0])
+    run = simulate_closed_loop(model, [[0.2]], steps=3, rng=np.random.default_rng(6),
+                               x0=[1.0], W=[[0.0]], V=[[0.0]], Q=[[1.0]], R=[[2.0]])
+    x = np.array([1.0, 0.7, 0.49])  # closed loop 0.5 + 0.2
+    u = 0.2 * x
+    np.testing.assert_allclose(run.X[0, :, 0], [1.0, 0.7, 0.49, 0.343], rtol=1e-14)
+    np.testing.assert_allclose(run.U[0, :, 0], u, rtol=1e-14)
+    np.testing.assert_allclose(run.cost[0], np.mean(x ** 2 + 2.0 * u ** 2), rtol=1e-14)
+
+
+def test_simulation_rejects_wrong_gain_shape():
+    model = make_model('paper_example')
+    with pytest.raises(ValueError, match='K: expected shape'):
+        simulate_closed_loop(model, np.zeros((2, 2)), steps=1, rng=np.random.default_rng(0))

@@ -1,0 +1,258 @@
+"""Tests of dc_plant.stepper: stamps, inputs, held input, divergence, parameter checks."""
+
+import math
+
+from dc_plant import stepper as st
+from dc_plant.models import make_model
+from dc_plant.stepper import ParameterError, plant_config_from_parameters, PlantStepper
+import numpy as np
+import pytest
+
+
+def doubling_plant(**kwargs):
+    """Scalar ``x+ = 2 x + u`` without noise, from ``x0 = 1``, diverging at ``|x| >= 10``."""
+    model = make_model('linear', A=[[2.0]], B=[[1.0]], W=[[0.0]])
+    options = {'x0': [1.0], 'W': [[0.0]], 'divergence_bound': 10.0}
+    options.update(kwargs)
+    return PlantStepper(model, **options)
+
+
+def test_stamps_are_exact_integer_nanoseconds():
+    plant = PlantStepper(make_model('paper_example'), dt=0.1)
+    assert plant.dt_ns == 100_000_000
+    assert plant.stamp(0) == (0, 0)
+    assert plant.stamp(3) == (0, 300_000_000)
+    # k * 0.1 in floating point drifts (e.g. 3 * 0.1 = 0.30000000000000004); integers do not.
+    assert plant.stamp(10 ** 7 + 3) == (10 ** 6, 300_000_000)
+    for k in (0, 1, 7, 10, 123_456_789):
+        assert plant.stamp_to_k(*plant.stamp(k)) == k
+    assert plant.stamp_to_k(0, 50_000_000) is None  # between two steps
+    assert plant.stamp_to_k(0, 1_000_000_000) is None  # nanosec out of range
+    assert plant.stamp_to_k(-1, 900_000_000) is None
+
+
+def test_odd_dt_round_trips():
+    plant = PlantStepper(make_model('paper_example'), dt=1.0 / 3.0)
+    assert plant.dt_ns == 333_333_333
+    stamps = [plant.stamp(k) for k in range(10_000)]
+    assert len(set(stamps)) == len(stamps)
+    assert all(plant.stamp_to_k(*s) == k for k, s in enumerate(stamps))
+
+
+def test_stamps_unique_and_consecutive_across_resets():
+    plant = PlantStepper(make_model('paper_example'), W=np.zeros((2, 2)), x0=[0.3, -0.2])
+    seen = [plant.stamp()]
+    for index in range(30):
+        if index % 7 == 6:
+            plant.reset()
+            np.testing.assert_array_equal(plant.x, [0.3, -0.2])
+        else:
+            assert plant.step()
+        seen.append(plant.stamp())
+    ks = [plant.stamp_to_k(*s) for s in seen]
+    assert len(set(seen)) == len(seen)
+    # Consecutive after a step, one step number skipped at each of the 4 resets.
+    assert np.diff(ks).tolist() == [2 if index % 7 == 6 else 1 for index in range(30)]
+    assert plant.k == 34
+
+
+def test_fresh_input_applied_then_held_and_counted():
+    model = make_model('paper_example')
+    plant = PlantStepper(model, W=np.zeros((2, 2)), x0=[0.5, -0.4])
+    u0 = np.array([0.7])
+    assert plant.offer_input(u0, 0) == (True, st.TAKEN)
+    x0 = plant.x.copy()
+    assert plant.step() and not plant.last_used_held
+    np.testing.assert_array_equal(plant.x, model.step(x0, u0))
+    assert plant.late_inputs == 0
+    x1 = plant.x.copy()
+    assert plant.step() and plant.last_used_held  # no input for step 1: hold u0
+    np.testing.assert_array_equal(plant.x, model.step(x1, u0))
+    assert plant.late_inputs == 1
+    np.testing.assert_array_equal(plant.held_input, u0)
+
+
+def test_held_input_is_zero_at_start_and_after_reset():
+    plant = doubling_plant()
+    assert plant.step()
+    assert plant.x[0] == 2.0 and plant.late_inputs == 1
+    plant.offer_input([1.0], 1)
+    plant.step()
+    assert plant.x[0] == 5.0
+    plant.reset()
+    plant.step()
+    assert plant.x[0] == 2.0  # held input back to zero
+
+
+def test_offer_input_reasons_and_counters():
+    plant = doubling_plant(input_bound=100.0)
+    plant.step()
+    plant.step()
+    assert plant.k == 2
+    assert plant.offer_input([0.0], 1) == (False, st.LATE)
+    assert plant.stale_inputs == 1 and plant.refused_inputs == 0
+    assert plant.offer_input([0.0], 3) == (False, st.BAD_STAMP)
+    assert plant.offer_input([0.0], None) == (False, st.BAD_STAMP)
+    assert plant.offer_input([math.nan], 2) == (False, st.NON_FINITE)
+    assert plant.offer_input([math.inf], 2) == (False, st.NON_FINITE)
+    assert plant.offer_input([1.0, 2.0], 2) == (False, st.WRONG_SIZE)
+    assert plant.offer_input([], 2) == (False, st.WRONG_SIZE)
+    assert plant.offer_input(['a'], 2) == (False, st.NON_FINITE)
+    assert plant.offer_input([100.5], 2) == (False, st.TOO_LARGE)
+    assert plant.refused_inputs == 8
+    assert not plant.has_fresh_input
+    assert plant.offer_input([-1.0], 2) == (True, st.TAKEN)
+    assert plant.offer_input([3.0], 2) == (False, st.DUPLICATE)
+    plant.step()
+    assert plant.x[0] == 2 * 4.0 - 1.0  # the first input was applied
+    assert plant.refused_inputs == 8 and plant.late_inputs == 2
+
+
+def test_refused_input_is_never_applied():
+    plant = doubling_plant(divergence_bound=1e9)
+    plant.offer_input([0.25], 0)
+    plant.step()
+    plant.offer_input([math.nan], 1)
+    plant.step()
+    assert plant.x[0] == 2 * 2.25 + 0.25  # held 0.25, not NaN
+    assert plant.refused_inputs == 1 and plant.late_inputs == 1
+
+
+def test_halt_on_divergence():
+    plant = doubling_plant(on_divergence='halt')
+    assert [plant.step() for _ in range(3)] == [True] * 3
+    assert plant.x[0] == 8.0 and not plant.diverged
+    assert plant.step() is False  # 16 >= 10
+    assert plant.diverged and plant.halted and plant.diverged_at_step == 4
+    assert plant.k == 4 and plant.max_abs_x == 16.0 and plant.divergences == 1
+    assert plant.step() is False and plant.k == 4
+    assert plant.offer_input([0.0], 4) == (False, st.NOT_STEPPING)
+    plant.reset()
+    assert plant.k == 6 and plant.x[0] == 1.0 and plant.stepping
+    assert not plant.diverged and plant.diverged_at_step is None and plant.max_abs_x == 1.0
+    assert plant.step() and plant.x[0] == 2.0
+
+
+def test_reset_on_divergence_continues_k():
+    plant = doubling_plant(on_divergence='reset')
+    states = []
+    for _ in range(9):
+        assert plant.step()
+        states.append((plant.k, plant.x[0]))
+    # 16 at step 4 diverged: step 4 stays unused, x0 comes back as step 5.
+    assert states == [(1, 2.0), (2, 4.0), (3, 8.0), (5, 1.0), (6, 2.0), (7, 4.0), (8, 8.0),
+                      (10, 1.0), (11, 2.0)]
+    assert plant.divergences == 2
+    assert plant.diverged and plant.diverged_at_step == 4 and not plant.halted
+    assert plant.max_abs_x == 16.0  # the diverging state stays visible
+
+
+def test_non_finite_state_diverges():
+    model = make_model('linear', A=[[1e308]], B=[[0.0]], W=[[0.0]])
+    plant = PlantStepper(model, x0=[50.0], W=[[0.0]], divergence_bound=1e300)
+    assert plant.step() is False
+    assert plant.halted and math.isinf(plant.max_abs_x)
+
+
+def test_max_steps_stops_stepping():
+    plant = doubling_plant(max_steps=3, divergence_bound=1e9)
+    assert [plant.step() for _ in range(5)] == [True, True, True, False, False]
+    assert plant.k == 3 and plant.finished and not plant.halted and not plant.stepping
+
+
+def test_singular_process_noise_and_reproducibility():
+    model = make_model('linear', A=np.zeros((2, 2)), B=np.zeros((2, 1)))
+    W = np.array([[1.0, 1.0], [1.0, 1.0]])  # singular: noise along (1, 1) only
+    runs = []
+    for seed in (5, 5, 6):
+        plant = PlantStepper(model, W=W, seed=seed, divergence_bound=1e9)
+        samples = []
+        for _ in range(20_000):
+            plant.step()
+            samples.append(plant.x.copy())
+        runs.append(np.array(samples))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])
+    np.testing.assert_allclose(runs[0][:, 0], runs[0][:, 1], atol=1e-12)
+    np.testing.assert_allclose(np.cov(runs[0].T), W, atol=0.05)
+
+
+def test_psd_sqrt():
+    assert st.psd_sqrt(np.zeros((3, 3))) is None
+    M = np.array([[2.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    S = st.psd_sqrt(M)
+    np.testing.assert_allclose(S @ S.T, M, atol=1e-12)
+
+
+def test_default_configuration_and_model():
+    config = plant_config_from_parameters({})
+    assert config.model == 'paper_example' and config.mode == 'lockstep'
+    assert config.dt == 0.1 and config.divergence_bound == 100.0
+    assert config.on_divergence == 'halt' and config.wait_for_designer is True
+    assert config.input_timeout_s == 1.0 and config.rate_hz == 100.0
+    np.testing.assert_array_equal(config.x0, [0.0, 0.0])
+    np.testing.assert_array_equal(config.W, np.diag([0.2, 0.1]))
+    plant = PlantStepper.from_config(config)
+    assert (plant.n_x, plant.n_u) == (2, 1) and plant.input_bound == 1e6
+
+
+def test_linear_configuration_accepts_integers_and_diagonal_w():
+    config = plant_config_from_parameters({
+        'model': 'linear', 'linear.A': [1, 0, 0, 1], 'linear.B': [1, 0, 0, 1, 1, 1],
+        'x0': [1, 2], 'W': [0.5, 0], 'seed': 3, 'dt': 1, 'max_steps': 7})
+    plant = PlantStepper.from_config(config)
+    assert (plant.n_x, plant.n_u) == (2, 3)
+    np.testing.assert_array_equal(plant.model.B, [[1, 0, 0], [1, 1, 1]])
+    np.testing.assert_array_equal(plant.W, np.diag([0.5, 0.0]))
+    assert plant.dt_ns == 10 ** 9 and plant.max_steps == 7
+    default_w = plant_config_from_parameters({'model': 'linear', 'linear.A': [0.5],
+                                              'linear.B': [1.0]}).W
+    np.testing.assert_array_equal(default_w, [[0.01]])
+
+
+@pytest.mark.parametrize('values, parameter, words', [
+    ({'model': 'pendulum'}, 'model', 'paper_example'),
+    ({'model': 'linear'}, 'linear.A', 'n_x*n_x'),
+    ({'model': 'linear', 'linear.A': [1, 2, 3]}, 'linear.A', 'n_x*n_x'),
+    ({'model': 'linear', 'linear.A': [1.0]}, 'linear.B', 'n_x*n_u'),
+    ({'model': 'linear', 'linear.A': [1, 0, 0, 1], 'linear.B': [1, 2, 3]}, 'linear.B', 'n_x'),
+    ({'model': 'linear', 'linear.A': [math.nan], 'linear.B': [1.0]}, 'linear.A', 'finite'),
+    ({'linear.A': [1.0]}, 'linear.A', "only used with model 'linear'"),
+    ({'x0': [1.0]}, 'x0', '2 values'),
+    ({'x0': 'zero'}, 'x0', 'array of numbers'),
+    ({'x0': [200.0, 0.0]}, 'x0', 'divergence_bound'),
+    ({'W': [1.0, 0.0, 0.0, -1.0]}, 'W', 'positive semidefinite'),
+    ({'W': [1.0, 2.0, 0.0, 1.0]}, 'W', 'symmetric'),
+    ({'W': [1.0, 2.0, 3.0]}, 'W', 'diagonal'),
+    ({'seed': -1}, 'seed', 'integer >= 0'),
+    ({'seed': 1.5}, 'seed', 'integer >= 0'),
+    ({'dt': 0.0}, 'dt', 'positive'),
+    ({'dt': 1e-12}, 'dt', '1e-9'),
+    ({'dt': 'fast'}, 'dt', 'positive'),
+    ({'mode': 'async'}, 'mode', 'lockstep'),
+    ({'rate_hz': -5.0}, 'rate_hz', 'Hz'),
+    ({'rate_hz': math.inf}, 'rate_hz', 'Hz'),
+    ({'input_timeout_s': 0}, 'input_timeout_s', 'seconds'),
+    ({'divergence_bound': math.nan}, 'divergence_bound', 'finite'),
+    ({'on_divergence': 'explode'}, 'on_divergence', 'halt'),
+    ({'wait_for_designer': 'yes'}, 'wait_for_designer', 'true or false'),
+    ({'input_bound': 0.0}, 'input_bound', 'positive'),
+    ({'max_steps': -3}, 'max_steps', 'integer >= 0'),
+    ({'max_steps': True}, 'max_steps', 'integer >= 0'),
+    ({'speed': 3}, 'speed', 'unknown'),
+])
+def test_bad_parameters_are_named(values, parameter, words):
+    with pytest.raises(ParameterError) as caught:
+        plant_config_from_parameters(values)
+    assert caught.value.parameter == parameter
+    assert str(caught.value).startswith(parameter + ': ')
+    assert words in str(caught.value)
+
+
+def test_runtime_parameters():
+    assert st.validate_runtime_parameter('rate_hz', 250) == 250.0
+    assert st.validate_runtime_parameter('input_timeout_s', 0.05) == 0.05
+    with pytest.raises(ParameterError, match='rate_hz'):
+        st.validate_runtime_parameter('rate_hz', 0.0)
+    with pytest.raises(ParameterError, match='dt: fixed at start-up'):
+        st.validate_runtime_parameter('dt', 0.2)
