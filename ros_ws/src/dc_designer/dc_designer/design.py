@@ -49,7 +49,15 @@ class DesignConfig:
         ``'none'``: strict. The others (:mod:`dc_designer.relax`) apply only when the strict
         problem has no certified gain, and state what their gain is certified for.
     normalisation : {'n_plus_1', 'n'} or None
-        Override the variant's normalisation of the statistics.
+        Override the variant's normalisation of the statistics (item 4).
+    w_zero : bool or None
+        Override the variant's choice of ``W = 0`` in the SDP (item 1).
+    z1_block : {'paper', 'published'} or None
+        Override the variant's ``Z1`` block and ``Upsilon`` (item 2).
+    backend : {'clarabel', 'cvxpy'}
+        ``'clarabel'`` (default): the conic problem assembled for Clarabel directly
+        (:mod:`dc_designer.sdp_clarabel`, about 10x faster); ``'cvxpy'``: the readable
+        reference formulation (:mod:`dc_designer.sdp`). Tests hold them to the same answer.
     min_samples : int
         Fewer recorded pairs is ``bad_input``.
     cert_tol : float
@@ -68,6 +76,9 @@ class DesignConfig:
     variant: str = 'paper'
     relax: str = 'none'
     normalisation: Optional[str] = None
+    w_zero: Optional[bool] = None
+    z1_block: Optional[str] = None
+    backend: str = 'clarabel'
     min_samples: int = 1
     cert_tol: float = DEFAULT_REL_TOL
     solver_options: dict = field(default_factory=dict)
@@ -91,6 +102,14 @@ class DesignConfig:
         if not np.isfinite(gamma) or gamma < 0:
             raise ValueError('gamma: expected a finite number >= 0 but found %r' % self.gamma)
         self.gamma = gamma
+        if self.z1_block not in (None, 'paper', 'published'):
+            raise ValueError("z1_block: expected 'paper' or 'published' but found %r"
+                             % (self.z1_block,))
+        if self.w_zero not in (None, True, False):
+            raise ValueError('w_zero: expected a boolean but found %r' % (self.w_zero,))
+        if self.backend not in ('cvxpy', 'clarabel'):
+            raise ValueError("backend: expected 'cvxpy' or 'clarabel' but found %r"
+                             % (self.backend,))
         if self.normalisation not in (None, 'n_plus_1', 'n'):
             raise ValueError("normalisation: expected 'n_plus_1' or 'n' but found %r"
                              % (self.normalisation,))
@@ -112,9 +131,21 @@ class DesignConfig:
         R = check_psd('R', defaults['R'] if self.R is None else self.R, n_u, strict=True)
         V = check_psd('V', defaults['V'] if self.V is None else self.V, n_u, strict=True)
         W = check_psd('W', defaults['W'] if self.W is None else self.W, n_x)
-        if self.variant == 'published':
+        if self.resolved_w_zero:
             W = np.zeros((n_x, n_x))
         return Q, R, V, W
+
+    @property
+    def resolved_w_zero(self):
+        """Return whether the SDP uses ``W = 0``: the override, else the variant's."""
+        return self.variant == 'published' if self.w_zero is None else bool(self.w_zero)
+
+    @property
+    def resolved_z1_block(self):
+        """Return the ``Z1`` block in force: the override, else the variant's."""
+        if self.z1_block is not None:
+            return self.z1_block
+        return 'published' if self.variant == 'published' else 'paper'
 
     @property
     def resolved_normalisation(self):
@@ -358,9 +389,9 @@ def design_from_vertices(A, B, stats, weights, config, started=None, slack_penal
     Q, R, V, W = weights
     spec = SdpSpec(formulation=config.formulation, A=A, B=B, Q=Q, R=R, V=V, W=W,
                    gamma=config.gamma, stats=stats,
-                   z1_block='published' if config.variant == 'published' else 'paper',
-                   sigma_min=config.sigma_min, slack_penalty=slack_penalty)
-    solution = solve_spec(spec, solver_options=config.solver_options)
+                   z1_block=config.resolved_z1_block, sigma_min=config.sigma_min,
+                   slack_penalty=slack_penalty)
+    solution = solve_spec(spec, backend=config.backend, solver_options=config.solver_options)
     common = {'n_samples': stats.n_samples, 'n_vertices': A.shape[0], 'Gamma_data': stats.Gamma,
               'solver': dict(solution.stats, solver_status=solution.solver_status),
               'Sigma': solution.Sigma, 'objective': solution.objective}

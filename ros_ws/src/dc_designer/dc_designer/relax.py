@@ -13,18 +13,20 @@ when it exists, so a relaxation never changes a design that did not need one. Ot
     vertex cannot be met. The gain is certified over the vertices that pass both certificate
     checks, and its scope says how many of the hull's vertices that is.
 ``scenario``
-    Sampling and discarding: the recorded points are the scenarios. Repeatedly solve the
-    soft problem and discard the points whose LMI the soft solution violates most (at most
-    ``SCENARIO_BATCH`` of ``N`` per round), re-hulling what remains, until the strict
-    problem on the remaining hull is feasible. With ``k`` discarded points that the final
-    gain violates, ``d`` decision variables and confidence ``1 - beta``, the probability
-    that a new point drawn from the same distribution violates the gain's LMI is at most
-    ``epsilon`` (Campi and Garatti, "A sampling-and-discarding approach to
+    Sampling and discarding: the recorded points are the scenarios. Starting from the
+    ``trim`` core, grow the set of kept points greedily (rank the others by their Lyapunov
+    margin under the current solution, add the longest feasible prefix by bisection,
+    repeat) until no point can be added; the rest are discarded. With ``k`` discarded points
+    that the final gain violates, ``d`` decision variables and confidence ``1 - beta``, the
+    probability that a new point drawn from the same distribution violates the gain's LMI
+    is at most ``epsilon`` (Campi and Garatti, "A sampling-and-discarding approach to
     chance-constrained optimization: feasibility and optimality", J. Optim. Theory Appl.
     148(2), 2011, Theorem 2.1):
     ``binom(k + d - 1, k) * sum_{i < k + d} binom(N, i) eps^i (1 - eps)^(N - i) <= beta``.
-    The bound presumes independent samples; closed-loop data are not, so it is reported
-    as what it is, a bound under that assumption.
+    Discarded points that the final gain happens to satisfy do not count in ``k`` (adding
+    a satisfied constraint back does not change the optimum). The bound presumes
+    independent samples; closed-loop data are not, so it is reported as a bound under that
+    assumption.
 ``trim``
     Trimming by data depth: keep the ``m`` points of smallest Mahalanobis depth
     ``z' Gamma_data^-1 z`` (``z = [x; u]``) and find by bisection the largest ``m`` for which
@@ -46,9 +48,8 @@ from scipy.special import gammaln
 from scipy.stats import binom
 
 SOFT_PENALTY = 1e3
-SCENARIO_BATCH = 0.02
 SCENARIO_BETA = 1e-6
-SCENARIO_MAX_ROUNDS = 200
+SCENARIO_MAX_ROUNDS = 20
 
 
 def decision_variable_count(formulation, n_x, n_u):
@@ -214,46 +215,65 @@ def _kept_design(A_all, B_all, X, U, keep, weights, config, started, stats=None)
     return result, kept[local], stats
 
 
-def _scenario(A_all, B_all, X, U, stats, weights, config, started, indices):
-    """Discard sampled points until the strict problem on the rest is feasible."""
-    from dc_designer.design import hull_of_models
+def _largest_feasible_prefix(attempt, low, high):
+    """
+    Bisect for the largest ``m`` in ``[low, high]`` with ``attempt(m).has_gain``.
 
-    n_points = A_all.shape[0]
+    ``attempt`` must be monotone (nested sets: a prefix of a feasible prefix is feasible).
+    Returns ``(m, result)`` or ``(None, result of attempt(low))``.
+    """
+    first = attempt(low)
+    if not first.has_gain:
+        return None, first
+    best = (low, first)
+    while low < high:
+        middle = (low + high + 1) // 2
+        candidate = attempt(middle)
+        if candidate.has_gain:
+            best, low = (middle, candidate), middle
+        else:
+            high = middle - 1
+    return best
+
+
+def _scenario(A_all, B_all, X, U, stats, weights, config, started, indices):
+    """
+    Grow a strictly feasible set of scenarios from the data's core; discard the rest.
+
+    Start from the ``trim`` core (a strictly feasible set of the shallowest points). Each
+    round ranks the points left out by their Lyapunov margin under the current solution
+    (best first) and adds, by bisection, the longest prefix of that ranking for which the
+    strict problem stays feasible; it stops when no point can be added. The points never
+    added are the discarded scenarios.
+    """
     V, W = weights[2], weights[3]
-    keep = np.ones(n_points, dtype=bool)
-    batch = max(1, int(math.ceil(SCENARIO_BATCH * n_points)))
+    n_points = A_all.shape[0]
+    core = _trim(A_all, B_all, X, U, stats, weights, config, started, indices)
+    if not core.has_gain:
+        core.reason = 'scenario: no strictly feasible core (%s)' % core.reason
+        return core
+    order = np.argsort(_depth(X, U, stats), kind='stable')
+    keep = np.zeros(n_points, dtype=bool)
+    keep[order[:core.extras['kept_points']]] = True
+    result = core
     rounds = 0
-    result = None
-    while rounds < SCENARIO_MAX_ROUNDS and keep.sum() > 0:
+    while rounds < SCENARIO_MAX_ROUNDS and not keep.all():
         rounds += 1
-        result, vertex_points, kept_stats = _kept_design(A_all, B_all, X, U, keep, weights,
-                                                         config, started)
-        if result.has_gain:
+        outside = np.flatnonzero(~keep)
+        margins = lyapunov_margins(result.K, result.Sigma, A_all[outside], B_all[outside], V,
+                                   W)
+        ranking = outside[np.argsort(-margins, kind='stable')]
+
+        def attempt(count):
+            trial = keep.copy()
+            trial[ranking[:count]] = True
+            return _kept_design(A_all, B_all, X, U, trial, weights, config, started)[0]
+
+        added, grown = _largest_feasible_prefix(attempt, 1, ranking.size)
+        if added is None:
             break
-        kept = np.flatnonzero(keep)
-        local = hull_of_models(A_all[kept], B_all[kept])
-        soft = _soft_solve(A_all[kept[local]], B_all[kept[local]], kept_stats, weights,
-                           config, started)
-        K_soft = soft.extras.get('K_raw')
-        if soft.status != 'optimal' or K_soft is None:
-            result.reason = 'scenario: soft problem failed in round %d: %s' % (
-                rounds, soft.reason)
-            return result
-        margins = lyapunov_margins(K_soft, soft.Sigma, A_all[kept], B_all[kept], V, W)
-        order = np.argsort(margins)
-        worst = [i for i in order[:batch] if margins[i] < -config.cert_tol]
-        if not worst:
-            # The soft solution meets every kept point within tolerance, yet the strict
-            # problem failed: discard the vertex with the largest slack instead.
-            slacks = soft.extras.get('slacks_rel', np.zeros(len(local)))
-            worst = [int(local[int(np.argmax(slacks))])]
-        keep[kept[worst]] = False
-    if result is None or not result.has_gain:
-        result = result or _kept_design(A_all, B_all, X, U, keep, weights, config,
-                                        started)[0]
-        result.reason = 'scenario: no feasible subset after %d rounds (%s)' % (
-            rounds, result.reason)
-        return _without_gain(result)
+        keep[ranking[:added]] = True
+        result = grown
     discarded = np.flatnonzero(~keep)
     margins_discarded = lyapunov_margins(result.K, result.Sigma, A_all[discarded],
                                          B_all[discarded], V, W)
@@ -261,13 +281,13 @@ def _scenario(A_all, B_all, X, U, stats, weights, config, started, indices):
     n_decision = decision_variable_count(config.formulation, X.shape[1], U.shape[1])
     epsilon = campi_garatti_epsilon(n_points, violated, n_decision)
     result.discarded = int(discarded.size)
-    result.max_violation = float(max(0.0, -np.min(margins_discarded))) if discarded.size \
-        else 0.0
-    result.full_hull_certified = discarded.size == 0
+    result.max_violation = float(max(0.0, -np.min(margins_discarded))) \
+        if violated else 0.0
+    result.full_hull_certified = False
     result.certified_scope = (
-        'hull of %d of %d recorded points (scenario: %d discarded in %d rounds; violation '
-        'probability <= %.3g at confidence 1-%.0e)'
-        % (n_points - discarded.size, n_points, discarded.size, rounds, epsilon,
+        'hull of %d of %d recorded points (scenario: %d discarded, %d of them violated; '
+        'violation probability <= %.3g at confidence 1-%.0e if the points are i.i.d.)'
+        % (n_points - discarded.size, n_points, discarded.size, violated, epsilon,
            SCENARIO_BETA))
     result.extras.update({
         'rounds': rounds, 'discarded_violated': violated,
@@ -278,36 +298,29 @@ def _scenario(A_all, B_all, X, U, stats, weights, config, started, indices):
     return result
 
 
+def _depth(X, U, stats):
+    """Return the Mahalanobis depth ``z' Gamma_data^-1 z`` of each recorded point."""
+    Z = np.hstack([X, U])
+    return np.einsum('ij,jk,ik->i', Z, np.linalg.pinv(stats.Gamma), Z)
+
+
 def _trim(A_all, B_all, X, U, stats, weights, config, started, indices):
     """Keep the shallowest points (Mahalanobis depth) that admit a strict gain."""
-    Z = np.hstack([X, U])
-    depth = np.einsum('ij,jk,ik->i', Z, np.linalg.pinv(stats.Gamma), Z)
+    depth = _depth(X, U, stats)
     order = np.argsort(depth, kind='stable')
     n_points = len(order)
     minimum = min(n_points, max(3, X.shape[1] + U.shape[1] + 1))
-    best = None
 
     def attempt(m):
         keep = np.zeros(n_points, dtype=bool)
         keep[order[:m]] = True
         return _kept_design(A_all, B_all, X, U, keep, weights, config, started, stats)[0]
 
-    low, high = minimum, n_points - 1
-    candidate = attempt(low)
-    if candidate.has_gain:
-        best = (low, candidate)
-        while low < high:
-            middle = (low + high + 1) // 2
-            candidate = attempt(middle)
-            if candidate.has_gain:
-                best, low = (middle, candidate), middle
-            else:
-                high = middle - 1
-    if best is None:
-        candidate.reason = 'trim: even the %d shallowest points admit no strict gain (%s)' \
-            % (minimum, candidate.reason)
-        return _without_gain(candidate)
-    kept, result = best
+    kept, result = _largest_feasible_prefix(attempt, minimum, n_points - 1)
+    if kept is None:
+        result.reason = 'trim: even the %d shallowest points admit no strict gain (%s)' \
+            % (minimum, result.reason)
+        return _without_gain(result)
     radius = float(np.sqrt(depth[order[kept - 1]]))
     result.discarded = n_points - kept
     result.full_hull_certified = False

@@ -317,7 +317,16 @@ def solve_problem(built, solver_options=None):
 
 
 def solve_spec(spec, backend='cvxpy', solver_options=None):
-    """Build and solve ``spec`` with the named backend (``'cvxpy'``, the reference)."""
+    """
+    Build and solve ``spec`` with the named backend.
+
+    ``'cvxpy'`` is the reference; ``'clarabel'`` assembles the same problem for Clarabel
+    directly (:mod:`dc_designer.sdp_clarabel`).
+    """
+    if backend == 'clarabel':
+        from dc_designer.sdp_clarabel import solve_spec_clarabel
+
+        return solve_spec_clarabel(spec, solver_options)
     if backend != 'cvxpy':
-        raise ValueError("backend: expected 'cvxpy' but found %r" % (backend,))
+        raise ValueError("backend: expected 'cvxpy' or 'clarabel' but found %r" % (backend,))
     return solve_problem(build_problem(spec), solver_options)

@@ -55,8 +55,9 @@ def test_jeffreys_divergence_zero_at_equality_and_positive_otherwise():
         0.5 * (4 + 0.25) - 1)
 
 
+@pytest.mark.parametrize('backend', ['clarabel', 'cvxpy'])
 @pytest.mark.parametrize('seed', range(4))
-def test_single_vertex_robust_lqr_equals_riccati(seed):
+def test_single_vertex_robust_lqr_equals_riccati(seed, backend):
     rng = np.random.default_rng(seed)
     n_x, n_u = 3, 2
     A = rng.normal(size=(n_x, n_x)) * 0.6
@@ -66,7 +67,7 @@ def test_single_vertex_robust_lqr_equals_riccati(seed):
     V = 0.05 * np.eye(n_u)
     W = 0.1 * np.eye(n_x)
     stats = data_statistics(rng.normal(size=(50, n_x)), rng.normal(size=(50, n_u)))
-    config = DesignConfig(formulation='robust')
+    config = DesignConfig(formulation='robust', backend=backend)
     result = design_from_vertices(A[None], B[None], stats, (Q, R, V, W), config)
     assert result.status == 'optimal' and result.has_gain
     np.testing.assert_allclose(result.K, riccati_gain(A, B, Q, R), atol=1e-4)
@@ -82,11 +83,13 @@ def test_lqr_formulation_uses_origin_jacobian_of_paper_example():
     np.testing.assert_allclose(result.K, riccati_gain(A0, B0, model.Q, model.R), atol=1e-4)
 
 
-def test_dc_with_gamma_zero_equals_robust():
+@pytest.mark.parametrize('backend', ['clarabel', 'cvxpy'])
+def test_dc_with_gamma_zero_equals_robust(backend):
     model = make_model('paper_example')
     X, U = small_region_data()
-    robust = design_from_data(X, U, model, DesignConfig(formulation='robust'))
-    dc = design_from_data(X, U, model, DesignConfig(formulation='dc', gamma=0.0))
+    robust = design_from_data(X, U, model, DesignConfig(formulation='robust', backend=backend))
+    dc = design_from_data(X, U, model, DesignConfig(formulation='dc', gamma=0.0,
+                                                    backend=backend))
     assert robust.has_gain and dc.has_gain
     assert robust.n_vertices == dc.n_vertices > 10
     np.testing.assert_allclose(dc.K, robust.K, atol=1e-4)
