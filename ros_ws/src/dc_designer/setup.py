@@ -31,6 +31,9 @@ setup(
             'designer = dc_designer.designer_node:main',
             'design = dc_designer.design_cli:main',
             'live_demo = dc_designer.live_demo:main',
+            'reproduce = dc_designer.reproduce:main',
+            'bench = dc_designer.bench:main',
+            'iterate = dc_designer.iterate:main',
         ],
     },
 )

@@ -249,8 +249,9 @@ class DesignResult:
             'cert_tol': float(self.cert_tol),
             'Sigma': matrix(self.Sigma),
             'Gamma_des': matrix(self.Gamma_des),
-            'solver': {key: (value if not isinstance(value, float) or np.isfinite(value)
-                             else None) for key, value in self.solver.items()},
+            # The iterate of a failed solve is diagnostic, never a gain: not reported.
+            'solver': _jsonable({key: value for key, value in self.solver.items()
+                                 if key != 'iterate'}),
             'timings': {key: float(value) for key, value in self.timings.items()},
             'details': _jsonable(self.extras),
         }

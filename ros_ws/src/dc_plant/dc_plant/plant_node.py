@@ -10,9 +10,23 @@ parameters (DESIGN.md section 3), the QoS and the message conversion, and drives
 - ``realtime``: step on a timer at ``rate_hz`` with the input of the current step if it
   arrived, else the held one (counted).
 
-Before the first step the node waits until the controller (a node publishing ``/dc/input``
-that subscribes ``/dc/state``) is matched and, with ``wait_for_designer``, until node
-``dc_designer`` subscribes ``/dc/state``, so that no step goes unrecorded.
+Each ``/dc/state`` message carries ``position = x_k`` (as the contract says) and, as a
+documented extension of the contract, **/dc/state effort = applied input of the transition
+that produced this state**: the state of step ``k + 1`` carries in ``effort`` the input the
+plant applied on the step ``k -> k + 1`` -- the fresh ``u_k`` (the very doubles received), or
+the held input when the lockstep timeout or the realtime timer struck first (counted in
+``late_inputs`` as before). The state of step 0 and the first state after a reset (``~/reset``
+or a divergence reset) carry an empty ``effort``: no transition led to them. The designer
+uses it to pair ``x_k`` with ``u_k`` whatever order the two topics arrive in, without
+guessing whether ``u_k`` was in time.
+
+Before publishing ``x_0`` the node waits until the controller (a node publishing
+``/dc/input`` that subscribes ``/dc/state``) is in the graph and, with
+``wait_for_designer``, node ``dc_designer`` subscribes ``/dc/state``; and, since the graph
+lists a reader before it is matched to our endpoints, until the ``/dc/state`` publisher has
+as many matched subscriptions as readers are expected (the controller, plus the designer with
+``wait_for_designer``) and the ``/dc/input`` subscription has a matched publisher. So no
+step goes unrecorded and ``x_0`` is not lost.
 
 ``~/reset`` (std_srvs/Trigger) restarts from ``x0``; the step counter goes on and skips one
 step number, so consecutive stamps always mean a real transition. A diverged state is never
@@ -133,8 +147,8 @@ class PlantNode(Node):
         """Return what the first step still waits for (empty when it can start)."""
         publishers = {(info.node_namespace, info.node_name)
                       for info in self.get_publishers_info_by_topic(INPUT_TOPIC)}
-        subscribers = {(info.node_namespace, info.node_name)
-                       for info in self.get_subscriptions_info_by_topic(STATE_TOPIC)}
+        readers = self.get_subscriptions_info_by_topic(STATE_TOPIC)
+        subscribers = {(info.node_namespace, info.node_name) for info in readers}
         missing = []
         if not publishers & subscribers:
             missing.append('the controller (a node publishing %s that subscribes %s)'
@@ -146,7 +160,12 @@ class PlantNode(Node):
                 missing.append('node %s subscribing %s (wait_for_designer)'
                                % (DESIGNER_NODE, STATE_TOPIC))
         # The graph shows a peer before the endpoints are matched; a message published
-        # before the match would be lost, so wait for the matched counts too.
+        # before the match would be lost, so wait for the matched counts too. A matched
+        # count does not say whose reader matched, so with other readers around (a monitor)
+        # wait for every listed reader that can match our volatile writer.
+        listed = sum(1 for info in readers
+                     if info.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL)
+        wanted_subscriptions = max(wanted_subscriptions, listed)
         if self._input_sub.get_publisher_count() < 1:
             missing.append('a matched %s publisher' % INPUT_TOPIC)
         if self._state_pub.get_subscription_count() < wanted_subscriptions:
@@ -181,6 +200,8 @@ class PlantNode(Node):
         msg = self._state_msg
         msg.header.stamp.sec, msg.header.stamp.nanosec = self.stepper.stamp()
         msg.position = array.array('d', self.stepper.x.tolist())
+        applied = self.stepper.applied_input
+        msg.effort = array.array('d', () if applied is None else applied.tolist())
         self._state_pub.publish(msg)
 
     def _on_input(self, msg):

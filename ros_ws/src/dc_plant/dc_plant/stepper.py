@@ -127,6 +127,12 @@ class PlantStepper:
         divergence reset does not clear it.
     last_used_held : bool
         The last :meth:`step` applied the held input.
+    applied_input : ndarray, shape (n_u,), or None
+        The input applied on the transition ``x_{k-1} -> x_k`` that produced the current
+        state (the fresh ``u_{k-1}``, or the held input after a timeout), the very doubles
+        that were offered; ``None`` when no transition led to the current state (``x0`` at
+        start, after :meth:`reset` and after a divergence reset). The node publishes it
+        with ``x_k`` so that a recorder can tell which input the plant really applied.
 
     """
 
@@ -161,6 +167,7 @@ class PlantStepper:
         self.diverged_at_step = None
         self.halted = False
         self.last_used_held = False
+        self.applied_input = None
         self.max_abs_x = self._abs_max(self.x)
 
     @classmethod
@@ -292,6 +299,7 @@ class PlantStepper:
             self.max_abs_x = size
         if size < self.divergence_bound:
             self.x = x_next
+            self.applied_input = u
             return True
         self.divergences += 1
         if not self.diverged:
@@ -323,6 +331,7 @@ class PlantStepper:
         self.x = self.x0.copy()
         self.held_input = np.zeros(self.n_u)
         self._fresh_input = None
+        self.applied_input = None  # no transition led to x0
 
     @staticmethod
     def _abs_max(x):

@@ -39,6 +39,7 @@ class FakeController:
         self.node = Node(name, context=context)
         self.policy = policy
         self.states = []  # (stamp_ns, x, receive time)
+        self.efforts = []  # effort of each state: the input applied on the step to it
         self.publisher = self.node.create_publisher(JointState, '/dc/input', LOOP_QOS)
         self.node.create_subscription(JointState, '/dc/state', self._on_state, LOOP_QOS)
 
@@ -46,6 +47,7 @@ class FakeController:
         stamp = msg.header.stamp
         x = np.array(msg.position)
         self.states.append((stamp.sec * 10 ** 9 + stamp.nanosec, x, time.monotonic()))
+        self.efforts.append(list(msg.effort))
         for reply_stamp, u in self.policy(len(self.states) - 1, stamp, x):
             reply = JointState()
             reply.header.stamp = reply_stamp
@@ -168,6 +170,10 @@ def test_missing_answer_steps_with_held_input_after_timeout(loop):
     assert [ns for ns, _, _ in fake.states] == [k * 100_000_000 for k in range(6)]
     assert plant.stepper.late_inputs == 1
     assert plant.stepper.stale_inputs == 1 and plant.stepper.refused_inputs == 0
+    # effort of x_{k+1} = the input applied on k -> k+1: the very doubles sent, or the held
+    # input (u_1, not the late 123.0) on the timed-out step 2 -> 3; x_0 has none.
+    sent = [[float(gain @ x)] for x in xs]
+    assert fake.efforts == [[], sent[0], sent[1], sent[1], sent[3], sent[4]]
 
 
 def test_bad_inputs_are_refused_counted_and_never_applied(loop):
@@ -251,6 +257,7 @@ def test_divergence_halts_reports_and_reset_service_restarts(loop):
     assert loop.spin_until(lambda: plant.stepper.halted)
     loop.spin_for(0.3)
     assert [x[0] for _, x, _ in fake.states] == [1.0, 2.0, 4.0, 8.0]  # 16 is not published
+    assert fake.efforts == [[], [0.0], [0.0], [0.0]]
 
     def plant_errors():
         return [s for a in diagnostics for s in a.status
@@ -268,6 +275,8 @@ def test_divergence_halts_reports_and_reset_service_restarts(loop):
     assert response.success and 'step 6' in response.message
     assert loop.spin_until(lambda: len(fake.states) == 8)
     assert [x[0] for _, x, _ in fake.states[4:]] == [1.0, 2.0, 4.0, 8.0]
+    assert fake.efforts[4] == [], 'no transition led to the state after the reset'
+    assert fake.efforts[5:] == [[0.0]] * 3
     # Step 4 (the diverged state) is never published, step 5 is skipped by the reset.
     assert [ns for ns, _, _ in fake.states] == [k * 100_000_000 for k in (0, 1, 2, 3, 6, 7, 8,
                                                                           9)]

@@ -84,6 +84,28 @@ def test_held_input_is_zero_at_start_and_after_reset():
     assert plant.x[0] == 2.0  # held input back to zero
 
 
+def test_applied_input_is_the_input_of_the_transition_to_the_current_state():
+    plant = doubling_plant(on_divergence='reset', divergence_bound=50.0)
+    assert plant.applied_input is None, 'no transition led to x0'
+    u0 = 0.1 + 0.2  # an inexact double: it must come back bit for bit
+    plant.offer_input([u0], 0)
+    plant.step()
+    assert plant.applied_input.tolist() == [u0] and not plant.last_used_held
+    plant.step()  # timeout: the held u0 is applied
+    assert plant.applied_input.tolist() == [u0] and plant.last_used_held
+    plant.offer_input([-0.5], 2)
+    plant.step()
+    assert plant.applied_input.tolist() == [-0.5]
+    plant.reset()
+    assert plant.applied_input is None, 'no transition led to the state after a reset'
+    plant.step()
+    assert plant.applied_input.tolist() == [0.0]  # the held input is back to zero
+    while plant.divergences == 0:
+        plant.offer_input([10.0], plant.k)
+        plant.step()
+    assert plant.applied_input is None, 'a divergence reset publishes x0 without a transition'
+
+
 def test_offer_input_reasons_and_counters():
     plant = doubling_plant(input_bound=100.0)
     plant.step()

@@ -1,0 +1,444 @@
+"""
+In-process tests of the designer node on a private rclpy context.
+
+A driver node plays plant and controller: it publishes stamped states and inputs in
+lockstep (each pair once the designer has recorded the previous one), calls the redesign
+service and listens on ``/dc/gain`` and ``/diagnostics``. Every wait has a deadline.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+from dc_designer.dataio import load_dataset
+from dc_designer.designer_node import (DesignerNode, GAIN_QOS, NodeSpinner, ParameterError,
+                                       STREAM_QOS)
+from dc_plant.models import make_model
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+STEP_NS = 10_000_000
+A_LINEAR = [[0.9, 0.2], [0.0, 0.8]]
+B_LINEAR = [[0.0], [1.0]]
+
+
+def wait_until(condition, timeout_s, what):
+    """Poll ``condition`` until it holds; fail naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        time.sleep(0.002)
+    raise AssertionError('timed out after %.1f s waiting for %s' % (timeout_s, what))
+
+
+def linear_data(steps, seed=0):
+    """Closed-loop data of the stable linear model under ``u = K0 x + v`` (K0 = 0)."""
+    rng = np.random.default_rng(seed)
+    model = make_model('linear', A=A_LINEAR, B=B_LINEAR)
+    X = np.zeros((steps, 2))
+    U = np.zeros((steps, 1))
+    x = np.zeros(2)
+    for k in range(steps):
+        X[k] = x
+        U[k] = rng.normal(0.0, np.sqrt(0.05), 1)
+        x = model.step(x, U[k], rng.multivariate_normal(np.zeros(2), 0.01 * np.eye(2)))
+    return X, U
+
+
+class Driver(Node):
+    """Plays plant and controller towards the designer and records what comes back."""
+
+    def __init__(self, context):
+        super().__init__('dc_test_driver', context=context)
+        self.state_pub = self.create_publisher(JointState, '/dc/state', STREAM_QOS)
+        self.input_pub = self.create_publisher(JointState, '/dc/input', STREAM_QOS)
+        self.gains = []
+        self.diagnostics = []
+        self.create_subscription(Float64MultiArray, '/dc/gain', self.gains.append, GAIN_QOS)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 10)
+        self.client = self.create_client(Trigger, '/dc_designer/redesign')
+        self.k = 0
+
+    @staticmethod
+    def _message(stamp, names, values, field):
+        message = JointState()
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(stamp, 10 ** 9)
+        message.name = names
+        setattr(message, field, [float(v) for v in values])
+        return message
+
+    def publish_state(self, k, x, applied=()):
+        """Publish ``x`` as the state of step ``k`` (``applied``: the effort, e_{k-1})."""
+        message = self._message(k * STEP_NS, ['x%d' % (i + 1) for i in range(len(x))], x,
+                                'position')
+        message.effort = [float(v) for v in applied]
+        self.state_pub.publish(message)
+
+    def publish_input(self, k, u):
+        """Publish ``u`` as the input answering step ``k``."""
+        self.input_pub.publish(self._message(k * STEP_NS, ['u%d' % (i + 1) for i in
+                                                           range(len(u))], u, 'effort'))
+
+    def feed(self, designer, X, U, timeout_s=20.0, stop=None):
+        """Publish the pairs in lockstep; return how many were recorded (``stop`` ends early)."""
+        for x, u in zip(X, U):
+            if stop is not None and stop():
+                break
+            before = designer.recorder.counters()['recorded']
+            self.publish_state(self.k, x)
+            self.publish_input(self.k, u)
+            self.k += 1
+            wait_until(lambda: designer.recorder.counters()['recorded'] > before, timeout_s,
+                       'the designer to record pair %d' % (self.k - 1))
+        return designer.recorder.counters()['recorded']
+
+    def call_redesign(self, timeout_s=120.0):
+        """Call the redesign service; return ``(response, parsed message)``."""
+        assert self.client.wait_for_service(timeout_sec=10.0), 'no redesign service'
+        future = self.client.call_async(Trigger.Request())
+        wait_until(future.done, timeout_s, 'the redesign response')
+        response = future.result()
+        return response, json.loads(response.message)
+
+
+@pytest.fixture
+def make_designer(ros_context, tmp_path):
+    """Return a factory of spinning designer nodes; tear everything down afterwards."""
+    created = []
+
+    def make(output_dir=None, **overrides):
+        overrides.setdefault('output_dir', str(output_dir or tmp_path / 'out'))
+        parameters = [Parameter(name, value=value) for name, value in overrides.items()]
+        node = DesignerNode(context=ros_context, parameter_overrides=parameters)
+        spinner = NodeSpinner([node, node.service_node]).start()
+        created.append((node, spinner))
+        return node
+
+    def stop(node):
+        for entry in list(created):
+            if entry[0] is node:
+                entry[1].stop()
+                node.destroy_node()
+                created.remove(entry)
+
+    make.stop = stop
+    yield make
+    for node, spinner in created:
+        spinner.stop()
+        node.destroy_node()
+
+
+@pytest.fixture
+def driver(ros_context):
+    """Return a spinning driver node."""
+    node = Driver(ros_context)
+    spinner = NodeSpinner([node]).start()
+    yield node
+    spinner.stop()
+    node.destroy_node()
+
+
+def linear_overrides(**extra):
+    """Return the parameters of a designer for the linear test model."""
+    values = {'model': 'linear', 'linear.A': list(np.ravel(A_LINEAR)),
+              'linear.B': list(np.ravel(B_LINEAR)), 'W': [0.01, 0.0, 0.0, 0.01]}
+    values.update(extra)
+    return values
+
+
+@pytest.mark.parametrize('overrides, name', [
+    ({'gamma': -1.0}, 'gamma'),
+    ({'gamma': 'large'}, 'gamma'),
+    ({'formulation': 'h_infinity'}, 'formulation'),
+    ({'variant': 'mine'}, 'variant'),
+    ({'relax': 'everything'}, 'relax'),
+    ({'model': 'pendulum'}, 'model'),
+    ({'model': 'linear'}, 'linear.A'),
+    ({'model': 'linear', 'linear.A': [1.0, 0.0, 0.0, 1.0], 'linear.B': [1.0, 0.0, 0.0]},
+     'linear.B'),
+    ({'Q': [1.0, 2.0, 3.0]}, 'Q'),
+    ({'R': [-1.0]}, 'R'),
+    ({'window': -1}, 'window'),
+    ({'min_samples': 0}, 'min_samples'),
+    ({'persist_every': -5}, 'persist_every'),
+    ({'auto_redesign_period_s': float('nan')}, 'auto_redesign_period_s'),
+    ({'output_dir': '/proc/dc_designer_cannot_be_here'}, 'output_dir'),
+])
+def test_bad_parameters_at_start_up_name_the_parameter(
+        ros_context, tmp_path, overrides, name):
+    overrides.setdefault('output_dir', str(tmp_path))
+    parameters = [Parameter(key, value=value) for key, value in overrides.items()]
+    with pytest.raises(ParameterError) as caught:
+        DesignerNode(context=ros_context, parameter_overrides=parameters)
+    assert caught.value.name == name
+    assert 'parameter %s:' % name in str(caught.value)
+
+
+def test_main_exits_non_zero_naming_the_parameter(tmp_path):
+    command = [sys.executable, '-m', 'dc_designer.designer_node', '--ros-args',
+               '-p', 'gamma:=-2.0', '-p', 'output_dir:=%s' % tmp_path]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=60,
+                          env=dict(os.environ))
+    assert done.returncode == 2, done.stderr
+    assert 'parameter gamma' in done.stderr
+
+
+def test_records_pairs_and_reports_diagnostics(make_designer, driver):
+    designer = make_designer()
+    X, U = linear_data(40)
+    X = np.c_[X, np.zeros(40)][:, :2]
+    assert driver.feed(designer, X, U[:, :1]) == 40
+    # A late input: the state of the next step arrived first.
+    driver.publish_state(driver.k, [0.0, 0.0])
+    driver.publish_state(driver.k + 1, [0.0, 0.0])
+    wait_until(lambda: designer.recorder.counters()['unpaired'] == 1, 10, 'the unpaired state')
+    driver.publish_input(driver.k, [0.0])
+    wait_until(lambda: designer.recorder.counters()['dropped_late'] == 1, 10, 'the late input')
+    driver.publish_state(driver.k + 2, [float('nan'), 0.0])
+    wait_until(lambda: designer.recorder.counters()['refused'] == 1, 10, 'the refusal')
+
+    def reported():
+        for array in list(driver.diagnostics):
+            for status in array.status:
+                values = {kv.key: kv.value for kv in status.values}
+                if status.name == 'dc_designer' and values.get('refused_messages') == '1':
+                    return values
+        return None
+
+    wait_until(lambda: reported() is not None, 10, 'diagnostics of dc_designer')
+    values = reported()
+    assert values['samples'] == '40'
+    assert values['unpaired'] == '1'
+    assert values['dropped_late'] == '1'
+    assert values['last_status'] == 'none'
+    for key in ('last_solve_ms', 'last_certified_scope', 'redesigns', 'published_gains'):
+        assert key in values
+    np.testing.assert_allclose(designer.recorder.snapshot().X, X)
+
+
+def test_applied_input_in_the_state_decides_the_pairs(make_designer, driver):
+    """The plant's effort e_k in x_{k+1}: reordered u_k is paired, a held input is dropped."""
+    designer = make_designer()
+    counts = designer.recorder.counters
+    driver.publish_state(0, [0.0, 1.0])
+    driver.publish_input(0, [0.5])
+    driver.publish_state(1, [1.0, 1.0], applied=[0.5])
+    wait_until(lambda: counts()['samples'] == 1, 10, 'the first pair')
+    driver.publish_state(2, [2.0, 1.0], applied=[0.25])  # x_2 overtook u_1 = 0.25
+    wait_until(lambda: counts()['pending_states'] == 2, 10, 'x_2 to keep x_1 pending')
+    driver.publish_input(1, [0.25])
+    wait_until(lambda: counts()['samples'] == 2, 10, 'the reordered pair')
+    driver.publish_input(2, [0.125])
+    driver.publish_state(3, [3.0, 1.0], applied=[0.25])  # timeout: u_1 held, not u_2
+    wait_until(lambda: counts()['dropped_late'] == 1, 10, 'the input that was not applied')
+    assert counts()['samples'] == 2 and counts()['unpaired_states'] == 1
+    snap = designer.recorder.snapshot()
+    np.testing.assert_array_equal(snap.U[:, 0], [0.5, 0.25])
+    np.testing.assert_array_equal(snap.X_next, [[1.0, 1.0], [2.0, 1.0]])
+
+
+def test_redesign_with_too_few_samples_publishes_nothing(make_designer, driver, tmp_path):
+    designer = make_designer(min_samples=20)
+    X, U = linear_data(5)
+    driver.feed(designer, X, U)
+    response, body = driver.call_redesign()
+    assert response.success is False
+    assert body['status'] == 'bad_input'
+    assert 'min_samples is 20' in body['reason']
+    assert body['published'] is False and body['samples'] == 5 and body['iteration'] == 1
+    assert body['K'] is None
+    time.sleep(0.5)
+    assert driver.gains == [], 'no gain may be published for bad input'
+    saved = json.loads((tmp_path / 'out' / 'design_0001.json').read_text())
+    assert saved == body
+    assert len(load_dataset(tmp_path / 'out' / 'dataset.npz')['X']) == 5
+
+
+def test_redesign_publishes_a_certified_gain_while_recording_goes_on(
+        make_designer, driver, tmp_path):
+    designer = make_designer(**linear_overrides(formulation='dc', gamma=10.0))
+    X, U = linear_data(700, seed=3)
+    first, during = X[:300], X[300:]
+    assert driver.feed(designer, first, U[:300]) == 300
+    assert driver.client.wait_for_service(timeout_sec=10.0)
+    future = driver.client.call_async(Trigger.Request())
+    recorded_in_flight = driver.feed(designer, during, U[300:], stop=future.done) - 300
+    fed = driver.k
+    wait_until(future.done, 120, 'the redesign response')
+    body = json.loads(future.result().message)
+    # Keep recording after the solve so every published pair is checked.
+    driver.feed(designer, X[fed:], U[fed:])
+    counts = designer.recorder.counters()
+    assert counts['recorded'] == driver.k, 'a pair was lost'
+    assert counts['unpaired'] == counts['dropped_late'] == counts['refused'] == 0
+    assert recorded_in_flight > 0, 'the solve finished before any pair could be sent'
+
+    assert future.result().success is True, body
+    assert body['status'] == 'optimal' and body['certified'] is True
+    assert body['published'] is True and body['iteration'] == 1
+    assert 300 <= body['n_samples'] <= 300 + recorded_in_flight
+    K = np.array(body['K'])
+    assert K.shape == (1, 2)
+    closed = np.array(A_LINEAR) + np.array(B_LINEAR) @ K
+    assert max(abs(np.linalg.eigvals(closed))) < 1
+
+    wait_until(lambda: len(driver.gains) == 1, 10, 'the gain on /dc/gain')
+    gain = driver.gains[0]
+    assert [(d.label, d.size, d.stride) for d in gain.layout.dim] == \
+        [('rows', 1, 2), ('cols', 2, 2)]
+    assert gain.layout.data_offset == 0
+    np.testing.assert_allclose(np.array(gain.data).reshape(1, 2), K, rtol=1e-12)
+
+    out = tmp_path / 'out'
+    assert json.loads((out / 'design_0001.json').read_text()) == body
+    assert json.loads((out / 'latest.json').read_text()) == body
+    assert len(load_dataset(out / 'dataset.npz')['X']) >= body['n_samples']
+    assert designer.published_gains == 1
+
+
+def test_data_survive_a_restart(make_designer, driver, tmp_path):
+    designer = make_designer(persist_every=10)
+    X, U = linear_data(25)
+    driver.feed(designer, X, U)
+    path = tmp_path / 'out' / 'dataset.npz'
+    # Persisted every 10 pairs while running (before any shutdown); the persist thread
+    # takes its snapshot a moment after the 20th pair, so it may hold a few more.
+    wait_until(lambda: path.exists() and len(load_dataset(path)['X']) >= 20, 10,
+               'the periodic persist')
+    make_designer.stop(designer)
+    assert len(load_dataset(path)['X']) == 25, 'a clean shutdown persists the rest'
+    restarted = make_designer(persist_every=10)
+    assert restarted.recorder.samples == 25
+    np.testing.assert_allclose(restarted.recorder.snapshot().X, X)
+    driver.feed(restarted, X[:3] + 1.0, U[:3])
+    assert restarted.recorder.samples == 28
+
+
+def test_restart_with_another_model_refuses_the_old_data(make_designer, driver, tmp_path,
+                                                         ros_context):
+    designer = make_designer()
+    X, U = linear_data(3)
+    driver.feed(designer, X, U)
+    make_designer.stop(designer)
+    overrides = linear_overrides(**{'linear.A': [0.5], 'linear.B': [1.0],
+                                    'output_dir': str(tmp_path / 'out'), 'W': [0.01]})
+    with pytest.raises(ValueError, match='output_dir'):
+        DesignerNode(context=ros_context,
+                     parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+
+
+def test_run_time_parameters_are_validated(make_designer):
+    designer = make_designer()
+    result = designer.set_parameters([Parameter('gamma', value=-3.0)])[0]
+    assert not result.successful and 'gamma' in result.reason
+    assert designer.get_parameter('gamma').value == 10.0
+    assert designer.settings.config_fields['gamma'] == 10.0
+    result = designer.set_parameters([Parameter('Q', value=[1.0, 0.0, 0.0])])[0]
+    assert not result.successful and 'parameter Q' in result.reason
+    assert designer.set_parameters([Parameter('gamma', value=2.5)])[0].successful
+    assert designer.settings.config_fields['gamma'] == 2.5
+    assert designer.set_parameters([Parameter('window', value=7)])[0].successful
+    assert designer.recorder.window == 7
+    result = designer.set_parameters([Parameter('model', value='linear')])[0]
+    assert not result.successful, 'the model is fixed at start-up'
+
+
+def test_auto_redesign_runs_periodically(make_designer, driver):
+    designer = make_designer(auto_redesign_period_s=0.3, min_samples=50)
+    X, U = linear_data(3)
+    driver.feed(designer, X, U)
+    wait_until(lambda: designer.redesigns >= 2, 10, 'two automatic redesigns')
+    assert designer.last_result['status'] == 'bad_input'
+    assert designer.last_result['trigger'] == 'timer'
+    assert driver.gains == []
+
+
+def test_redesign_is_thread_safe_against_concurrent_callers(make_designer, driver):
+    designer = make_designer(min_samples=1000)
+    results = []
+    threads = [threading.Thread(target=lambda: results.append(designer.redesign()))
+               for _ in range(3)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=30)
+    assert sorted(body['iteration'] for body in results) == [1, 2, 3]
+
+
+def _children(pid):
+    """Return the pids of the child processes of ``pid`` (Linux /proc)."""
+    children = set()
+    for task in os.listdir('/proc/%d/task' % pid):
+        with open('/proc/%d/task/%s/children' % (pid, task)) as handle:
+            children.update(int(child) for child in handle.read().split())
+    return children
+
+
+def _alive(pid):
+    try:
+        with open('/proc/%d/stat' % pid) as handle:
+            return handle.read().split(')')[-1].split()[0] != 'Z'
+    except FileNotFoundError:
+        return False
+
+
+def test_killed_designer_keeps_its_data_and_leaves_no_solver_behind(driver, tmp_path):
+    out = tmp_path / 'out'
+    command = [sys.executable, '-m', 'dc_designer.designer_node', '--ros-args',
+               '-p', 'output_dir:=%s' % out, '-p', 'persist_every:=10']
+    log = open(tmp_path / 'first.log', 'w')
+    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                               env=dict(os.environ))
+    try:
+        # Matched on the writer side (the graph can show a reader before it is matched).
+        wait_until(lambda: driver.input_pub.get_subscription_count() > 0, 30,
+                   'the designer matching /dc/input')
+        wait_until(lambda: driver.state_pub.get_subscription_count() > 0, 30,
+                   'the designer matching /dc/state')
+        wait_until(lambda: len(_children(process.pid)) > 0, 30, 'the solver process')
+        workers = _children(process.pid)
+        # The reader side may match a moment later; what is sent before can arrive late,
+        # by retransmission, and be dropped as late. Give it time, and send more than needed.
+        time.sleep(1.0)
+        X, U = linear_data(40)
+        for k in range(40):
+            driver.publish_state(k, X[k])
+            driver.publish_input(k, U[k])
+            time.sleep(0.01)
+        path = out / 'dataset.npz'
+        wait_until(lambda: path.exists() and len(load_dataset(path)['X']) >= 20, 20,
+                   'the periodic persist')
+        process.kill()
+        process.wait(timeout=10)
+        saved = load_dataset(path)
+        assert 20 <= len(saved['X']) <= 40
+        wait_until(lambda: not any(_alive(pid) for pid in workers), 10,
+                   'the solver process to end with its node')
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(timeout=10)
+        log.close()
+    log = open(tmp_path / 'second.log', 'w')
+    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                               env=dict(os.environ))
+    try:
+        wait_until(lambda: 'restored %d pairs' % len(saved['X'])
+                   in (tmp_path / 'second.log').read_text(), 30, 'the restore')
+        process.send_signal(2)  # SIGINT: a clean shutdown
+        assert process.wait(timeout=20) == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(timeout=10)
+        log.close()

@@ -1,0 +1,167 @@
+"""
+Static checks of the launch file and the parameter file shipped in share/dc_designer.
+
+``launch`` is not among the wheels here, so the launch file is read with ``ast``: it must
+name executables that the packages' ``setup.py`` entry points provide, and keep discovery on
+localhost. The parameter file is loaded the way ROS loads it (``--params-file`` through
+rcl's YAML parser) and every node is constructed from it: each parameter must be declared
+by its node and accepted.
+"""
+
+import ast
+import os
+
+import pytest
+import yaml
+
+PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SRC_DIR = os.path.dirname(PACKAGE_DIR)
+LAUNCH_FILE = os.path.join(PACKAGE_DIR, 'launch', 'live_loop.launch.py')
+PARAMS_FILE = os.path.join(PACKAGE_DIR, 'config', 'live_loop.params.yaml')
+NODES = {'dc_plant': ('dc_plant', 'plant'), 'dc_controller': ('dc_controller', 'controller'),
+         'dc_designer': ('dc_designer', 'designer')}
+
+
+def call_name(node):
+    """Return the called name of an ``ast.Call`` (``Node``, ``SetEnvironmentVariable``)."""
+    func = node.func
+    return func.id if isinstance(func, ast.Name) else getattr(func, 'attr', None)
+
+
+def launch_calls(name):
+    """Return the ``ast.Call`` nodes of the launch file that call ``name``."""
+    tree = ast.parse(open(LAUNCH_FILE).read(), LAUNCH_FILE)
+    return [node for node in ast.walk(tree)
+            if isinstance(node, ast.Call) and call_name(node) == name]
+
+
+def keywords(call):
+    """Return the literal keyword arguments of a call (non-literals as their ast)."""
+    out = {}
+    for keyword in call.keywords:
+        try:
+            out[keyword.arg] = ast.literal_eval(keyword.value)
+        except ValueError:
+            out[keyword.arg] = keyword.value
+    return out
+
+
+def entry_points(package):
+    """Return ``{executable: 'module:function'}`` from a package's setup.py."""
+    path = os.path.join(SRC_DIR, package, 'setup.py')
+    tree = ast.parse(open(path).read(), path)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Dict):
+            for key, value in zip(node.keys, node.values):
+                if isinstance(key, ast.Constant) and key.value == 'console_scripts':
+                    scripts = ast.literal_eval(value)
+                    return dict((part.strip() for part in line.split('=', 1))
+                                for line in scripts)
+    raise AssertionError('%s declares no console_scripts' % path)
+
+
+def test_launch_file_names_existing_executables():
+    nodes = launch_calls('Node')
+    assert len(nodes) == 3
+    seen = {}
+    for call in nodes:
+        args = keywords(call)
+        package, executable, name = args['package'], args['executable'], args['name']
+        points = entry_points(package)
+        assert executable in points, '%s has no executable %s' % (package, executable)
+        module, function = points[executable].split(':')
+        module_path = os.path.join(SRC_DIR, package, *module.split('.')) + '.py'
+        assert os.path.exists(module_path), module_path
+        tree = ast.parse(open(module_path).read(), module_path)
+        assert function in {node.name for node in tree.body
+                            if isinstance(node, ast.FunctionDef)}, (module_path, function)
+        parameters = args['parameters']
+        assert isinstance(parameters, ast.List) and \
+            ast.unparse(parameters.elts[0]) == 'params_file', 'parameters=[params_file]'
+        seen[name] = (package, executable)
+    assert seen == NODES
+
+
+def test_launch_file_keeps_discovery_on_localhost_and_declares_params_file():
+    settings = launch_calls('SetEnvironmentVariable')
+    assert len(settings) == 1
+    call = settings[0]
+    assert ast.literal_eval(call.args[0]) == 'ROS_AUTOMATIC_DISCOVERY_RANGE'
+    value = call.args[1]
+    assert isinstance(value, ast.Call) and call_name(value) == 'EnvironmentVariable'
+    assert ast.literal_eval(value.args[0]) == 'ROS_AUTOMATIC_DISCOVERY_RANGE'
+    assert keywords(value)['default_value'] == 'LOCALHOST', 'a range the caller set wins'
+    arguments = launch_calls('DeclareLaunchArgument')
+    assert [ast.literal_eval(call.args[0]) for call in arguments] == ['params_file']
+    default = ast.unparse(keywords(arguments[0])['default_value'])
+    assert default == 'default_params'
+    source = open(LAUNCH_FILE).read()
+    assert "get_package_share_directory('dc_designer'), 'config'" in source
+    assert "'live_loop.params.yaml'" in source
+
+
+def test_launch_file_imports_only_launch_packages():
+    tree = ast.parse(open(LAUNCH_FILE).read(), LAUNCH_FILE)
+    modules = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            modules.update(alias.name.split('.')[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            modules.add(node.module.split('.')[0])
+    assert modules <= {'os', 'launch', 'launch_ros', 'ament_index_python'}, modules
+
+
+def test_setup_installs_launch_and_config():
+    source = open(os.path.join(PACKAGE_DIR, 'setup.py')).read()
+    assert "glob('launch/*.launch.py')" in source and "glob('config/*.yaml')" in source
+
+
+def test_params_file_has_one_section_per_node():
+    data = yaml.safe_load(open(PARAMS_FILE))
+    assert set(data) == set(NODES)
+    for name, section in data.items():
+        assert set(section) == {'ros__parameters'}, name
+    designer = data['dc_designer']['ros__parameters']
+    assert designer['model'] == 'paper_example' and designer['formulation'] == 'dc'
+    assert designer['gamma'] == 10.0
+    assert data['dc_plant']['ros__parameters']['mode'] == 'lockstep'
+
+
+def _node_classes():
+    from dc_controller.controller_node import ControllerNode
+    from dc_designer.designer_node import DesignerNode
+    from dc_plant.plant_node import PlantNode
+    return {'dc_plant': PlantNode, 'dc_controller': ControllerNode,
+            'dc_designer': DesignerNode}
+
+
+@pytest.mark.parametrize('node_name', sorted(NODES))
+def test_every_parameter_is_declared_and_accepted(node_name, tmp_path, monkeypatch):
+    import rclpy
+    from rclpy.context import Context
+
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))  # the designer's default output_dir
+    expected = yaml.safe_load(open(PARAMS_FILE))[node_name]['ros__parameters']
+    context = Context()
+    rclpy.init(args=['--ros-args', '--params-file', PARAMS_FILE], context=context,
+               domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    node = None
+    try:
+        try:
+            node = _node_classes()[node_name](context=context)
+        except SystemExit as error:
+            pytest.fail('%s refused the parameter file: %s' % (node_name, error))
+        assert node.get_name() == node_name
+        for name, value in expected.items():
+            assert node.has_parameter(name), '%s does not declare %s' % (node_name, name)
+            actual = node.get_parameter(name).value
+            if isinstance(value, list):
+                assert list(actual) == value, name
+            else:
+                assert actual == value, name
+    finally:
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()
+    if node_name == 'dc_designer':
+        assert os.path.isdir(os.path.join(str(tmp_path), 'dc_designer'))
