@@ -2,7 +2,7 @@
 # a virtual environment in .venv (pinned, hashed requirements) and the colcon workspace built
 # into ros_ws/install. A second run reuses both.
 SHELL := /bin/bash
-.SHELLFLAGS := -eu -o pipefail -c
+.SHELLFLAGS := -e -o pipefail -c
 PYTHON ?= python3
 VENV := .venv
 VENV_STAMP := $(VENV)/.requirements-installed

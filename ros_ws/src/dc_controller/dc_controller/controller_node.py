@@ -23,7 +23,9 @@ Parameters (matrices flat row-major):
 - ``gain_bound`` (double, 1e3): largest admissible ``|K_ij|``; settable (refused if the gain
   in force exceeds the new bound);
 - ``state_bound`` (double, 1e6): largest credible ``|x_i|``; a state beyond it (or NaN/Inf,
-  or of the wrong length) gets no input and is counted as ``refused_states``; settable.
+  or of the wrong length) gets no input and is counted as ``refused_states``; settable;
+- ``executor`` (string, ``'single'``): the rclpy executor, ``'single'`` or ``'events'``
+  (:mod:`dc_plant.executor`); read-only.
 
 All the logic is in :mod:`dc_controller.gain`; this file converts messages and parameters.
 """
@@ -34,6 +36,7 @@ import threading
 
 from dc_controller.gain import (check_bound, check_state, control_input, ExplorationNoise,
                                 GainError, GainState, parse_covariance, StateError)
+from dc_plant.executor import declare_executor_parameter, spin
 from dc_plant.ros_env import confine_to_localhost
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
@@ -299,7 +302,7 @@ def main(args=None):
     node = None
     try:
         node = ControllerNode()
-        rclpy.spin(node)
+        spin(node, declare_executor_parameter(node))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -70,7 +70,8 @@ PARAMETERS = {
     'W': (None, 'design process noise covariance, n_x*n_x (or diagonal); empty = model',
           False),
     'variant': ('paper', "'paper' or 'published' (the authors' code)", False),
-    'relax': ('none', "'none' (strict designs only)", False),
+    'relax': ('none', "'none' (strict designs only), or a relaxation used when the strict "
+              "design fails: 'soft', 'scenario', 'trim' (dc_designer.relax)", False),
     'window': (0, 'design on the newest window pairs only (0 = all)', False),
     'min_samples': (20, 'fewer recorded pairs than this is bad_input', False),
     'output_dir': ('', 'data set and results directory ('' = $ROS_HOME/dc_designer)', True),

@@ -19,12 +19,14 @@ Pass it as ``add_state(stamp, x, applied=effort)``. Buckets:
   pair is recorded once the verdict is known: when ``x_{k+1}`` brings ``e_k`` equal to
   ``u_k`` (exact float equality; the plant applies the very doubles it received -- equal
   values also mean the transition really happened with ``u_k``'s value), whether ``u_k``
-  came before ``x_{k+1}`` or after it (but before ``x_{k+2}``).
+  came before ``x_{k+1}`` or after it (within ``late_horizon`` steps: the designer's input
+  queue can lag its state queue by many steps under load).
 * **dropped_late** -- an input the plant did not apply: ``u_k`` differs from ``e_k`` (the
-  plant held its previous input), or ``u_k`` arrived after ``x_{k+2}`` (with ``e_k`` known)
-  or, without ``e_k``, after any state with a later stamp (the old rule: the plant only
-  publishes ``x_{k+1}`` once it has stepped). It is counted and discarded, and its state
-  ``x_k`` is counted unpaired: a guessed pair is never recorded.
+  plant held its previous input), or ``u_k`` arrived more than ``late_horizon`` steps after
+  ``x_{k+1}`` brought ``e_k``, or, without ``e_k``, after any state with a later stamp
+  (the old rule: the plant only publishes ``x_{k+1}`` once it has stepped). It is counted
+  and discarded, and its state ``x_k`` is counted unpaired: a guessed pair is never
+  recorded.
 * **unpaired** -- a state whose pair was not recorded (its input is late, lost, or was
   not applied), an input whose state was never seen once a later state arrives, and the
   oldest pending entry when a pending table overflows (bounded by ``max_pending``).
@@ -33,8 +35,8 @@ Pass it as ``add_state(stamp, x, applied=effort)``. Buckets:
 * **pending** -- not decided yet: a state or input waiting for its partner, or a matched
   pair waiting for the plant's ``e_k``.
 
-A state ``x_k`` stays pending while only ``x_{k+1}`` has arrived if ``x_{k+1}`` carries
-``e_k``, and is judged unpaired once ``x_{k+2}`` arrives. Without effort information (an
+A state ``x_k`` whose ``e_k`` is known stays pending until its input arrives, or is judged
+unpaired ``late_horizon`` steps later. Without effort information (an
 older plant, a gap in the stamps, the first state of a plant, a restart) the old rule
 holds: a pair counts if both messages arrived before any later state. The recorder learns
 from the states whether the plant reports applied inputs; until it knows (the very first
@@ -150,10 +152,14 @@ class PairRecorder:
         entry and counts it as unpaired.
     step_ns : int, optional
         Stamp difference of consecutive plant steps; inferred from the states when omitted.
+    late_horizon : int
+        How many steps a state whose applied input the plant reported waits for that input
+        to arrive (the designer's input queue can lag its state queue under load; the
+        topics' keep-last depth is 1000, so an input lagging more is lost anyway).
 
     """
 
-    def __init__(self, n_x, n_u, window=0, max_pending=10000, step_ns=None):
+    def __init__(self, n_x, n_u, window=0, max_pending=10000, step_ns=None, late_horizon=1000):
         if int(n_x) < 1 or int(n_u) < 1:
             raise ValueError('n_x, n_u: expected positive sizes but found %r, %r' % (n_x, n_u))
         self.n_x, self.n_u = int(n_x), int(n_u)
@@ -162,6 +168,10 @@ class PairRecorder:
             raise ValueError('max_pending: expected an integer >= 1 but found %r'
                              % (max_pending,))
         self.max_pending = int(max_pending)
+        if int(late_horizon) < 1:
+            raise ValueError('late_horizon: expected an integer >= 1 but found %r'
+                             % (late_horizon,))
+        self.late_horizon = int(late_horizon)
         if step_ns is not None and int(step_ns) <= 0:
             raise ValueError('step_ns: expected a positive integer but found %r' % (step_ns,))
         self._step_fixed = step_ns is not None
@@ -322,11 +332,21 @@ class PairRecorder:
         """
         Settle everything pending with a stamp before ``stamp`` (except the state ``keep``).
 
-        Pending states and inputs are unpaired; matched pairs still waiting get no verdict
-        any more and are recorded by the old rule (both arrived before a later state).
+        Pending states and inputs are unpaired, except states whose applied input the plant
+        reported and that are less than ``late_horizon`` steps old: their input was applied,
+        so it is on its way. Matched pairs still waiting get no verdict any more and are
+        recorded by the old rule (both arrived before a later state).
         """
+        horizon = None if self._step_ns is None else self.late_horizon * self._step_ns
+
+        def settled(key):
+            if key >= stamp or key == keep:
+                return False
+            return not (key in self._applied and horizon is not None
+                        and stamp - key < horizon)
+
         self._flush(self._pending_states, 'unpaired_states',
-                    [key for key in self._pending_states if key < stamp and key != keep])
+                    [key for key in self._pending_states if settled(key)])
         self._flush(self._pending_inputs, 'unpaired_inputs',
                     [key for key in self._pending_inputs if key < stamp])
         for key in [key for key in self._matched if key < stamp]:

@@ -119,8 +119,22 @@ def test_real_timeout_drops_the_input_and_records_nothing(input_first):
     np.testing.assert_array_equal(recorder.snapshot().stamps, [0, 2 * STEP])
 
 
-def test_input_after_the_second_next_state_is_dropped_late():
+def test_input_lagging_many_states_is_still_paired_when_the_plant_applied_it():
+    """Under load the input queue lags the state queue: a late arrival is not a late input."""
     recorder = PairRecorder(2, 1)
+    recorder.add_state(0, state(0), applied=[])
+    recorder.add_input(0, [1.0])
+    for k in range(1, 8):  # states 1..7 arrive before any of the inputs 1..6
+        recorder.add_state(k * STEP, state(k), applied=[1.0 if k == 1 else float(k - 1)])
+    for k in range(1, 7):
+        assert recorder.add_input(k * STEP, [float(k)]).kind == 'paired'
+    counts = recorder.counters()
+    assert (counts['samples'], counts['dropped_late'], counts['unpaired']) == (7, 0, 0)
+    assert counts['reordered'] == 6
+
+
+def test_input_after_the_late_horizon_is_dropped_late():
+    recorder = PairRecorder(2, 1, late_horizon=2)
     recorder.add_state(0, state(0), applied=[])
     recorder.add_input(0, [1.0])
     recorder.add_state(STEP, state(1), applied=[1.0])
@@ -180,15 +194,17 @@ def test_malformed_applied_input_refuses_the_state(applied, needle):
     assert recorder.counters()['pending_states'] == 0
 
 
+@pytest.mark.parametrize('horizon', [2, 1000])
 @pytest.mark.parametrize('seed', [4, 5, 6])
-def test_lockstep_plant_with_timeouts_and_reordering(seed):
+def test_lockstep_plant_with_timeouts_and_reordering(seed, horizon):
     """
     Simulate the plant's verdicts and the designer's arrival order, check every outcome.
 
     The plant applies u_k (distinct values) unless it timed out (then the held input). At
-    the designer, u_k arrives after x_k: before x_{k+1}, between x_{k+1} and x_{k+2}, or
-    later (inputs stay in order). A pair must be recorded exactly when the plant applied u_k
-    and u_k arrived before x_{k+2}; nothing else may be recorded.
+    the designer, u_k arrives after x_k, up to three states later (inputs stay in order).
+    With ``late_horizon = 2`` a pair must be recorded exactly when the plant applied u_k and
+    u_k arrived before x_{k+2}; with the default horizon whenever the plant applied u_k.
+    Nothing else may be recorded.
     """
     rng = np.random.default_rng(seed)
     steps = 500
@@ -200,7 +216,7 @@ def test_lockstep_plant_with_timeouts_and_reordering(seed):
         applied.append(held)
     delay = rng.choice([0, 1, 2, 3], p=[0.6, 0.25, 0.1, 0.05], size=steps + 1)
     position = np.maximum.accumulate(np.arange(steps + 1) + delay)  # after x_position
-    recorder = PairRecorder(2, 1)
+    recorder = PairRecorder(2, 1, late_horizon=horizon)
     next_input = 0
     for k in range(steps + 1):
         recorder.add_state(k * STEP, state(k), applied=[] if k == 0 else [applied[k - 1]])
@@ -211,7 +227,8 @@ def test_lockstep_plant_with_timeouts_and_reordering(seed):
         recorder.add_input(next_input * STEP, [inputs[next_input]])
         next_input += 1
     ks = np.arange(steps)
-    expected = ks[in_time & ((position[:steps] <= ks + 1) | (ks + 2 > steps))]
+    arrived_in_horizon = position[:steps] <= ks + horizon - 1
+    expected = ks[in_time & (arrived_in_horizon | (ks + 2 > steps))]
     snap = recorder.snapshot()
     np.testing.assert_array_equal(snap.stamps, expected * STEP)
     np.testing.assert_array_equal(snap.U[:, 0], inputs[expected])

@@ -22,11 +22,14 @@ guessing whether ``u_k`` was in time.
 
 Before publishing ``x_0`` the node waits until the controller (a node publishing
 ``/dc/input`` that subscribes ``/dc/state``) is in the graph and, with
-``wait_for_designer``, node ``dc_designer`` subscribes ``/dc/state``; and, since the graph
-lists a reader before it is matched to our endpoints, until the ``/dc/state`` publisher has
-as many matched subscriptions as readers are expected (the controller, plus the designer with
-``wait_for_designer``) and the ``/dc/input`` subscription has a matched publisher. So no
-step goes unrecorded and ``x_0`` is not lost.
+``wait_for_designer``, node ``dc_designer`` subscribes ``/dc/state`` and ``/dc/input``;
+and, since the graph lists a reader before it is matched to our endpoints, until the
+``/dc/state`` publisher has as many matched subscriptions as readers are expected (the
+controller, plus the designer with ``wait_for_designer``) and the ``/dc/input``
+subscription has a matched publisher. So no step goes unrecorded and ``x_0`` is not lost.
+
+The read-only parameter ``executor`` (``'single'``, default, or ``'events'``) picks the rclpy
+executor that spins the node (:mod:`dc_plant.executor`).
 
 ``~/reset`` (std_srvs/Trigger) restarts from ``x0``; the step counter goes on and skips one
 step number, so consecutive stamps always mean a real transition. A diverged state is never
@@ -35,6 +38,7 @@ published.
 
 import array
 
+from dc_plant.executor import declare_executor_parameter, spin
 from dc_plant.stepper import (
     PARAMETER_DEFAULTS, PARAMETER_DESCRIPTIONS, ParameterError, plant_config_from_parameters,
     PlantStepper, REFUSALS, RUNTIME_PARAMETERS, validate_runtime_parameter)
@@ -159,6 +163,10 @@ class PlantNode(Node):
             if not any(name == DESIGNER_NODE for _, name in subscribers):
                 missing.append('node %s subscribing %s (wait_for_designer)'
                                % (DESIGNER_NODE, STATE_TOPIC))
+            input_readers = self.get_subscriptions_info_by_topic(INPUT_TOPIC)
+            if not any(info.node_name == DESIGNER_NODE for info in input_readers):
+                missing.append('node %s subscribing %s (wait_for_designer)'
+                               % (DESIGNER_NODE, INPUT_TOPIC))
         # The graph shows a peer before the endpoints are matched; a message published
         # before the match would be lost, so wait for the matched counts too. A matched
         # count does not say whose reader matched, so with other readers around (a monitor)
@@ -338,7 +346,7 @@ def main(args=None):
     node = None
     try:
         node = PlantNode()
-        rclpy.spin(node)
+        spin(node, declare_executor_parameter(node))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

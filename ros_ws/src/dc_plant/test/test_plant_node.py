@@ -210,6 +210,10 @@ def test_waits_for_controller_and_designer_before_the_first_step(loop):
     designer_seen = []
     designer = loop.add(Node('dc_designer', context=loop.context))
     designer.create_subscription(JointState, '/dc/state', designer_seen.append, LOOP_QOS)
+    loop.spin_for(1.0)
+    assert not plant.started, 'the designer does not record /dc/input yet'
+    assert any('/dc/input' in item for item in plant.missing_peers())
+    designer.create_subscription(JointState, '/dc/input', lambda msg: None, LOOP_QOS)
     assert loop.spin_until(lambda: len(fake.states) == 4 and len(designer_seen) == 4)
     assert fake.states[0][0] == 0  # the first state reached both peers
     assert designer_seen[0].header.stamp.sec == 0 and designer_seen[0].header.stamp.nanosec == 0

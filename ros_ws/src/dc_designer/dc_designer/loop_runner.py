@@ -1,0 +1,390 @@
+"""
+Run the live loop's nodes as separate processes, and summarise what a run recorded.
+
+No rclpy here: this module starts the installed ``plant``, ``controller`` and ``designer``
+executables with a parameters file each, in an environment confined to this machine
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) with a ROS domain id that this process holds
+(:func:`dc_plant.ros_env.allocate_domain_id`), captures their output to log files and stops
+them cleanly (SIGINT, then SIGTERM, then SIGKILL, each wait bounded). It also holds the
+arithmetic of the live demo's report: stage costs, the paper example's parameter points and
+the figure. :mod:`dc_designer.live_demo` and the system tests in ``tests/`` use it.
+"""
+
+from dataclasses import dataclass
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+from dc_plant.ros_env import allocate_domain_id, confine_to_localhost
+import numpy as np
+
+# role -> (package, executable, node name)
+NODES = {
+    'plant': ('dc_plant', 'plant', 'dc_plant'),
+    'controller': ('dc_controller', 'controller', 'dc_controller'),
+    'designer': ('dc_designer', 'designer', 'dc_designer'),
+}
+PACKAGES = ('dc_plant', 'dc_controller', 'dc_designer')
+
+
+def find_install_root(env=None):
+    """
+    Return the colcon install directory that holds this project's packages.
+
+    Looks for the ``dc_designer`` prefix on ``AMENT_PREFIX_PATH`` (set by ``source
+    ros_ws/install/setup.bash``), then next to this installed module.
+
+    Raises
+    ------
+    FileNotFoundError
+        No install directory with the three packages was found.
+
+    """
+    env = os.environ if env is None else env
+    candidates = [os.path.dirname(prefix.rstrip('/'))
+                  for prefix in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+                  if os.path.basename(prefix.rstrip('/')) == 'dc_designer']
+    # <install>/dc_designer/lib/pythonX.Y/site-packages/dc_designer/loop_runner.py
+    here = os.path.abspath(__file__)
+    candidates.append(os.path.abspath(os.path.join(here, *(['..'] * 6))))
+    for root in candidates:
+        if all(os.path.isdir(os.path.join(root, package)) for package in PACKAGES):
+            return root
+    raise FileNotFoundError('no colcon install with %s found (looked in %s); run `make build` '
+                            'and `source ros_ws/install/setup.bash`'
+                            % (', '.join(PACKAGES), ', '.join(candidates)))
+
+
+def executable_path(role, install_root):
+    """
+    Return the installed executable of a node role (``plant``, ``controller``, ``designer``).
+
+    Raises
+    ------
+    FileNotFoundError
+        The executable is not installed.
+
+    """
+    package, executable, _ = NODES[role]
+    path = os.path.join(install_root, package, 'lib', package, executable)
+    if not os.path.isfile(path):
+        raise FileNotFoundError('%s is not installed at %s; run `make build`' % (role, path))
+    return path
+
+
+def loop_environment(install_root, base=None, domain_id=None):
+    """
+    Return the environment for the node processes of one loop.
+
+    Parameters
+    ----------
+    install_root : str
+        The colcon install directory; its package prefixes and Python paths are added to
+        ``AMENT_PREFIX_PATH`` and ``PYTHONPATH`` if the caller had not sourced it.
+    base : dict, optional
+        Environment to start from (default ``os.environ``); not modified.
+    domain_id : int, optional
+        ROS domain id; by default a fresh one is allocated and held by this process, so
+        that every loop started has a domain of its own.
+
+    """
+    env = dict(os.environ if base is None else base)
+    confine_to_localhost(env)
+    env['ROS_DOMAIN_ID'] = str(allocate_domain_id() if domain_id is None else domain_id)
+    python_dir = 'python%d.%d' % sys.version_info[:2]
+    for variable, paths in (
+            ('AMENT_PREFIX_PATH', [os.path.join(install_root, p) for p in PACKAGES]),
+            ('PYTHONPATH', [os.path.join(install_root, p, 'lib', python_dir, 'site-packages')
+                            for p in PACKAGES])):
+        present = [item for item in env.get(variable, '').split(os.pathsep) if item]
+        missing = [path for path in paths if path not in present]
+        env[variable] = os.pathsep.join(missing + present)
+    env['PYTHONUNBUFFERED'] = '1'  # log lines reach the log file as they are written
+    env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+    return env
+
+
+def params_file_text(node_name, params):
+    """Return a ROS 2 parameters file (YAML) setting ``params`` of node ``node_name``."""
+    lines = ['%s:' % node_name, '  ros__parameters:']
+    for name, value in params.items():
+        if isinstance(value, np.ndarray):
+            value = value.reshape(-1).tolist()
+        if isinstance(value, (list, tuple)):
+            # Every element a float, so that ROS reads a double array.
+            value = [float(item) for item in value]
+        lines.append('    %s: %s' % (name, json.dumps(value)))
+    return '\n'.join(lines) + '\n'
+
+
+@dataclass
+class StopReport:
+    """How one node process ended: ``how`` is the signal that ended it, or ``'exited'``."""
+
+    role: str
+    pid: int
+    returncode: int
+    how: str
+
+    def __str__(self):
+        """Return e.g. ``plant (pid 123): exit code 0 after SIGINT``."""
+        return '%s (pid %d): exit code %s %s' % (
+            self.role, self.pid, self.returncode,
+            'on its own before the stop' if self.how == 'exited' else 'after %s' % self.how)
+
+
+class NodeProcess:
+    """
+    One node running as a child process, its output captured in ``log_path``.
+
+    Parameters
+    ----------
+    role : str
+        ``plant``, ``controller`` or ``designer``.
+    argv : list of str
+        Command line.
+    env : dict
+        Its environment.
+    log_path : str
+        File that receives its stdout and stderr.
+
+    """
+
+    def __init__(self, role, argv, env, log_path):
+        self.role = role
+        self.argv = list(argv)
+        self.env = env
+        self.log_path = log_path
+        self.process = None
+        self.report = None
+
+    def start(self):
+        """Start the process; return ``self``."""
+        argv = self.argv
+        setpriv = shutil.which('setpriv')
+        if setpriv:
+            # The node gets SIGTERM should this process die without stopping it.
+            argv = [setpriv, '--pdeathsig', 'TERM'] + argv
+        with open(self.log_path, 'wb') as log:
+            # A session of its own: a Ctrl-C at the terminal reaches only the parent, which
+            # stops the nodes in order (stop_all) and reports how each one ended.
+            self.process = subprocess.Popen(argv, env=self.env, stdin=subprocess.DEVNULL,
+                                            stdout=log, stderr=subprocess.STDOUT,
+                                            start_new_session=True)
+        return self
+
+    @property
+    def pid(self):
+        """Return the process id."""
+        return self.process.pid
+
+    def poll(self):
+        """Return the exit code, or ``None`` while it runs."""
+        return self.process.poll()
+
+    def signal(self, signum):
+        """Send ``signum`` if the process still runs."""
+        if self.process.poll() is None:
+            self.process.send_signal(signum)
+
+    def wait(self, timeout_s):
+        """Wait up to ``timeout_s`` for the exit; return the exit code or ``None``."""
+        try:
+            return self.process.wait(timeout=max(timeout_s, 0.0))
+        except subprocess.TimeoutExpired:
+            return None
+
+    def log_text(self, max_chars=None):
+        """Return the captured output (its last ``max_chars`` characters if given)."""
+        try:
+            with open(self.log_path, 'rb') as log:
+                text = log.read().decode('utf-8', 'replace')
+        except OSError as error:
+            return '(no log: %s)' % error
+        if max_chars is not None and len(text) > max_chars:
+            text = '...' + text[-max_chars:]
+        return text
+
+
+def start_node(role, params, env, log_dir, install_root, python=None):
+    """
+    Start one node of the loop with ``params`` (written to ``log_dir/<role>.yaml``).
+
+    Parameters
+    ----------
+    role : str
+        ``plant``, ``controller`` or ``designer``.
+    params : dict
+        Parameter name -> value (arrays flat row-major).
+    env : dict
+        Environment (see :func:`loop_environment`).
+    log_dir : str
+        Directory for the parameters file and the log ``<role>.log``.
+    install_root : str
+        The colcon install directory.
+    python : str, optional
+        Interpreter (default: this one, i.e. the project's venv).
+
+    Returns
+    -------
+    NodeProcess
+        The started process.
+
+    """
+    node_name = NODES[role][2]
+    os.makedirs(log_dir, exist_ok=True)
+    params_path = os.path.join(log_dir, '%s.yaml' % role)
+    with open(params_path, 'w') as handle:
+        handle.write(params_file_text(node_name, params))
+    argv = [python or sys.executable, executable_path(role, install_root),
+            '--ros-args', '--params-file', params_path]
+    return NodeProcess(role, argv, env, os.path.join(log_dir, '%s.log' % role)).start()
+
+
+def stop_all(processes, timeout_s=10.0):
+    """
+    Stop the processes: SIGINT to all, then SIGTERM, then SIGKILL to those still running.
+
+    Each stage waits at most ``timeout_s / 2`` (SIGKILL: 2 s more).
+
+    Returns
+    -------
+    list of StopReport
+        One per process, in order.
+
+    """
+    how = {}
+    for node in processes:
+        if node.poll() is not None:
+            how[node.role] = 'exited'
+        else:
+            how[node.role] = 'SIGINT'
+            node.signal(signal.SIGINT)
+    for signum, name, wait_s in ((None, 'SIGINT', timeout_s / 2),
+                                 (signal.SIGTERM, 'SIGTERM', timeout_s / 2),
+                                 (signal.SIGKILL, 'SIGKILL', 2.0)):
+        running = [node for node in processes if node.poll() is None]
+        if not running:
+            break
+        for node in running:
+            if signum is not None:
+                node.signal(signum)
+                how[node.role] = name
+        deadline = time.monotonic() + wait_s
+        for node in running:
+            node.wait(deadline - time.monotonic())
+    reports = []
+    for node in processes:
+        node.report = StopReport(node.role, node.pid, node.poll(), how[node.role])
+        reports.append(node.report)
+    return reports
+
+
+def read_environ(pid):
+    """Return the environment of a live process of this user from ``/proc/<pid>/environ``."""
+    with open('/proc/%d/environ' % pid, 'rb') as handle:
+        raw = handle.read()
+    pairs = (item.split(b'=', 1) for item in raw.split(b'\0') if b'=' in item)
+    return {key.decode(): value.decode('utf-8', 'replace') for key, value in pairs}
+
+
+# -- report arithmetic ------------------------------------------------------------------------
+
+def stage_costs(X, U, Q, R):
+    """
+    Return the stage costs ``x_k' Q x_k + u_k' R u_k``.
+
+    Parameters
+    ----------
+    X : array_like, shape (N, n_x)
+        States.
+    U : array_like, shape (N, n_u)
+        The inputs applied at them.
+    Q, R : array_like
+        Weights.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        One cost per pair.
+
+    """
+    X, U = np.atleast_2d(X), np.atleast_2d(U)
+    Q, R = np.asarray(Q, dtype=float), np.asarray(R, dtype=float)
+    return np.einsum('ki,ij,kj->k', X, Q, X) + np.einsum('ki,ij,kj->k', U, R, U)
+
+
+def paper_parameters(X):
+    """
+    Return the paper example's varying entries at the states ``X``: ``(A12, B21)``.
+
+    ``A(1,2) = .1 + .5 x2`` and ``B(2,1) = .1 + .25 tanh x1`` (the axes of the paper's
+    Figure 1).
+    """
+    X = np.atleast_2d(X)
+    return 0.1 + 0.5 * X[:, 1], 0.1 + 0.25 * np.tanh(X[:, 0])
+
+
+def format_gain(K):
+    """Return a gain as a short text, ``[-0.1225, -1.026]``, or ``-`` for none."""
+    if K is None:
+        return '-'
+    values = np.asarray(K, dtype=float).reshape(-1)
+    return '[%s]' % ', '.join('%.4g' % value for value in values)
+
+
+def plot_run(path, blocks, steps, states, redesign_steps, title=''):
+    """
+    Write the live demo's figure: parameter scatter per block, state trajectory.
+
+    Parameters
+    ----------
+    path : str
+        PNG file to write (its directory is created).
+    blocks : list of (str, ndarray (N_i, 2))
+        Label and recorded states of each block (paper example: two states).
+    steps : ndarray, shape (N,)
+        Step numbers of the trajectory.
+    states : ndarray, shape (N, n_x)
+        The recorded states.
+    redesign_steps : list of int
+        Steps at which a redesign was called (vertical lines).
+    title : str
+        Figure title.
+
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
+    colours = plt.get_cmap('viridis')(np.linspace(0.0, 0.9, max(len(blocks), 1)))
+    for (label, X), colour in zip(blocks, colours):
+        if len(X):
+            a12, b21 = paper_parameters(X)
+            left.scatter(a12, b21, s=6, alpha=0.6, color=colour, label=label)
+    left.set_xlabel('A(1,2) = 0.1 + 0.5 x2')
+    left.set_ylabel('B(2,1) = 0.1 + 0.25 tanh x1')
+    left.set_title('parameters visited, per block')
+    if blocks:
+        left.legend(fontsize=8, markerscale=2)
+    states = np.atleast_2d(states)
+    for j in range(states.shape[1] if states.size else 0):
+        right.plot(steps, states[:, j], lw=0.7, label='x%d' % (j + 1))
+    for index, step in enumerate(redesign_steps):
+        right.axvline(step, color='k', ls='--', lw=0.8,
+                      label='redesign' if index == 0 else None)
+    right.set_xlabel('step k')
+    right.set_ylabel('state')
+    right.set_title('state trajectory')
+    right.legend(fontsize=8)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    figure.savefig(path, dpi=110)
+    plt.close(figure)

@@ -1,0 +1,199 @@
+"""The ``reproduce`` tool run as a user runs it (main(argv)), on a few trials."""
+
+import json
+
+from dc_designer import experiment
+from dc_designer.experiment import CONTROLLERS, DEPARTURES
+from dc_designer.reproduce import DEPARTURE_FLAGS, main
+from dc_plant.models import make_model
+from dc_plant.simulation import simulate_closed_loop
+import numpy as np
+import pytest
+
+PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+# Fields that legitimately differ between otherwise identical runs.
+VOLATILE = ('elapsed_s', 'workers')
+
+
+def run(tmp_path, name, *argv):
+    """Run ``reproduce`` with ``argv`` writing ``name``.json; return the parsed JSON."""
+    path = tmp_path / (name + '.json')
+    assert main(['--no-progress', '--json', str(path)] + [str(a) for a in argv]) == 0
+    with open(path) as handle:
+        return json.load(handle)
+
+
+def numbers(report):
+    """Return the report without the fields that vary from run to run."""
+    return {key: value for key, value in report.items() if key not in VOLATILE}
+
+
+def check_invariants(report, trials):
+    """Assert the structural invariants of a report of ``trials`` trials."""
+    assert report['trials'] == trials
+    for name in CONTROLLERS:
+        assert 0.0 <= report['stable_pct'][name] <= 100.0
+        cost = report['median_cost'][name]
+        assert cost is None or (np.isfinite(cost) and cost > 0)
+        assert (cost is None) == (report['cost_trials'][name] == 0)
+    for name in ('robust', 'dc'):
+        assert 0.0 <= report['no_design_pct'][name] <= 100.0
+        assert report['stable_pct'][name] + report['no_design_pct'][name] <= 100.0 + 1e-9
+        assert sum(report['design_status'][name].values()) == trials
+    assert set(report['departures']) == set(DEPARTURES)
+    assert report['paper'] == {'lqr': 0.0, 'robust': 64.9, 'dc': 94.8}
+
+
+@pytest.fixture(scope='module')
+def strict_runs(tmp_path_factory):
+    """Run strict twice, one and two workers, same seed; the first also writes Figure 1."""
+    tmp_path = tmp_path_factory.mktemp('strict')
+    plot = tmp_path / 'figure1.png'
+    one = run(tmp_path, 'one', '--mode', 'strict', '--trials', 5, '--seed', 3,
+              '--plot', plot)
+    two = run(tmp_path, 'two', '--mode', 'strict', '--trials', 5, '--seed', 3,
+              '--workers', 2)
+    return one, two, plot
+
+
+@pytest.fixture(scope='module')
+def published_runs(tmp_path_factory):
+    """Run the published mode: one worker with the figure, two workers, and every flag off once."""
+    tmp_path = tmp_path_factory.mktemp('published')
+    plot = tmp_path / 'figure1.png'
+    one = run(tmp_path, 'one', '--mode', 'published', '--trials', 4, '--plot', plot)
+    two = run(tmp_path, 'two', '--mode', 'published', '--trials', 4, '--workers', 2)
+    toggled = {name: run(tmp_path, name, '--mode', 'published', '--trials', 1,
+                         '--' + DEPARTURE_FLAGS[name])
+               for name in DEPARTURES}
+    return one, two, toggled, plot
+
+
+def test_strict_report_structure_and_invariants(strict_runs):
+    one, _, _ = strict_runs
+    check_invariants(one, 5)
+    assert one['mode'] == 'strict' and one['gamma'] == 10.0
+    assert not any(one['departures'].values())
+    for name in ('robust', 'dc'):
+        # Strict: a trial is simulated exactly when its gain is certified.
+        assert one['no_design_pct'][name] == pytest.approx(100.0 - one['certified_pct'][name])
+        designed = sum(count for status, count in one['design_status'][name].items()
+                       if status == 'optimal')
+        assert one['no_design_pct'][name] == pytest.approx(100.0 * (5 - designed) / 5)
+
+
+def test_strict_numbers_do_not_depend_on_workers_or_rerun(strict_runs, tmp_path):
+    one, two, _ = strict_runs
+    assert two['workers'] == 2 and one['workers'] == 1
+    assert numbers(one) == numbers(two)
+    again = run(tmp_path, 'again', '--mode', 'strict', '--trials', 5, '--seed', 3)
+    assert numbers(again) == numbers(one)
+
+
+def test_published_report_structure_and_invariants(published_runs):
+    one, _, _, _ = published_runs
+    check_invariants(one, 4)
+    assert all(one['departures'].values())
+    assert one['certified_pct'] == {'robust': 0.0, 'dc': 0.0}
+    assert any('never certified' in note for note in one['notes'])
+    # The DC gain is designed once on the first trial's hull and reused: one status.
+    assert len(one['design_status']['dc']) == 1
+    assert one['gains']['dc_first_trial'] is not None
+    for name in CONTROLLERS:
+        distance = one['distance_to_paper'][name]
+        assert distance['pp'] == pytest.approx(one['stable_pct'][name] - one['paper'][name])
+        p = one['stable_pct'][name] / 100.0
+        assert distance['se_pp'] == pytest.approx(100.0 * np.sqrt(p * (1 - p) / 4))
+
+
+def test_published_numbers_do_not_depend_on_workers(published_runs):
+    one, two, _, _ = published_runs
+    assert numbers(one) == numbers(two)
+
+
+@pytest.mark.parametrize('name', DEPARTURES)
+def test_each_departure_flag_switches_only_its_departure(published_runs, name):
+    _, _, toggled, _ = published_runs
+    report = toggled[name]
+    check_invariants(report, 1)
+    assert report['departures'] == {other: other != name for other in DEPARTURES}
+
+
+def test_first_hull_flag_changes_the_dc_design(published_runs):
+    _, _, toggled, _ = published_runs
+    assert 'dc_first_trial' in toggled['read_iterate']['gains']
+    assert 'dc_first_trial' not in toggled['first_hull_dc']['gains']
+
+
+def test_figure1_is_a_png(strict_runs, published_runs):
+    for plot in (strict_runs[2], published_runs[3]):
+        with open(plot, 'rb') as handle:
+            assert handle.read(8) == PNG_SIGNATURE
+
+
+def test_sweep_writes_json_and_png_next_to_the_main_outputs(tmp_path):
+    plot = tmp_path / 'fig.png'
+    report = run(tmp_path, 'main', '--mode', 'strict', '--trials', 2, '--gamma', 3,
+                 '--plot', plot, '--sweep')
+    check_invariants(report, 2)
+    with open(tmp_path / 'main_sweep.json') as handle:
+        sweep = json.load(handle)
+    assert sweep['gammas'] == list(experiment.SWEEP_GAMMAS)
+    assert [row['gamma'] for row in sweep['dc']] == list(experiment.SWEEP_GAMMAS)
+    for row in sweep['dc']:
+        assert sum(row['design_status'].values()) == 2
+        assert row['stable_pct'] + row['no_design_pct'] <= 100.0
+    with open(tmp_path / 'fig_sweep.png', 'rb') as handle:
+        assert handle.read(8) == PNG_SIGNATURE
+
+
+def test_departure_flag_outside_published_mode_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(['--mode', 'strict', '--no-w-zero', '--trials', '1'])
+    assert exit_info.value.code == 2
+    assert '--no-w-zero' in capsys.readouterr().err
+
+
+def test_bad_trials_is_refused(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(['--trials', '0'])
+    assert exit_info.value.code == 2
+    assert '--trials' in capsys.readouterr().err
+
+
+def test_common_noise_rows_equal_single_simulations():
+    model = make_model('paper_example')
+    gains = np.array([[[-0.1, -1.0]], [[0.0, -2.5]], [[-0.6, -0.9]]])
+    batch = experiment.simulate_gains(model, gains, np.random.default_rng(7))
+    for row, K in enumerate(gains):
+        with np.errstate(all='ignore'):
+            single = simulate_closed_loop(model, K, experiment.STEPS, np.random.default_rng(7),
+                                          bound=np.inf)
+        np.testing.assert_array_equal(batch.X[row], single.X[0])
+        np.testing.assert_array_equal(batch.U[row], single.U[0])
+
+
+def test_nan_rule_counts_a_nan_run_as_stable_and_strict_rule_does_not():
+    model = make_model('paper_example')
+    gains = np.array([[[np.nan, np.nan]], [[5.0, 5.0]], [[-0.05, -2.8]]])
+    run_ = experiment.simulate_gains(model, gains, np.random.default_rng(1))
+    stable_nan, strict = experiment.closed_loop_verdicts(run_, nan_stable=True)
+    stable_paper, strict_again = experiment.closed_loop_verdicts(run_, nan_stable=False)
+    np.testing.assert_array_equal(strict, strict_again)
+    np.testing.assert_array_equal(stable_paper, strict)
+    # A NaN gain: NaN from step 1, no finite state reaches the bound.
+    assert stable_nan[0] and not strict[0]
+    # An explosive gain passes |x| >= 100 on finite states first: unstable under both.
+    assert not stable_nan[1] and not strict[1]
+
+
+def test_trial_randomness_depends_on_seed_and_index_only():
+    model = make_model('paper_example')
+    X, U = experiment.sample_grid(model, 5, 17)
+    X_again, U_again = experiment.sample_grid(model, 5, 17)
+    np.testing.assert_array_equal(X, X_again)
+    np.testing.assert_array_equal(U, U_again)
+    assert not np.array_equal(X, experiment.sample_grid(model, 5, 18)[0])
+    assert X.shape == (500, 2) and U.shape == (500, 1)
+    chunks = experiment.split_trials(1000, 2)
+    assert [t for chunk in chunks for t in chunk] == list(range(1000))

@@ -1,0 +1,152 @@
+"""
+Fixtures of the system tests: the loop's nodes as real processes over real DDS.
+
+The environment is confined before any test initialises rclpy: discovery on this machine only
+and a ROS domain id held by this test process. Every loop a test starts gets a fresh domain in
+which no other node runs (:func:`dc_designer.live_demo.observe_quiet_domain`), its node logs
+go to a temporary directory, and the logs of every loop of the failing test's scope are
+attached to the failure report. Every wait is bounded.
+"""
+
+import os
+import time
+
+from dc_designer.live_demo import observe_quiet_domain, PEER_SETTLE_S
+from dc_designer.loop_runner import find_install_root, start_node, stop_all
+from dc_plant.ros_env import allocate_domain_id
+import pytest
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(allocate_domain_id())
+
+STARTUP_TIMEOUT_S = 60.0
+LOG_TAIL_CHARS = 6000
+
+# Loops started and not yet reported, for the failure report (see pytest_runtest_makereport).
+_LOOPS = []
+
+
+class LiveLoop:
+    """
+    Designer, controller and plant as three processes, and an observer node in this one.
+
+    Parameters
+    ----------
+    log_dir : str
+        Directory for the parameter files, node logs and the designer's output.
+    plant, controller, designer : dict
+        Node parameters; the designer's ``output_dir`` defaults to ``log_dir/designer``.
+
+    """
+
+    def __init__(self, log_dir, plant, controller, designer):
+        self.log_dir = str(log_dir)
+        self.install_root = find_install_root()
+        self.env = None
+        self.domain_id = None
+        self.params = {'plant': dict(plant), 'controller': dict(controller),
+                       'designer': dict(designer)}
+        self.params['designer'].setdefault('output_dir', os.path.join(self.log_dir,
+                                                                      'designer'))
+        self.processes = []
+        self.stop_reports = None
+        self.observer = None
+
+    def start(self):
+        """Start the observer, designer and controller, then the plant once both spin."""
+        _LOOPS.append(self)
+        dt = float(self.params['plant'].get('dt', 0.1))
+        # A fresh domain (held by this process) in which no other node is running.
+        self.env, self.observer = observe_quiet_domain(self.install_root,
+                                                       node_name='dc_system_test', dt=dt)
+        self.env['ROS_LOG_DIR'] = os.path.join(self.log_dir, 'ros_log')
+        self.domain_id = int(self.env['ROS_DOMAIN_ID'])
+        for role in ('designer', 'controller'):
+            self.processes.append(start_node(role, self.params[role], self.env, self.log_dir,
+                                             self.install_root))
+        # The plant waits for the designer's /dc/state subscription only; start it once the
+        # designer spins and subscribes /dc/input too (see LoopObserver.peers_ready).
+        self.wait_for(self.observer.peers_ready, STARTUP_TIMEOUT_S,
+                      'designer and controller to come up')
+        time.sleep(PEER_SETTLE_S)
+        self.processes.append(start_node('plant', self.params['plant'], self.env,
+                                         self.log_dir, self.install_root))
+        return self
+
+    def process(self, role):
+        """Return the :class:`~dc_designer.loop_runner.NodeProcess` of ``role``."""
+        return next(p for p in self.processes if p.role == role)
+
+    def check_alive(self):
+        """Fail the test if a node process has exited."""
+        for process in self.processes:
+            code = process.poll()
+            if code is not None:
+                pytest.fail('the %s process exited with code %d' % (process.role, code))
+
+    def wait_for(self, predicate, timeout_s, what):
+        """Wait until ``predicate()`` holds (checking the processes); fail after timeout."""
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            self.check_alive()
+            if time.monotonic() > deadline:
+                pytest.fail('timed out after %g s waiting for %s' % (timeout_s, what))
+            time.sleep(0.02)
+
+    def diagnostics(self, name, timeout_s=5.0):
+        """Return a diagnostics message of ``name`` that arrived after this call."""
+        values = self.observer.fresh_diagnostics(name, timeout_s)
+        if values is None:
+            self.check_alive()
+            pytest.fail('no diagnostics from %s within %g s' % (name, timeout_s))
+        return values
+
+    def stop(self):
+        """Stop the processes (SIGINT, SIGTERM, SIGKILL; bounded) and the observer."""
+        if self.stop_reports is None:
+            self.stop_reports = stop_all(self.processes, timeout_s=10.0)
+        if self.observer is not None:
+            self.observer.close()
+            self.observer = None
+        return self.stop_reports
+
+    def logs(self):
+        """Return the tails of the node logs, one section per process."""
+        parts = []
+        for process in self.processes:
+            parts.append('----- %s (pid %d, exit %s): %s -----\n%s'
+                         % (process.role, process.pid, process.poll(), process.log_path,
+                            process.log_text(max_chars=LOG_TAIL_CHARS)))
+        return '\n'.join(parts) or '(no process started)'
+
+
+@pytest.fixture(scope='class')
+def start_loop(tmp_path_factory):
+    """
+    Return ``start(name, plant=..., controller=..., designer=...)`` starting a :class:`LiveLoop`.
+
+    Every loop started is stopped at the end of the test class.
+    """
+    loops = []
+
+    def start(name, plant, controller, designer):
+        loop = LiveLoop(tmp_path_factory.mktemp(name), plant, controller, designer)
+        loops.append(loop)
+        return loop.start()
+
+    yield start
+    for loop in loops:
+        loop.stop()
+        if loop in _LOOPS:
+            _LOOPS.remove(loop)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Attach the node logs of the loops alive in this test's scope to a failure."""
+    outcome = yield
+    report = outcome.get_result()
+    if report.failed and _LOOPS:
+        for index, loop in enumerate(_LOOPS):
+            report.sections.append(('node logs, loop %d (domain %s, %s)'
+                                    % (index + 1, loop.domain_id, loop.log_dir), loop.logs()))

@@ -1,0 +1,296 @@
+"""
+System test of the live loop (DESIGN.md section 3): three node processes over real DDS.
+
+Two loops, each in a ROS domain of its own, each with plant, controller and designer as
+separate processes started from the colcon install, and an observer node in the test
+process that records ``/dc/state``, ``/dc/input`` and ``/diagnostics`` and calls
+``/dc_designer/redesign``:
+
+* ``TestCertifiedRedesign``: a linear plant for which a strictly certified gain exists, in
+  lockstep with ``max_steps`` so that the number of steps is fixed. A redesign publishes a
+  certified gain, the controller's inputs then follow it (``u - K x ~ N(0, V)``), and the
+  designer recorded exactly one pair per plant step.
+* ``TestRefusedRedesign``: the paper example, whose strict DC design on data of the
+  conservative gain ``K0`` is infeasible: the redesign is refused and ``K0`` stays in force.
+
+Statistics: with ``n`` pairs ``(x_k, u_k)`` and ``r_k = u_k - K x_k = v_k ~ N(0, V)``
+independent of ``x_k``, the residual mean has standard error ``sqrt(V / n)``, the sample
+variance ``V sqrt(2 / n)``, and the least-squares gain ``K_hat`` of ``u`` on ``x`` satisfies
+``(K_hat - K) X'X (K_hat - K)' / V ~ chi2(n_x)``. Tolerances are ``Z = 4.5`` standard errors
+and the chi-square quantile at ``1e-4`` (false alarm rate about 1e-5 per check).
+"""
+
+import json
+import math
+import os
+import time
+
+from dc_designer.loop_runner import read_environ
+import numpy as np
+import pytest
+
+Z = 4.5
+CHI2_2DOF_1E4 = -2.0 * math.log(1e-4)  # chi2(2) quantile at 1 - 1e-4 (18.4)
+
+LINEAR_A = [1.02, 0.1, 0.0, 0.95]
+LINEAR_B = [0.0, 0.5]
+LINEAR_W = [0.02, 0.0, 0.0, 0.02]
+V = 0.05
+K_START = [-0.4, -0.5]  # A + B K_START has spectral radius ~0.94
+# A small DC weight, so that the new gain differs clearly from K_START (with gamma 10 the
+# design stays within ~0.01 of the gain that produced the data: nothing to tell apart).
+LINEAR_GAMMA = 0.1
+MAX_STEPS = 6000
+# Far above any answer time: every step waits for the input answering its state.
+LOCKSTEP_TIMEOUT_S = 10.0
+QUIESCENCE_TIMEOUT_S = 10.0
+REDESIGN_AFTER_STEPS = 500
+# Steps skipped after the controller reported the new gain: the gain arrives within ms of
+# its publication and the report comes up to 1 s later; this is slack on top.
+SWITCH_MARGIN_STEPS = 100
+MIN_PAIRS_AFTER_SWITCH = 1500
+
+PAPER_K0 = [-0.1, -1.0]
+PAPER_STEPS = 500
+PAPER_PAIRS_AFTER = 1000
+
+
+def gain_fit(X, U, K, covariance):
+    """
+    Return how well ``u = K x + v``, ``v ~ N(0, V)`` explains the pairs (single input).
+
+    Returns
+    -------
+    dict
+        ``n``, residual ``mean`` and ``var``, their tolerances ``mean_tol`` (absolute) and
+        ``var_tol`` (relative), the least-squares gain ``K_hat`` and ``chi2`` of ``K``.
+
+    """
+    X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
+    K = np.asarray(K, dtype=float).reshape(1, -1)
+    n = X.shape[0]
+    residual = U[:, 0] - X @ K[0]
+    K_hat = np.linalg.lstsq(X, U[:, 0], rcond=None)[0]
+    delta = K_hat - K[0]
+    return {'n': n, 'mean': float(np.mean(residual)), 'var': float(np.var(residual, ddof=1)),
+            'mean_tol': Z * math.sqrt(covariance / n), 'var_tol': Z * math.sqrt(2.0 / n),
+            'K_hat': K_hat.tolist(), 'chi2': float(delta @ (X.T @ X) @ delta / covariance)}
+
+
+def descendants(pid):
+    """Return the pids of all live descendants of ``pid`` (from ``/proc/*/stat``)."""
+    children = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open('/proc/%s/stat' % entry) as handle:
+                stat = handle.read()
+        except OSError:
+            continue
+        parent = int(stat.rsplit(')', 1)[1].split()[1])
+        children.setdefault(parent, []).append(int(entry))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def designer_samples(observer):
+    """Return the designer's recorded pairs from its newest diagnostics (0 before any)."""
+    return int((observer.diagnostics('dc_designer') or {}).get('samples', 0))
+
+
+def controller_gain(values):
+    """Return ``(version, K)`` from the controller's diagnostics values."""
+    return int(values['gain_version']), np.array(json.loads(values['gain']), dtype=float)
+
+
+def assert_confined(loop):
+    """Assert every process of ``loop`` (and its children) runs LOCALHOST in its domain."""
+    checked = []
+    for process in loop.processes:
+        assert process.poll() is None, '%s is not running' % process.role
+        for pid in [process.pid] + descendants(process.pid):
+            try:
+                env = read_environ(pid)
+            except OSError:
+                continue  # exited meanwhile
+            checked.append((process.role, pid))
+            assert env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST', (process.role, pid)
+            assert env.get('ROS_DOMAIN_ID') == str(loop.domain_id), (process.role, pid)
+    assert {role for role, _ in checked} == {'plant', 'controller', 'designer'}
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+
+
+# -- a certified redesign on a linear plant ----------------------------------------------------
+
+@pytest.fixture(scope='class')
+def certified_run(start_loop):
+    """Run the linear loop through one redesign to ``max_steps``; return what was seen."""
+    matrices = {'linear.A': LINEAR_A, 'linear.B': LINEAR_B}
+    loop = start_loop(
+        'linear',
+        plant=dict(matrices, model='linear', W=LINEAR_W, mode='lockstep', seed=3,
+                   max_steps=MAX_STEPS, on_divergence='halt',
+                   input_timeout_s=LOCKSTEP_TIMEOUT_S),
+        controller={'K': K_START, 'V': [V], 'seed': 4},
+        designer=dict(matrices, model='linear', W=LINEAR_W, V=[V], formulation='dc',
+                      gamma=LINEAR_GAMMA, min_samples=50, persist_every=0))
+    observer = loop.observer
+    run = {'loop': loop}
+    loop.wait_for(lambda: observer.latest_step() >= 1, 60.0, 'the first plant steps')
+    run['plant_early'] = loop.diagnostics('dc_plant')
+    loop.wait_for(lambda: designer_samples(observer) >= REDESIGN_AFTER_STEPS, 60.0,
+                  '%d pairs recorded by the designer' % REDESIGN_AFTER_STEPS)
+    run['plant_later'] = loop.diagnostics('dc_plant')
+    run['controller_before'] = loop.diagnostics('dc_controller')
+    run['success'], run['body'] = observer.redesign(timeout_s=60.0)
+    version_before = controller_gain(run['controller_before'])[0]
+    if run['success']:
+        loop.wait_for(lambda: controller_gain(observer.diagnostics('dc_controller'))[0]
+                      > version_before, 10.0, 'the controller to report the new gain')
+        run['controller_after'] = observer.diagnostics('dc_controller')
+        run['switch_step'] = observer.latest_step() + SWITCH_MARGIN_STEPS
+    loop.wait_for(lambda: (observer.diagnostics('dc_plant') or {}).get('finished') == 'true',
+                  120.0, 'the plant to reach max_steps=%d' % MAX_STEPS)
+    # Quiescent: the plant has stopped. A reliable sample lost in transport is resent after
+    # the writer's next heartbeat (Fast DDS: every 3 s), so wait until every state and
+    # input published has reached the designer (paired or pending, or a bucket of loss).
+    deadline = time.monotonic() + QUIESCENCE_TIMEOUT_S
+    while True:
+        final = run['designer_final'] = loop.diagnostics('dc_designer')
+        received = [int(final['samples']) + int(final['unpaired'])
+                    + int(final[key]) for key in ('pending_states', 'pending_inputs')]
+        if min(received) >= MAX_STEPS + 1 or time.monotonic() > deadline:
+            break
+    run['plant_final'] = loop.diagnostics('dc_plant')
+    run['controller_final'] = loop.diagnostics('dc_controller')
+    return run
+
+
+class TestCertifiedRedesign:
+    """A linear plant where the strict DC design exists: redesign, apply, count."""
+
+    def test_loop_steps(self, certified_run):
+        early = int(certified_run['plant_early']['step'])
+        later = int(certified_run['plant_later']['step'])
+        assert later > early >= 0
+        assert later >= REDESIGN_AFTER_STEPS
+        assert certified_run['plant_final']['diverged'] == 'false'
+
+    def test_redesign_publishes_certified_gain(self, certified_run):
+        body = certified_run['body']
+        assert certified_run['success'] is True, body
+        assert body['status'] == 'optimal', body
+        assert body['certified'] is True and body['published'] is True, body
+        assert body['n_samples'] >= REDESIGN_AFTER_STEPS
+        K = np.array(body['K'], dtype=float)
+        assert K.shape == (1, 2) and np.all(np.isfinite(K))
+        # Independent check of the certificate's claim on the true plant.
+        A = np.reshape(LINEAR_A, (2, 2))
+        B = np.reshape(LINEAR_B, (2, 1))
+        assert max(abs(np.linalg.eigvals(A + B @ K))) < 1.0
+
+    def test_controller_applies_the_new_gain(self, certified_run):
+        before_version, before_gain = controller_gain(certified_run['controller_before'])
+        version, gain = controller_gain(certified_run['controller_after'])
+        assert version == before_version + 1
+        np.testing.assert_allclose(before_gain, np.reshape(K_START, (1, 2)))
+        np.testing.assert_allclose(gain, np.array(certified_run['body']['K']), rtol=1e-12)
+
+    def test_inputs_follow_the_new_gain(self, certified_run):
+        observer = certified_run['loop'].observer
+        steps, X, U = observer.pairs(certified_run['switch_step'])
+        assert len(steps) >= MIN_PAIRS_AFTER_SWITCH, 'only %d pairs after the gain switch' \
+            % len(steps)
+        K_new = np.array(certified_run['body']['K'])
+        fit = gain_fit(X, U, K_new, V)
+        assert abs(fit['mean']) < fit['mean_tol'], fit
+        assert abs(fit['var'] / V - 1.0) < fit['var_tol'], fit
+        assert fit['chi2'] < CHI2_2DOF_1E4, fit
+        # Power: the data must tell the new gain from the old one, or the checks above
+        # would pass under the old gain too.
+        old = gain_fit(X, U, K_START, V)
+        assert old['chi2'] > CHI2_2DOF_1E4, ('the test cannot tell the gains apart', fit, old)
+
+    def test_one_recorded_pair_per_plant_step(self, certified_run):
+        # The plant took MAX_STEPS steps, each with the input answering its state, and
+        # published MAX_STEPS + 1 states; the controller answered the last one too. The
+        # designer records a pair once the next state confirms the input was applied, so
+        # one pair per step, and the last state and its answer stay pending.
+        plant, designer = certified_run['plant_final'], certified_run['designer_final']
+        controller = certified_run['controller_final']
+        assert plant['finished'] == 'true' and int(plant['step']) == MAX_STEPS, plant
+        # Every step applied the input answering its state (none held, none refused).
+        assert plant['late_inputs'] == '0' and plant['refused_inputs'] == '0', plant
+        assert plant['stale_inputs'] == '0', plant
+        assert int(controller['inputs_published']) == MAX_STEPS + 1, controller
+        # dropped_late > 0 with late_inputs == 0: the designer received some u_k after
+        # x_{k+1} and took it for late; unpaired > 0: it lost messages (or took them so).
+        counts = {key: int(designer[key]) for key in ('samples', 'dropped_late', 'unpaired',
+                                                      'pending_states', 'pending_inputs')}
+        assert counts == {'samples': MAX_STEPS, 'dropped_late': 0, 'unpaired': 0,
+                          'pending_states': 1, 'pending_inputs': 1}, (counts, plant)
+
+    def test_processes_confined_to_localhost(self, certified_run):
+        assert_confined(certified_run['loop'])
+
+
+# -- a refused redesign on the paper example ---------------------------------------------------
+
+@pytest.fixture(scope='class')
+def refused_run(start_loop):
+    """Run the paper example under ``K0``, redesign with ``relax none``; return what was seen."""
+    loop = start_loop(
+        'paper',
+        plant={'model': 'paper_example', 'mode': 'lockstep', 'seed': 5,
+               'on_divergence': 'reset'},
+        controller={'K': PAPER_K0, 'seed': 6},
+        designer={'model': 'paper_example', 'formulation': 'dc', 'gamma': 10.0,
+                  'relax': 'none', 'min_samples': 50, 'persist_every': 0})
+    observer = loop.observer
+    run = {'loop': loop}
+    loop.wait_for(lambda: designer_samples(observer) >= PAPER_STEPS, 60.0,
+                  '%d pairs recorded by the designer' % PAPER_STEPS)
+    run['controller_before'] = loop.diagnostics('dc_controller')
+    run['success'], run['body'] = observer.redesign(timeout_s=60.0)
+    run['call_step'] = observer.latest_step()
+    loop.wait_for(lambda: observer.latest_step() >= run['call_step'] + PAPER_PAIRS_AFTER,
+                  60.0, '%d more steps' % PAPER_PAIRS_AFTER)
+    # Two reports after the answer: a gain published before it would be in by then.
+    loop.diagnostics('dc_controller')
+    run['controller_after'] = loop.diagnostics('dc_controller')
+    return run
+
+
+class TestRefusedRedesign:
+    """The paper example with strict designs only: the redesign is refused, K0 stays."""
+
+    def test_redesign_refused(self, refused_run):
+        body = refused_run['body']
+        assert refused_run['success'] is False, body
+        assert body['status'] == 'infeasible', body
+        assert body['certified'] is False and body['published'] is False, body
+        assert body['reason'], body
+        assert body['n_samples'] >= PAPER_STEPS
+
+    def test_gain_in_force_unchanged(self, refused_run):
+        before = controller_gain(refused_run['controller_before'])
+        after = controller_gain(refused_run['controller_after'])
+        assert after[0] == before[0]
+        np.testing.assert_array_equal(after[1], before[1])
+        np.testing.assert_allclose(after[1], np.reshape(PAPER_K0, (1, 2)))
+
+    def test_inputs_still_follow_K0(self, refused_run):
+        steps, X, U = refused_run['loop'].observer.pairs(refused_run['call_step'])
+        assert len(steps) >= PAPER_PAIRS_AFTER
+        fit = gain_fit(X, U, PAPER_K0, V)
+        assert abs(fit['mean']) < fit['mean_tol'], fit
+        assert abs(fit['var'] / V - 1.0) < fit['var_tol'], fit
+        assert fit['chi2'] < CHI2_2DOF_1E4, fit
+
+    def test_processes_confined_to_localhost(self, refused_run):
+        assert_confined(refused_run['loop'])
