@@ -6,12 +6,16 @@ when it exists, so a relaxation never changes a design that did not need one. Ot
 
 ``soft``
     One slack ``s_i >= 0`` per hull vertex, added as ``s_i I`` to the ``Sigma - W`` block of
-    its LMI, with the exact-penalty term ``rho * sum(s_i)`` in the objective. The slack has
-    the units of a covariance (those of ``W``); ``rho = SOFT_PENALTY * (tr Q + tr R)`` makes
-    one unit of slack cost about ``SOFT_PENALTY`` times the LQR objective's scale, so the
-    l1 penalty leaves most slacks at exactly zero (it is sparse) and spends slack only where a
-    vertex cannot be met. The gain is certified over the vertices that pass both certificate
-    checks, and its scope says how many of the hull's vertices that is.
+    its LMI (with ``Sigma >= W``, which every strictly feasible ``Sigma`` meets), and the
+    exact-penalty term ``rho * sum(s_i)`` in the objective, ``rho = SOFT_PENALTY * (tr Q +
+    tr R)``: the slack has the units of a covariance, and one unit of it costs 100 times
+    the scale of the LQR objective. (Measured on ten draws of the paper's grid, 200 closed
+    loops each: penalty 1 gave robust gains stable in 73 % of the loops, 100 gave 89 %;
+    1000 made Clarabel stop at reduced accuracy.) The soft solution's own ``Sigma`` then
+    violates every vertex there, so the gain is certified afresh: for the fixed gain the
+    Lyapunov condition is an LMI in ``Sigma`` alone, and :func:`certify_gain_scope` finds
+    the longest prefix of the recorded points, ranked by closed-loop spectral radius, whose
+    hull admits one ``Sigma``. The scope is the hull of those points.
 ``scenario``
     Sampling and discarding: the recorded points are the scenarios. Starting from the
     ``trim`` core, grow the set of kept points greedily (rank the others by their Lyapunov
@@ -40,14 +44,15 @@ is certified on the data's core.
 
 import math
 import time
+from types import SimpleNamespace
 
-from dc_designer.certificate import lyapunov_margins, spectral_radii
+from dc_designer.certificate import certify, lyapunov_margins, spectral_radii
 from dc_designer.moments import data_statistics
 import numpy as np
 from scipy.special import gammaln
 from scipy.stats import binom
 
-SOFT_PENALTY = 1e3
+SOFT_PENALTY = 100.0
 SCENARIO_BETA = 1e-6
 SCENARIO_MAX_ROUNDS = 20
 
@@ -153,8 +158,72 @@ def _soft_solve(A, B, stats, weights, config, started):
                                 slack_penalty=penalty)
 
 
+def fixed_gain_lyapunov(K, A, B, V, W, Q, R, cert_tol):
+    """
+    Find the covariance bound of a fixed gain on vertices ``A, B``, if one exists.
+
+    For fixed ``K`` the quadratic-stability condition is an LMI in ``Sigma`` alone,
+    ``Sigma >= A_cl Sigma A_cl' + B V B' + W`` at every vertex; minimise the LQR cost bound
+    ``tr((Q + K'RK) Sigma)`` over it. Returns ``Sigma`` when the solve is optimal and the
+    independent certificate holds, else ``None``.
+    """
+    import cvxpy as cp
+
+    n_x = A.shape[1]
+    Sigma = cp.Variable((n_x, n_x), symmetric=True)
+    constraints = [Sigma >> 0]
+    for A_i, B_i in zip(A, B):
+        A_cl = A_i + B_i @ K
+        residual = Sigma - A_cl @ Sigma @ A_cl.T - B_i @ V @ B_i.T - W
+        constraints.append(0.5 * (residual + residual.T) >> 0)
+    problem = cp.Problem(cp.Minimize(cp.trace((Q + K.T @ R @ K) @ Sigma)), constraints)
+    try:
+        problem.solve(solver=cp.CLARABEL)
+    except (cp.error.SolverError, ValueError, ArithmeticError):
+        return None
+    if problem.status != cp.OPTIMAL or Sigma.value is None:
+        return None
+    value = 0.5 * (Sigma.value + Sigma.value.T)
+    return value if certify(K, value, A, B, V, W, rel_tol=cert_tol).certified else None
+
+
+def certify_gain_scope(K, A_all, B_all, weights, config):
+    """
+    Certify a fixed gain over the largest prefix of points it stabilises best.
+
+    Rank the recorded points by the spectral radius of ``A_i + B_i K`` (ascending; only
+    those below 1 are eligible) and find by bisection the longest prefix whose hull's
+    vertices admit a common Lyapunov matrix (:func:`fixed_gain_lyapunov`; nested prefixes:
+    monotone). Returns ``(point_indices, vertex_indices, Sigma)`` or ``None``.
+    """
+    from dc_designer.design import hull_of_models
+
+    Q, R, V, W = weights
+    radii = spectral_radii(K, A_all, B_all)
+    order = np.argsort(radii, kind='stable')
+    eligible = int(np.sum(radii < 1.0))
+    if eligible == 0:
+        return None
+
+    def attempt(count):
+        points = order[:count]
+        vertices = points[hull_of_models(A_all[points], B_all[points])]
+        Sigma = fixed_gain_lyapunov(K, A_all[vertices], B_all[vertices], V, W, Q, R,
+                                    config.cert_tol)
+        return SimpleNamespace(has_gain=Sigma is not None, scope=(points, vertices, Sigma))
+
+    count, best = _largest_feasible_prefix(attempt, 1, eligible)
+    return None if count is None else best.scope
+
+
 def _soft(A_all, B_all, X, U, stats, weights, config, started, indices):
-    """Soft LMIs on the full hull; certify over the vertices that pass."""
+    """
+    Soft LMIs on the full hull for the gain; certify it on the points it can be.
+
+    The soft solution's own ``Sigma`` satisfies no vertex when the hull is far from
+    quadratically stabilisable (measured on the paper's grid: the slack is spread over
+    every vertex), so the gain is certified afresh with :func:`certify_gain_scope`.
+    """
     A, B = A_all[indices], B_all[indices]
     result = _soft_solve(A, B, stats, weights, config, started)
     result.vertex_indices = indices
@@ -163,28 +232,38 @@ def _soft(A_all, B_all, X, U, stats, weights, config, started, indices):
     K = result.extras.pop('K_raw')
     V, W = weights[2], weights[3]
     margins = lyapunov_margins(K, result.Sigma, A, B, V, W)
-    radii = spectral_radii(K, A, B)
-    passing = (margins >= -config.cert_tol) & (radii < 1.0)
-    slacks = result.extras.get('slacks_rel', np.zeros(len(indices)))
-    n_violated = int(np.sum(~passing))
+    slacks = result.extras.pop('slacks_rel', np.zeros(len(indices)))
     result.max_violation = float(max(0.0, -np.min(margins))) \
         if np.min(margins) < -config.cert_tol else 0.0
-    result.extras['violated_vertices'] = n_violated
+    result.extras['violated_vertices'] = int(np.sum(margins < -config.cert_tol))
     result.extras['vertex_violation'] = [float(max(0.0, -m)) for m in margins]
     result.extras['slack_rel'] = [float(value) for value in slacks]
-    result.extras['scope_point_indices'] = [int(i) for i in indices[passing]]
-    if not np.any(passing):
+    scope = certify_gain_scope(K, A_all, B_all, weights, config)
+    if scope is None:
         result.status = 'uncertified'
-        result.reason = 'soft: no hull vertex passes the certificate'
+        result.reason = 'soft: the soft gain stabilises no set of recorded points ' \
+            'quadratically'
         return _without_gain(result)
+    points, vertices, Sigma = scope
+    certificate = certify(K, Sigma, A_all[vertices], B_all[vertices], V, W,
+                          rel_tol=config.cert_tol)
+    n_points = A_all.shape[0]
     result.K = K
-    result.certified = True
-    result.full_hull_certified = bool(np.all(passing))
-    result.certified_scope = _scope_text(int(passing.sum()), len(indices), 'soft',
-                                         '%d violated, max violation %.3g'
-                                         % (n_violated, result.max_violation))
-    result.max_spectral_radius = float(np.max(radii[passing]))
-    result.worst_lmi_margin = float(np.min(margins[passing]))
+    result.Sigma = Sigma
+    result.certified = certificate.certified
+    result.full_hull_certified = bool(points.size == n_points)
+    result.discarded = int(n_points - points.size)
+    result.vertex_indices = vertices
+    result.max_spectral_radius = certificate.max_spectral_radius
+    result.worst_lmi_margin = certificate.worst_lmi_margin
+    result.certified_scope = (
+        'full hull (%d of %d vertices)' % (len(indices), len(indices))
+        if result.full_hull_certified else
+        'hull of %d of %d recorded points (soft: the soft gain certified with its own '
+        'Lyapunov matrix; %d discarded; %d of %d soft-problem vertices violated by %.3g)'
+        % (points.size, n_points, n_points - points.size,
+           result.extras['violated_vertices'], len(indices), result.max_violation))
+    result.extras['scope_point_count'] = int(points.size)
     result.reason = None
     return result
 

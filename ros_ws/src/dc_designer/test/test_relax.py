@@ -1,5 +1,6 @@
 """Relaxations: strict data give the strict gain; infeasible data give a scoped answer."""
 
+from dc_designer.certificate import certify
 from dc_designer.design import design_from_data, DesignConfig
 from dc_designer.relax import campi_garatti_epsilon, decision_variable_count
 from dc_plant.models import make_model
@@ -33,7 +34,7 @@ def test_strict_feasible_data_give_the_strict_gain(relax):
     assert relaxed.full_hull_certified and relaxed.certified_scope.startswith('full hull')
 
 
-@pytest.mark.parametrize('relax', ['scenario', 'trim'])
+@pytest.mark.parametrize('relax', ['soft', 'scenario', 'trim'])
 def test_infeasible_data_give_a_finite_gain_with_scope(relax):
     model = make_model('paper_example')
     X, U = paper_protocol_data()
@@ -48,16 +49,17 @@ def test_infeasible_data_give_a_finite_gain_with_scope(relax):
     assert 0.0 <= payload['details']['stable_point_fraction'] <= 1.0
 
 
-def test_soft_on_infeasible_data_states_its_outcome():
+def test_soft_gain_is_certified_on_its_scope_with_its_own_lyapunov_matrix():
     model = make_model('paper_example')
     X, U = paper_protocol_data()
-    result = design_from_data(X, U, model, DesignConfig(formulation='dc', relax='soft'))
-    # Measured: on this grid the soft solution violates every hull vertex, so it has
-    # nothing to certify; it must then say so and return no gain.
-    if result.has_gain:
-        assert not result.full_hull_certified and 'soft' in result.certified_scope
-    else:
-        assert result.K is None and result.reason
+    result = design_from_data(X, U, model, DesignConfig(formulation='robust', relax='soft'))
+    assert result.has_gain and result.max_violation > 0
+    A, B = model.jacobians(X, U)
+    Q, R, V, W = DesignConfig().weights(model)
+    check = certify(result.K, result.Sigma, A[result.vertex_indices],
+                    B[result.vertex_indices], V, W)
+    assert check.certified
+    assert result.extras['scope_point_count'] == X.shape[0] - result.discarded
 
 
 def test_campi_garatti_bound_matches_its_definition():
