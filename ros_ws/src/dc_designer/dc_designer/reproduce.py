@@ -29,6 +29,7 @@ import time
 from dc_designer import experiment
 from dc_designer.experiment import (CONTROLLERS, DEPARTURES, MODES, PAPER_TABLE1,
                                     SWEEP_GAMMAS)
+from dc_designer.progress import Progress
 import numpy as np
 
 # --no-<flag> of every departure, in DEPARTURES order.
@@ -140,52 +141,6 @@ def sweep_path(explicit, base):
         return None
     root, ext = os.path.splitext(base)
     return root + '_sweep' + ext
-
-
-class Progress:
-    """
-    Text progress bar on a stream, with the time left extrapolated from the rate so far.
-
-    On a terminal the line is redrawn in place; otherwise a line is written about every
-    10 % so logs stay short.
-    """
-
-    def __init__(self, total, stream=None, enabled=True, width=20):
-        """Start the clock for ``total`` trials."""
-        self.total = total
-        self.done = 0
-        self.stream = sys.stderr if stream is None else stream
-        self.enabled = enabled
-        self.width = width
-        self.started = time.perf_counter()
-        self.interactive = hasattr(self.stream, 'isatty') and self.stream.isatty()
-        self._last_decile = -1
-
-    def line(self):
-        """Return the current progress line."""
-        elapsed = time.perf_counter() - self.started
-        filled = int(self.width * self.done / self.total) if self.total else self.width
-        text = '[%s%s] %d/%d trials, %.0f s elapsed' % (
-            '#' * filled, '.' * (self.width - filled), self.done, self.total, elapsed)
-        if 0 < self.done < self.total:
-            text += ', ~%.0f s left' % (elapsed / self.done * (self.total - self.done))
-        return text
-
-    def update(self, count):
-        """Record ``count`` more finished trials and redraw."""
-        self.done += count
-        if not self.enabled:
-            return
-        if self.interactive:
-            self.stream.write('\r' + self.line())
-            if self.done >= self.total:
-                self.stream.write('\n')
-        else:
-            decile = 10 * self.done // max(1, self.total)
-            if decile != self._last_decile:
-                self._last_decile = decile
-                self.stream.write(self.line() + '\n')
-        self.stream.flush()
 
 
 def run_trials(protocol, n_trials, workers, progress):

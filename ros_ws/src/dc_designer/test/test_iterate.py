@@ -1,0 +1,173 @@
+"""Tests of the offline iterative redesign loop (``iterate``)."""
+
+import json
+
+from dc_designer.iterate import (IterateSettings, join_negative_lists, main, run_seed,
+                                 run_seeds, summarise)
+import numpy as np
+import pytest
+
+# A linear plant (unstable open loop, eigenvalue 1.02) on which strict designs exist: its
+# Jacobians are constant, so the hull is one point and the robust/DC SDPs are feasible.
+LINEAR = {'A': [[1.02, 0.1], [0.0, 0.95]], 'B': [[0.0], [0.5]]}
+LINEAR_K0 = [[-0.2, -0.5]]  # stabilising: spectral radius of A + B K0 is about 0.92
+
+# Outputs that are wall times (or the worker count) and may differ between equal runs.
+TIMING_KEYS = ('elapsed_s', 'design_time_s')
+
+
+def linear_settings(**overrides):
+    """Return short settings on the linear plant with strict designs."""
+    fields = {'model_name': 'linear', 'model_params': LINEAR, 'k0': LINEAR_K0, 'seeds': 3,
+              'redesigns': 5, 'steps': 200, 'relax': 'none', 'gamma': 10.0}
+    fields.update(overrides)
+    return IterateSettings(**fields)
+
+
+def gain_steps(outcomes):
+    """Return ``|K_{b+1} - K_b|`` (Frobenius), one row per seed, one column per redesign."""
+    rows = []
+    for outcome in outcomes:
+        path = np.array(outcome.K_path, dtype=float).reshape(len(outcome.K_path), -1)
+        rows.append(np.linalg.norm(np.diff(path, axis=0), axis=1))
+    return np.array(rows)
+
+
+def comparable(summary):
+    """Return ``summary`` without the wall times and the worker count."""
+    out = {key: value for key, value in summary.items() if key not in TIMING_KEYS}
+    out['settings'] = {key: value for key, value in summary['settings'].items()
+                       if key != 'workers'}
+    return out
+
+
+def test_large_gamma_keeps_the_gain_close_to_the_data():
+    loose = run_seeds(linear_settings(gamma=0.0, redesigns=3))
+    tight = run_seeds(linear_settings(gamma=1e3, redesigns=3))
+    for outcomes in (loose, tight):
+        assert all(record['has_gain'] for o in outcomes for record in o.designs)
+        assert all(o.diverged_block is None for o in outcomes)
+    steps_loose, steps_tight = gain_steps(loose), gain_steps(tight)
+    # gamma = 0 is robust LQR on a single vertex: one jump to the same gain whatever the
+    # data, then no move. Large gamma keeps Gamma_des near the data's: smaller steps.
+    assert np.mean(steps_loose[:, 0]) > 0.5
+    assert np.all(steps_loose[:, 1:] < 1e-4)
+    assert np.mean(steps_tight[:, 0]) < 0.35 * np.mean(steps_loose[:, 0])
+    assert np.mean(steps_tight) < 0.5 * np.mean(steps_loose)
+    assert np.all(steps_tight[:, 0] > 1e-3)  # the gain does move: a design was applied
+
+
+def test_refused_designs_keep_the_gain_in_force():
+    # The paper's example with strict designs: the sampled input gains change sign, so every
+    # design is infeasible and the initial gain must stay in force.
+    settings = IterateSettings(seeds=2, redesigns=3, steps=200, relax='none', k0=[[0.0, 0.0]])
+    outcomes = run_seeds(settings)
+    summary = summarise(settings, outcomes, None, 0.0)
+    assert summary['refusals']['total'] == settings.seeds * settings.redesigns
+    assert summary['refusals']['by_redesign'] == [settings.seeds] * settings.redesigns
+    assert summary['divergences'] == 0
+    for path in summary['K_path']:
+        assert path == [[[0.0, 0.0]]] * (settings.redesigns + 1)
+    for designs in summary['designs']:
+        assert all(not record['has_gain'] and record['reason'] for record in designs)
+
+
+def test_state_continues_across_blocks():
+    # With no redesign the blocks are one long simulation: the recorded cost of block 1 is
+    # not that of a fresh start, and a seed reproduces exactly.
+    settings = linear_settings(redesigns=1, seeds=1, steps=50)
+    first = run_seed(settings, 0)
+    again = run_seed(settings, 0)
+    assert first.cost_path == again.cost_path and first.K_path == again.K_path
+    assert run_seed(settings, 1).cost_path != first.cost_path
+
+
+def test_divergence_stops_the_seed_and_is_counted():
+    # K0 = 0 on a plant with an eigenvalue 1.2: the state leaves the bound within 60 steps.
+    settings = linear_settings(model_params={'A': [[1.2, 0.0], [0.0, 0.5]], 'B': [[0.0], [1.0]]},
+                               k0=[[0.0, 0.0]], redesigns=2, steps=200)
+    outcomes = run_seeds(settings)
+    summary = summarise(settings, outcomes, None, 0.0)
+    assert summary['divergences'] == settings.seeds
+    assert summary['diverged_seeds'] == list(range(settings.seeds))
+    assert summary['cost_median_by_redesign'] == [None] * 3
+    assert summary['cost_median_survivors_by_redesign'] == [None] * 3
+    for outcome in outcomes:
+        assert outcome.diverged_block == 0 and outcome.designs == []
+        assert outcome.K_path[1:] == [None, None]
+        assert all(np.isinf(outcome.cost_path))
+    assert summary['refusals']['designs_by_redesign'] == [0, 0]
+    assert summary['running_by_redesign'] == [0, 0, 0]
+
+
+def test_json_invariants_and_reproducibility(tmp_path):
+    argv = ['--model', 'linear', '--A', '1.02,0.1,0,0.95', '--B', '0,0.5', '--relax', 'none',
+            '--k0', '-0.2,-0.5', '--seeds', '3', '--redesigns', '4', '--steps', '150',
+            '--no-progress']
+    outputs = []
+    for run, workers in enumerate((1, 1, 2)):
+        path = tmp_path / ('run%d.json' % run)
+        plot = tmp_path / ('run%d.png' % run)
+        assert main(argv + ['--workers', str(workers), '--json', str(path),
+                            '--plot', str(plot)]) == 0
+        assert plot.stat().st_size > 1000
+        outputs.append(json.loads(path.read_text()))
+    summary = outputs[0]
+    assert comparable(outputs[0]) == comparable(outputs[1])  # same numbers twice
+    assert comparable(outputs[0]) == comparable(outputs[2])  # workers 1 vs 2
+    blocks = summary['redesigns'] + 1
+    assert (summary['seeds'], summary['redesigns'], summary['steps']) == (3, 4, 150)
+    for key in ('cost_median_by_redesign', 'cost_median_survivors_by_redesign',
+                'cost_p10_by_redesign', 'cost_p90_by_redesign'):
+        assert len(summary[key]) == blocks
+    assert len(summary['K_path']) == len(summary['final_K']) == summary['seeds']
+    assert all(len(path) == blocks for path in summary['K_path'])
+    assert all(len(costs) == blocks for costs in summary['cost_path'])
+    assert 0 <= summary['divergences'] <= summary['seeds']
+    assert len(summary['running_by_redesign']) == blocks
+    assert summary['running_by_redesign'][-1] == summary['seeds'] - summary['divergences']
+    assert summary['divergences'] == len(summary['diverged_seeds'])
+    assert len(summary['refusals']['by_redesign']) == summary['redesigns']
+    assert summary['refusals']['total'] == sum(summary['refusals']['by_redesign'])
+    assert summary['final_cost_median'] == summary['cost_median_by_redesign'][-1]
+    assert [path[-1] for path in summary['K_path']] == summary['final_K']
+    assert all(path[0] == [[-0.2, -0.5]] for path in summary['K_path'])
+    assert summary['yardstick'] is None  # no quoted yardstick for the linear model
+    assert summary['settings']['window'] == 0 and summary['settings']['relax'] == 'none'
+    assert 'inf' in summary['diverged_handling']
+    costs = np.array(summary['cost_path'], dtype=float)
+    assert np.allclose(np.median(costs, axis=0), summary['cost_median_by_redesign'])
+
+
+def test_window_limits_the_data_of_each_redesign():
+    settings = linear_settings(seeds=1, redesigns=3, steps=100, window=150)
+    outcome = run_seed(settings, 0)
+    assert [record['n_samples'] for record in outcome.designs] == [100, 150, 150]
+    unlimited = run_seed(linear_settings(seeds=1, redesigns=3, steps=100), 0)
+    assert [record['n_samples'] for record in unlimited.designs] == [100, 200, 300]
+
+
+def test_yardstick_defaults_for_the_paper_example(tmp_path):
+    path = tmp_path / 'out.json'
+    assert main(['--seeds', '1', '--redesigns', '0', '--steps', '20', '--k0', '-0.1,-1.0',
+                 '--no-progress', '--json', str(path)]) == 0
+    summary = json.loads(path.read_text())
+    assert summary['yardstick']['K'] == [-0.1026, -1.7815]
+    assert summary['yardstick']['cost'] == pytest.approx(7.165)
+    assert summary['refusals'] == {'total': 0, 'by_redesign': [], 'designs_by_redesign': [],
+                                   'status_counts': {}}
+    assert main(['--seeds', '1', '--redesigns', '0', '--steps', '20', '--no-progress',
+                 '--yardstick-cost', '5', '--json', str(path)]) == 0
+    assert json.loads(path.read_text())['yardstick']['cost'] == 5.0
+
+
+def test_negative_lists_and_bad_options(capsys):
+    assert join_negative_lists(['--k0', '-0.1,-1.0', '--seeds', '2']) == \
+        ['--k0=-0.1,-1.0', '--seeds', '2']
+    for argv, word in ((['--k0', '1,2,3'], '--k0'), (['--gamma', '-1'], '--gamma'),
+                       (['--model', 'linear'], '--A'), (['--A', '1'], '--A'),
+                       (['--k0', 'a,b'], '--k0')):
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv + ['--no-progress'])
+        assert exit_info.value.code == 2
+        assert word in capsys.readouterr().err
