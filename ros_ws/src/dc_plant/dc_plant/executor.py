@@ -1,7 +1,7 @@
 """
 The ``executor`` parameter of the loop's nodes: which rclpy executor spins them.
 
-- ``'single'`` (default): ``rclpy.spin`` with the SingleThreadedExecutor;
+- ``'single'`` (default): the SingleThreadedExecutor (what ``rclpy.spin`` uses);
 - ``'events'``: ``rclpy.experimental.EventsExecutor``, about twice as fast per message on
   these wheels (DESIGN.md section 7), looped with ``spin_once(timeout_sec=...)`` because its
   ``spin()`` runs no callback in these wheels.
@@ -10,8 +10,8 @@ Used by the ``main()`` of :mod:`dc_plant.plant_node` and :mod:`dc_controller.con
 """
 
 from rcl_interfaces.msg import ParameterDescriptor
-import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 EXECUTORS = ('single', 'events')
 EXECUTOR_PARAMETER = 'executor'
@@ -48,25 +48,30 @@ def declare_executor_parameter(node):
 
 def spin(node, kind):
     """
-    Spin ``node`` until its context shuts down, with the executor ``kind``.
+    Spin ``node`` with the executor ``kind`` until its context shuts down.
 
     Parameters
     ----------
     node : rclpy.node.Node
-        The node.
+        The node; the executor is created on its context.
     kind : {'single', 'events'}
         See :data:`EXECUTORS`.
 
     """
-    if kind == 'single':
-        rclpy.spin(node)
-        return
-    from rclpy.experimental import EventsExecutor
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
 
-    executor = EventsExecutor(context=node.context)
+        executor = EventsExecutor(context=node.context)
+    else:
+        executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     try:
-        while node.context.ok():
-            executor.spin_once(timeout_sec=SPIN_ONCE_TIMEOUT_S)
+        if kind == 'events':
+            while node.context.ok():
+                executor.spin_once(timeout_sec=SPIN_ONCE_TIMEOUT_S)
+        else:
+            executor.spin()
+    except ExternalShutdownException:
+        pass  # the context was shut down (SIGINT, or rclpy.shutdown elsewhere)
     finally:
         executor.shutdown()
