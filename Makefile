@@ -13,7 +13,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # Each run gets a ROS domain of its own (the tests and the demo pick theirs per process).
 ACTIVATE := source $(VENV)/bin/activate && source ros_ws/install/setup.bash
 
-.PHONY: demo test build venv lint lock clean
+.PHONY: demo test soak build venv lint lock clean
 
 demo: $(BUILD_STAMP)
 	$(ACTIVATE) && python tools/run_demo.py $(DEMO_ARGS)
@@ -24,6 +24,11 @@ test: $(BUILD_STAMP)
 	    || { colcon test-result --verbose; exit 1; }
 	$(ACTIVATE) && cd ros_ws && colcon test-result --verbose
 	$(ACTIVATE) && python -m pytest -q -p no:cacheprovider tests $(PYTEST_ARGS)
+
+# On demand, not part of make test: lockstep at full speed for 2 minutes, a redesign every
+# 10 s; prints resident memory over time, pairs lost and exceptions (out/soak.json).
+soak: $(BUILD_STAMP)
+	$(ACTIVATE) && python tests/soak.py $(SOAK_ARGS)
 
 venv: $(VENV_STAMP)
 

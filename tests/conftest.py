@@ -9,6 +9,7 @@ attached to the failure report. Every wait is bounded.
 """
 
 import os
+import signal
 import time
 
 from dc_designer.live_demo import observe_quiet_domain, PEER_SETTLE_S
@@ -36,10 +37,19 @@ class LiveLoop:
         Directory for the parameter files, node logs and the designer's output.
     plant, controller, designer : dict
         Node parameters; the designer's ``output_dir`` defaults to ``log_dir/designer``.
+    probe : callable, optional
+        ``probe(domain_id, dt)`` returns a helper in the loop's domain (an object with
+        ``close()`` and ``ready()``), made before any node starts; kept as :attr:`probe`
+        and closed by :meth:`stop`.
+    designer_last : bool
+        Start the controller, then the plant, then (once ``probe.ready()`` holds, e.g. its
+        reader matched the plant's writer) the designer, which the plant waits for
+        (``wait_for_designer``): then the plant's first step waits for the probe too, for
+        a test that must see every state from step 0.
 
     """
 
-    def __init__(self, log_dir, plant, controller, designer):
+    def __init__(self, log_dir, plant, controller, designer, probe=None, designer_last=False):
         self.log_dir = str(log_dir)
         self.install_root = find_install_root()
         self.env = None
@@ -49,8 +59,12 @@ class LiveLoop:
         self.params['designer'].setdefault('output_dir', os.path.join(self.log_dir,
                                                                       'designer'))
         self.processes = []
+        self.replaced = []  # processes killed or stopped and started again (for the logs)
         self.stop_reports = None
         self.observer = None
+        self._make_probe = probe
+        self.probe = None
+        self.designer_last = designer_last
 
     def start(self):
         """Start the observer, designer and controller, then the plant once both spin."""
@@ -61,6 +75,10 @@ class LiveLoop:
                                                        node_name='dc_system_test', dt=dt)
         self.env['ROS_LOG_DIR'] = os.path.join(self.log_dir, 'ros_log')
         self.domain_id = int(self.env['ROS_DOMAIN_ID'])
+        if self._make_probe is not None:
+            self.probe = self._make_probe(self.domain_id, dt)
+        if self.designer_last:
+            return self._start_designer_last()
         for role in ('designer', 'controller'):
             self.processes.append(start_node(role, self.params[role], self.env, self.log_dir,
                                              self.install_root))
@@ -73,9 +91,52 @@ class LiveLoop:
                                          self.log_dir, self.install_root))
         return self
 
+    def _start_designer_last(self):
+        self.processes.append(start_node('controller', self.params['controller'], self.env,
+                                         self.log_dir, self.install_root))
+        self.wait_for(lambda: self.observer.diagnostics_count('dc_controller'),
+                      STARTUP_TIMEOUT_S, 'the controller to come up')
+        self.processes.append(start_node('plant', self.params['plant'], self.env,
+                                         self.log_dir, self.install_root))
+        self.wait_for(lambda: self.observer.diagnostics_count('dc_plant'), STARTUP_TIMEOUT_S,
+                      'the plant to come up')
+        if self.probe is not None:
+            self.wait_for(self.probe.ready, STARTUP_TIMEOUT_S, 'the probe to be ready')
+        time.sleep(PEER_SETTLE_S)
+        self.processes.append(start_node('designer', self.params['designer'], self.env,
+                                         self.log_dir, self.install_root))
+        return self
+
     def process(self, role):
         """Return the :class:`~dc_designer.loop_runner.NodeProcess` of ``role``."""
         return next(p for p in self.processes if p.role == role)
+
+    def kill(self, role, timeout_s=10.0):
+        """SIGKILL the process of ``role``, wait (bounded) for its end; return its exit code."""
+        process = self.process(role)
+        process.signal(signal.SIGKILL)
+        code = process.wait(timeout_s)
+        if code is None:
+            pytest.fail('the %s process (pid %d) outlived SIGKILL for %g s'
+                        % (role, process.pid, timeout_s))
+        return code
+
+    def restart(self, role, tag, params=None):
+        """
+        Start ``role`` again (after :meth:`kill`), logging to ``log_dir/tag/<role>.log``.
+
+        ``params`` default to the role's parameters of the first start (so the designer
+        keeps its ``output_dir``); the previous process is kept for the failure report.
+        """
+        old = self.process(role)
+        if old.poll() is None:
+            pytest.fail('restart(%r): the old process (pid %d) still runs' % (role, old.pid))
+        self.processes.remove(old)
+        self.replaced.append(old)
+        process = start_node(role, self.params[role] if params is None else params, self.env,
+                             os.path.join(self.log_dir, tag), self.install_root)
+        self.processes.append(process)
+        return process
 
     def check_alive(self):
         """Fail the test if a node process has exited."""
@@ -105,6 +166,9 @@ class LiveLoop:
         """Stop the processes (SIGINT, SIGTERM, SIGKILL; bounded) and the observer."""
         if self.stop_reports is None:
             self.stop_reports = stop_all(self.processes, timeout_s=10.0)
+        if self.probe is not None:
+            self.probe.close()
+            self.probe = None
         if self.observer is not None:
             self.observer.close()
             self.observer = None
@@ -113,7 +177,7 @@ class LiveLoop:
     def logs(self):
         """Return the tails of the node logs, one section per process."""
         parts = []
-        for process in self.processes:
+        for process in self.replaced + self.processes:
             parts.append('----- %s (pid %d, exit %s): %s -----\n%s'
                          % (process.role, process.pid, process.poll(), process.log_path,
                             process.log_text(max_chars=LOG_TAIL_CHARS)))
@@ -125,12 +189,14 @@ def start_loop(tmp_path_factory):
     """
     Return ``start(name, plant=..., controller=..., designer=...)`` starting a :class:`LiveLoop`.
 
-    Every loop started is stopped at the end of the test class.
+    ``probe=`` and ``designer_last=`` are passed on to :class:`LiveLoop`. Every loop started is stopped at the end
+    of the test class.
     """
     loops = []
 
-    def start(name, plant, controller, designer):
-        loop = LiveLoop(tmp_path_factory.mktemp(name), plant, controller, designer)
+    def start(name, plant, controller, designer, probe=None, designer_last=False):
+        loop = LiveLoop(tmp_path_factory.mktemp(name), plant, controller, designer,
+                        probe=probe, designer_last=designer_last)
         loops.append(loop)
         return loop.start()
 

@@ -44,3 +44,6 @@ dc_designer:
     output_dir: ''
     persist_every: 500
     auto_redesign_period_s: 0.0
+    # Recorded states and inputs beyond these magnitudes are refused and counted.
+    state_bound: 1000000.0
+    input_bound: 1000000.0

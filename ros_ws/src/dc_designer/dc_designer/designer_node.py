@@ -32,7 +32,7 @@ from typing import Optional
 
 from dc_designer.dataio import DataFileError, save_dataset, save_json
 from dc_designer.design import DesignConfig, DesignResult
-from dc_designer.recorder import PairRecorder
+from dc_designer.recorder import check_bound, DEFAULT_BOUND, PairRecorder
 from dc_plant.models import make_model
 from dc_plant.ros_env import confine_to_localhost
 from dc_plant.validation import check_psd
@@ -79,6 +79,10 @@ PARAMETERS = {
                       'redesign and shutdown)', False),
     'auto_redesign_period_s': (0.0, 'redesign this long after the previous one ended '
                                '(0 = off)', False),
+    'state_bound': (DEFAULT_BOUND, 'largest credible |x_i| of a /dc/state message; a larger '
+                    'one is refused', False),
+    'input_bound': (DEFAULT_BOUND, 'largest credible |u_i| of a /dc/input message (and of '
+                    'the applied input a state carries); a larger one is refused', False),
 }
 MATRIX_PARAMETERS = ('linear.A', 'linear.B', 'Q', 'R', 'V', 'W')
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -110,6 +114,8 @@ class Settings:
     output_dir: str
     persist_every: int
     auto_redesign_period_s: float
+    state_bound: float = DEFAULT_BOUND
+    input_bound: float = DEFAULT_BOUND
     warnings: list = field(default_factory=list)
 
 
@@ -189,6 +195,12 @@ def parse_settings(values):
     if not (isinstance(period, (int, float)) and math.isfinite(period) and period >= 0):
         raise ParameterError('auto_redesign_period_s',
                              'expected a finite number >= 0 (0 = off) but found %r' % (period,))
+    bounds = {}
+    for name in ('state_bound', 'input_bound'):
+        try:
+            bounds[name] = check_bound(name, values.get(name, DEFAULT_BOUND))
+        except ValueError as error:
+            raise ParameterError(name, str(error).split(': ', 1)[-1]) from None
     output_dir = values['output_dir'] or default_output_dir()
     output_dir = os.path.abspath(os.path.expanduser(output_dir))
     try:
@@ -204,7 +216,7 @@ def parse_settings(values):
                     window=_integer('window', values['window'], 0),
                     min_samples=min_samples, output_dir=output_dir,
                     persist_every=_integer('persist_every', values['persist_every'], 0),
-                    auto_redesign_period_s=float(period), warnings=warnings)
+                    auto_redesign_period_s=float(period), warnings=warnings, **bounds)
 
 
 def gain_message(K):
@@ -359,7 +371,9 @@ class DesignerNode(Node):
         self.n_x, self.n_u = settings.model.n_x, settings.model.n_u
         self.output_dir = settings.output_dir
         self.dataset_path = os.path.join(self.output_dir, DATASET_FILE)
-        self.recorder = PairRecorder(self.n_x, self.n_u, window=settings.window)
+        self.recorder = PairRecorder(self.n_x, self.n_u, window=settings.window,
+                                     state_bound=settings.state_bound,
+                                     input_bound=settings.input_bound)
         if os.path.exists(self.dataset_path):
             try:
                 restored = self.recorder.restore(self.dataset_path)
@@ -441,6 +455,7 @@ class DesignerNode(Node):
             self._values, self._settings = candidate, settings
         if settings.window != old_window:
             self.recorder.set_window(settings.window)
+        self.recorder.set_bounds(settings.state_bound, settings.input_bound)
         return SetParametersResult(successful=True)
 
     @property

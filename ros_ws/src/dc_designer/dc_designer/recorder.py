@@ -30,8 +30,9 @@ Pass it as ``add_state(stamp, x, applied=effort)``. Buckets:
 * **unpaired** -- a state whose pair was not recorded (its input is late, lost, or was
   not applied), an input whose state was never seen once a later state arrives, and the
   oldest pending entry when a pending table overflows (bounded by ``max_pending``).
-* **refused** -- malformed messages: wrong size, NaN/Inf values (also in ``applied``), or a
-  stamp seen before (duplicate). They change nothing else.
+* **refused** -- malformed messages: wrong size, NaN/Inf values (also in ``applied``),
+  absurd magnitudes (beyond ``state_bound`` / ``input_bound``), or a stamp seen before
+  (duplicate). They change nothing else.
 * **pending** -- not decided yet: a state or input waiting for its partner, or a matched
   pair waiting for the plant's ``e_k``.
 
@@ -85,6 +86,16 @@ known) and ``stamps (N,)`` int64 nanoseconds, oldest first.
 """
 
 COUNTER_NAMES = ('samples', 'unpaired', 'dropped_late', 'refused')
+DEFAULT_BOUND = 1e6
+
+
+def check_bound(name, value):
+    """Return ``value`` as a positive finite float, or raise ``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError('%s: expected a positive finite number but found %r' % (name, value))
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError('%s: expected a positive finite number but found %r' % (name, value))
+    return float(value)
 
 
 class _Rows:
@@ -156,10 +167,15 @@ class PairRecorder:
         How many steps a state whose applied input the plant reported waits for that input
         to arrive (the designer's input queue can lag its state queue under load; the
         topics' keep-last depth is 1000, so an input lagging more is lost anyway).
+    state_bound, input_bound : float
+        Largest credible ``|x_i|`` and ``|u_i|`` (default 1e6, the bounds of the controller
+        and the plant); a message beyond its bound is refused as absurd (a broken sender,
+        or a solver's garbage), so that it never enters the data a design works on.
 
     """
 
-    def __init__(self, n_x, n_u, window=0, max_pending=10000, step_ns=None, late_horizon=1000):
+    def __init__(self, n_x, n_u, window=0, max_pending=10000, step_ns=None, late_horizon=1000,
+                 state_bound=DEFAULT_BOUND, input_bound=DEFAULT_BOUND):
         if int(n_x) < 1 or int(n_u) < 1:
             raise ValueError('n_x, n_u: expected positive sizes but found %r, %r' % (n_x, n_u))
         self.n_x, self.n_u = int(n_x), int(n_u)
@@ -174,6 +190,7 @@ class PairRecorder:
         self.late_horizon = int(late_horizon)
         if step_ns is not None and int(step_ns) <= 0:
             raise ValueError('step_ns: expected a positive integer but found %r' % (step_ns,))
+        self.set_bounds(state_bound, input_bound)
         self._step_fixed = step_ns is not None
         self._step_ns = None if step_ns is None else int(step_ns)
         self._lock = threading.Lock()
@@ -206,6 +223,12 @@ class PairRecorder:
         return int(window)
 
     # -- counters -------------------------------------------------------------------------
+
+    def set_bounds(self, state_bound, input_bound):
+        """Set the largest credible ``|x_i|`` and ``|u_i|`` (see the class parameters)."""
+        bounds = (check_bound('state_bound', state_bound),
+                  check_bound('input_bound', input_bound))
+        self.state_bound, self.input_bound = bounds
 
     @property
     def samples(self):
@@ -248,7 +271,7 @@ class PairRecorder:
         self.last_refusal = reason
         return Outcome('refused', reason)
 
-    def _check(self, what, stamp_ns, values, size):
+    def _check(self, what, stamp_ns, values, size, bound):
         """Return ``(stamp, vector, None)`` or ``(None, None, reason)``."""
         try:
             stamp = int(stamp_ns)
@@ -262,16 +285,20 @@ class PairRecorder:
         if vector.size != size:
             return None, None, '%s at stamp %d: expected %d values but found %d' % (
                 what, stamp, size, vector.size)
-        if not np.all(np.isfinite(vector)):
-            return None, None, '%s at stamp %d: expected finite values but found NaN or ' \
-                'Inf' % (what, stamp)
+        largest = np.max(np.abs(vector))
+        if not largest <= bound:  # one reduction on the hot path; NaN fails it too
+            if not np.all(np.isfinite(vector)):
+                return None, None, '%s at stamp %d: expected finite values but found NaN ' \
+                    'or Inf' % (what, stamp)
+            return None, None, '%s at stamp %d: max |value| = %.6g exceeds the bound %.6g' % (
+                what, stamp, largest, bound)
         return stamp, vector, None
 
     def _check_applied(self, stamp, applied):
         """Return ``(vector or None, None)`` or ``(None, reason)`` for a state's ``effort``."""
         if applied is None or len(applied) == 0:
             return None, None
-        _, vector, reason = self._check('state', stamp, applied, self.n_u)
+        _, vector, reason = self._check('state', stamp, applied, self.n_u, self.input_bound)
         if reason is not None:
             return None, reason.replace('state at stamp %d:' % stamp,
                                         'state at stamp %d: effort (applied input):' % stamp)
@@ -395,7 +422,7 @@ class PairRecorder:
 
         """
         with self._lock:
-            stamp, x, reason = self._check('state', stamp_ns, x, self.n_x)
+            stamp, x, reason = self._check('state', stamp_ns, x, self.n_x, self.state_bound)
             if reason is None:
                 applied, reason = self._check_applied(stamp, applied)
             if reason is not None:
@@ -435,7 +462,7 @@ class PairRecorder:
     def add_input(self, stamp_ns, u):
         """Offer the input ``u`` answering the state of stamp ``stamp_ns``; return an Outcome."""
         with self._lock:
-            stamp, u, reason = self._check('input', stamp_ns, u, self.n_u)
+            stamp, u, reason = self._check('input', stamp_ns, u, self.n_u, self.input_bound)
             if reason is not None:
                 return self._refuse(reason)
             x = self._pending_states.pop(stamp, None)

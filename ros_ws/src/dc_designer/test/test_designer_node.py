@@ -172,6 +172,8 @@ def linear_overrides(**extra):
     ({'min_samples': 0}, 'min_samples'),
     ({'persist_every': -5}, 'persist_every'),
     ({'auto_redesign_period_s': float('nan')}, 'auto_redesign_period_s'),
+    ({'state_bound': 0.0}, 'state_bound'),
+    ({'input_bound': float('inf')}, 'input_bound'),
     ({'output_dir': '/proc/dc_designer_cannot_be_here'}, 'output_dir'),
 ])
 def test_bad_parameters_at_start_up_name_the_parameter(
@@ -351,6 +353,12 @@ def test_run_time_parameters_are_validated(make_designer):
     assert designer.recorder.window == 7
     result = designer.set_parameters([Parameter('model', value='linear')])[0]
     assert not result.successful, 'the model is fixed at start-up'
+    result = designer.set_parameters([Parameter('state_bound', value=-1.0)])[0]
+    assert not result.successful and 'parameter state_bound' in result.reason
+    assert designer.recorder.state_bound == 1e6
+    assert designer.set_parameters([Parameter('input_bound', value=5.0)])[0].successful
+    assert designer.recorder.input_bound == 5.0
+    assert designer.recorder.add_input(0, [6.0]).kind == 'refused'
 
 
 def test_auto_redesign_runs_periodically(make_designer, driver):

@@ -358,6 +358,35 @@ def test_malformed_messages_are_refused(method, stamp, values, needle):
     assert recorder.last_refusal == outcome.reason
 
 
+@pytest.mark.parametrize('method, values, needle', [
+    ('add_state', [1.0, -2e6], 'max |value| = 2e+06 exceeds the bound 1e+06'),
+    ('add_input', [1e300], 'exceeds the bound 1e+06'),
+])
+def test_absurd_magnitudes_are_refused(method, values, needle):
+    recorder = PairRecorder(2, 1)
+    outcome = getattr(recorder, method)(0, values)
+    assert outcome.kind == 'refused' and needle in outcome.reason
+    counts = recorder.counters()
+    assert counts['refused'] == 1 and counts['pending_states'] == counts['pending_inputs'] == 0
+    # At the bound is credible; the bounds are the recorder's parameters.
+    assert getattr(recorder, method)(STEP, [1e6] * len(values)).kind == 'pending'
+
+
+def test_bounds_apply_to_the_applied_input_and_can_change():
+    recorder = PairRecorder(2, 1, state_bound=10.0, input_bound=1.0)
+    assert recorder.add_state(0, [10.0, -10.0]).kind == 'pending'
+    outcome = recorder.add_state(STEP, state(1), applied=[1.5])
+    assert outcome.kind == 'refused' and 'effort (applied input)' in outcome.reason
+    recorder.set_bounds(100.0, 2.0)
+    assert recorder.add_input(0, [1.5]).kind != 'refused'
+    assert recorder.add_state(2 * STEP, [50.0, 0.0]).kind == 'pending'
+    with pytest.raises(ValueError, match='state_bound'):
+        recorder.set_bounds(float('nan'), 1.0)
+    with pytest.raises(ValueError, match='input_bound'):
+        PairRecorder(2, 1, input_bound=0)
+    assert recorder.counters()['refused'] == 1
+
+
 def test_duplicates_are_refused():
     recorder = PairRecorder(2, 1)
     recorder.add_state(0, state(0))

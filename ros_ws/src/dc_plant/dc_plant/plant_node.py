@@ -39,6 +39,7 @@ published.
 import array
 
 from dc_plant.executor import declare_executor_parameter, spin
+from dc_plant.ros_env import confine_to_localhost
 from dc_plant.stepper import (
     PARAMETER_DEFAULTS, PARAMETER_DESCRIPTIONS, ParameterError, plant_config_from_parameters,
     PlantStepper, REFUSALS, RUNTIME_PARAMETERS, validate_runtime_parameter)
@@ -342,6 +343,7 @@ class PlantNode(Node):
 
 def main(args=None):
     """Run the plant node until shut down (exit status 2 on an invalid parameter)."""
+    confine_to_localhost()  # DDS stays on this machine unless the caller chose a range
     rclpy.init(args=args)
     node = None
     try:
