@@ -7,7 +7,8 @@ PYTHON ?= python3
 VENV := .venv
 VENV_STAMP := $(VENV)/.requirements-installed
 BUILD_STAMP := ros_ws/install/.built
-SOURCES := $(shell find ros_ws/src -type f -not -path '*/__pycache__/*' -not -name '*.pyc')
+SOURCES := $(shell find ros_ws/src -type f -not -path '*/__pycache__/*' -not -path '*/.pytest_cache/*' \
+    -not -path '*.egg-info/*' -not -name '*.pyc')
 # DDS discovery never leaves this machine unless the caller explicitly asks for a wider range.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # Each run gets a ROS domain of its own (the tests and the demo pick theirs per process).
