@@ -31,13 +31,8 @@ import time
 
 from dc_designer.loop_runner import (find_install_root, loop_environment, start_node,
                                      stop_all)
-from dc_plant.ros_env import confine_to_localhost
+from dc_plant.executor import BackgroundNode
 from diagnostic_msgs.msg import DiagnosticArray
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LINEAR = {'linear.A': [1.02, 0.1, 0.0, 0.95], 'linear.B': [0.0, 0.5]}
@@ -46,7 +41,7 @@ K_START = [-0.4, -0.5]
 NODES = ('dc_plant', 'dc_controller', 'dc_designer')
 
 
-class DiagnosticsMonitor:
+class DiagnosticsMonitor(BackgroundNode):
     """
     Subscribe ``/diagnostics`` only (no loop topics: no load on the loop) and keep the newest.
 
@@ -61,24 +56,9 @@ class DiagnosticsMonitor:
         self._lock = threading.Lock()
         self._latest = {}
         self._counts = {}
-        confine_to_localhost()
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = Node('dc_soak_monitor', context=self.context)
+        super().__init__('dc_soak_monitor', domain_id)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_message, 10)
-        self._executor = SingleThreadedExecutor(context=self.context)
-        self._executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        while not self._stop.is_set() and self.context.ok():
-            try:
-                self._executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: B902 -- a context shut down under the spin ends it
-                return
+        self.start_spinning()
 
     def _on_message(self, msg):
         with self._lock:
@@ -102,14 +82,6 @@ class DiagnosticsMonitor:
                     return dict(self._latest[name])
             time.sleep(0.02)
         return {}
-
-    def close(self):
-        """Stop spinning and shut the context down."""
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-        self._executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()
 
 
 def rss_mb(pid):

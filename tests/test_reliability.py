@@ -40,18 +40,13 @@ import time
 
 from dc_designer.loop_runner import (executable_path, find_install_root, loop_environment,
                                      NodeProcess, params_file_text, stop_all)
-from dc_plant.ros_env import confine_to_localhost
+from dc_plant.executor import BackgroundNode
 import numpy as np
 import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
-import rclpy
-from rclpy.context import Context
 from rclpy.duration import Duration
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
@@ -74,7 +69,7 @@ K_START = [-0.4, -0.5]  # A + B K_START has spectral radius ~0.94
 PAPER_K0 = [-0.1, -1.0]
 
 
-class Probe:
+class Probe(BackgroundNode):
     """
     A node in a private rclpy context: records the loop topics, injects, calls services.
 
@@ -98,39 +93,14 @@ class Probe:
         self.inputs = []
         self.gains = []  # (data, dims, data_offset)
         self.injected_gains = []
-        confine_to_localhost()
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = Node('dc_reliability_probe', context=self.context)
+        super().__init__('dc_reliability_probe', domain_id)
         self._state_sub = self.node.create_subscription(JointState, '/dc/state',
                                                         self._on_state, LOOP_QOS)
         self.node.create_subscription(JointState, '/dc/input', self._on_input, LOOP_QOS)
         self.node.create_subscription(Float64MultiArray, '/dc/gain', self._on_gain, GAIN_QOS)
         self._publishers = {}
         self._clients = {}
-        self._executor = SingleThreadedExecutor(context=self.context)
-        self._executor.add_node(self.node)
-        self._stopping = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name='probe_spin', daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        while not self._stopping.is_set() and self.context.ok():
-            try:
-                self._executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: B902 -- a context shut down under the spin ends it
-                if self._stopping.is_set() or not self.context.ok():
-                    return
-                raise
-
-    def close(self):
-        """Stop spinning, destroy the node and shut the context down."""
-        self._stopping.set()
-        self._thread.join(timeout=5.0)
-        self._executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        self.start_spinning()
 
     def ready(self):
         """
@@ -1077,7 +1047,9 @@ class TestNetworkConfinement:
         for expected in ('ros_ws/src/dc_plant/dc_plant/plant_node.py',
                          'ros_ws/src/dc_controller/dc_controller/controller_node.py',
                          'ros_ws/src/dc_designer/dc_designer/designer_node.py',
-                         'ros_ws/src/dc_designer/dc_designer/live_demo.py',
+                         # the live demo, the probes and the soak monitor start rclpy
+                         # through dc_plant.executor.BackgroundNode
+                         'ros_ws/src/dc_plant/dc_plant/executor.py',
                          'ros_ws/src/dc_designer/dc_designer/bench.py'):
             assert expected in checked, expected
 

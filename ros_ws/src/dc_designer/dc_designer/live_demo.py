@@ -24,16 +24,11 @@ import time
 
 from dc_designer.loop_runner import (find_install_root, format_gain, loop_environment,
                                      plot_run, stage_costs, start_node, stop_all)
+from dc_plant.executor import BackgroundNode
 from dc_plant.models import make_model
-from dc_plant.ros_env import confine_to_localhost
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -51,7 +46,7 @@ class LoopError(RuntimeError):
     """The loop itself broke: a node process died, or the plant stopped stepping."""
 
 
-class LoopObserver:
+class LoopObserver(BackgroundNode):
     """
     A node in a private rclpy context that records the loop and calls the redesign service.
 
@@ -79,39 +74,13 @@ class LoopObserver:
         self._gaps = []
         self._diagnostics = {}
         self._diagnostics_count = {}
-        confine_to_localhost()  # this process's own discovery too
-        self.context = Context()
-        # No rclpy signal handlers: SIGINT stays a KeyboardInterrupt of the caller's.
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = Node(node_name, context=self.context)
+        super().__init__(node_name, domain_id)
         self.node.create_subscription(JointState, '/dc/state', self._on_state, LOOP_QOS)
         self.node.create_subscription(JointState, '/dc/input', self._on_input, LOOP_QOS)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       10)
         self._client = self.node.create_client(Trigger, REDESIGN_SERVICE)
-        self._executor = SingleThreadedExecutor(context=self.context)
-        self._executor.add_node(self.node)
-        self._stopping = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name='observer_spin', daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        while not self._stopping.is_set() and self.context.ok():
-            try:
-                self._executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: B902 -- a context shut down under the spin ends it
-                if self._stopping.is_set() or not self.context.ok():
-                    return
-                raise
-
-    def close(self):
-        """Stop spinning, destroy the node and shut the context down."""
-        self._stopping.set()
-        self._thread.join(timeout=5.0)
-        self._executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        self.start_spinning()
 
     # -- callbacks -------------------------------------------------------------------------
 

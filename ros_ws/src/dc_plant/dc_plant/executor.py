@@ -7,7 +7,10 @@ The ``executor`` parameter of the loop's nodes: which rclpy executor spins them.
   ``spin()`` runs no callback in these wheels.
 
 Used by the ``main()`` of :mod:`dc_plant.plant_node` and :mod:`dc_controller.controller_node`.
+:class:`BackgroundNode` is the spinning helper of the processes that watch the loop.
 """
+
+import threading
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -75,3 +78,63 @@ def spin(node, kind):
         pass  # the context was shut down (SIGINT, or rclpy.shutdown elsewhere)
     finally:
         executor.shutdown()
+
+
+class BackgroundNode:
+    """
+    A node of its own private context, spun by a SingleThreadedExecutor in a daemon thread.
+
+    For the processes that watch or drive the loop from outside it (the live demo's
+    observer, the system tests' probes, the soak monitor). Discovery is confined to this
+    machine unless the caller chose a range; rclpy installs no signal handlers, so SIGINT
+    stays the caller's KeyboardInterrupt. Create subscriptions, publishers and clients on
+    :attr:`node`, then call :meth:`start_spinning`; :meth:`close` undoes everything.
+
+    Parameters
+    ----------
+    node_name : str
+        Name of the node.
+    domain_id : int
+        ROS domain of the loop to watch.
+
+    """
+
+    def __init__(self, node_name, domain_id):
+        from dc_plant.ros_env import confine_to_localhost
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.node import Node
+        from rclpy.signals import SignalHandlerOptions
+
+        confine_to_localhost()
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = Node(node_name, context=self.context)
+        self._spin_executor = SingleThreadedExecutor(context=self.context)
+        self._spin_executor.add_node(self.node)
+        self._stopping = threading.Event()
+        self._spin_thread = threading.Thread(target=self._spin, name=node_name + '_spin',
+                                             daemon=True)
+
+    def start_spinning(self):
+        """Start the spinning thread."""
+        self._spin_thread.start()
+
+    def _spin(self):
+        while not self._stopping.is_set() and self.context.ok():
+            try:
+                self._spin_executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: B902 -- a context shut down under the spin ends it
+                if self._stopping.is_set() or not self.context.ok():
+                    return
+                raise
+
+    def close(self):
+        """Stop spinning, destroy the node and shut the context down."""
+        self._stopping.set()
+        if self._spin_thread.is_alive():
+            self._spin_thread.join(timeout=5.0)
+        self._spin_executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
