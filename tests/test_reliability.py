@@ -40,24 +40,18 @@ import time
 
 from dc_designer.loop_runner import (executable_path, find_install_root, loop_environment,
                                      NodeProcess, params_file_text, stop_all)
+from dc_plant.contract import GAIN_QOS, LOOP_QOS
 from dc_plant.executor import BackgroundNode
 import numpy as np
 import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.duration import Duration
 from rclpy.parameter import Parameter, parameter_value_to_python
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-GAIN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 NS_PER_S = 1_000_000_000
 INJECTED = 'dc_reliability_injected'  # header.frame_id of every JointState the probe sends
 STATUSES = ('optimal', 'infeasible', 'inaccurate', 'uncertified', 'bad_input', 'solver_error')

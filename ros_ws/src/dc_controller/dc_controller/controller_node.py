@@ -36,6 +36,7 @@ import threading
 
 from dc_controller.gain import (check_bound, check_state, control_input, ExplorationNoise,
                                 GainError, GainState, parse_covariance, StateError)
+from dc_plant.contract import GAIN_QOS, LOOP_QOS
 from dc_plant.executor import declare_executor_parameter, spin
 from dc_plant.ros_env import confine_to_localhost
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -46,18 +47,11 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 NODE_NAME = 'dc_controller'
 DIAGNOSTICS_PERIOD_S = 1.0
-LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE,
-                      history=HistoryPolicy.KEEP_LAST, depth=1000)
-GAIN_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                      history=HistoryPolicy.KEEP_LAST, depth=1)
 READ_ONLY = ('n_x', 'n_u', 'seed')
 
 

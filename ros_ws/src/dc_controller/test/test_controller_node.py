@@ -11,8 +11,9 @@ import subprocess
 import sys
 import time
 
-from dc_controller.controller_node import ControllerNode, GAIN_QOS, LOOP_QOS
+from dc_controller.controller_node import ControllerNode
 from dc_controller.gain import ExplorationNoise, gain_to_multiarray_fields
+from dc_plant.contract import GAIN_QOS, LOOP_QOS
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest

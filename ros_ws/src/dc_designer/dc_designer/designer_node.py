@@ -33,6 +33,7 @@ from typing import Optional
 from dc_designer.dataio import DataFileError, save_dataset, save_json
 from dc_designer.design import DesignConfig, DesignResult
 from dc_designer.recorder import check_bound, DEFAULT_BOUND, PairRecorder
+from dc_plant.contract import GAIN_QOS, LOOP_QOS
 from dc_plant.models import make_model
 from dc_plant.ros_env import confine_to_localhost
 from dc_plant.validation import check_psd
@@ -43,7 +44,6 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
@@ -85,12 +85,6 @@ PARAMETERS = {
                     'the applied input a state carries); a larger one is refused', False),
 }
 MATRIX_PARAMETERS = ('linear.A', 'linear.B', 'Q', 'R', 'V', 'W')
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
-GAIN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class ParameterError(ValueError):
@@ -399,9 +393,9 @@ class DesignerNode(Node):
         # The input subscription first: when both topics are ready in one wait, the
         # executor then takes u_k before x_{k+1}, so no in-time input is called late.
         self._input_sub = self.create_subscription(JointState, INPUT_TOPIC, self._on_input,
-                                                   STREAM_QOS)
+                                                   LOOP_QOS)
         self._state_sub = self.create_subscription(JointState, STATE_TOPIC, self._on_state,
-                                                   STREAM_QOS)
+                                                   LOOP_QOS)
         self.gain_publisher = self.create_publisher(Float64MultiArray, GAIN_TOPIC, GAIN_QOS)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray,
                                                             DIAGNOSTICS_TOPIC, 10)

@@ -24,17 +24,14 @@ import time
 
 from dc_designer.loop_runner import (find_install_root, format_gain, loop_environment,
                                      plot_run, stage_costs, start_node, stop_all)
+from dc_plant.contract import LOOP_QOS
 from dc_plant.executor import BackgroundNode
 from dc_plant.models import make_model
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
 REDESIGN_SERVICE = '/dc_designer/redesign'
 NS_PER_S = 1_000_000_000
 DEFAULT_K0 = (-0.1, -1.0)

@@ -14,8 +14,8 @@ import threading
 import time
 
 from dc_designer.dataio import load_dataset
-from dc_designer.designer_node import (DesignerNode, GAIN_QOS, NodeSpinner, ParameterError,
-                                       STREAM_QOS)
+from dc_designer.designer_node import DesignerNode, NodeSpinner, ParameterError
+from dc_plant.contract import GAIN_QOS, LOOP_QOS
 from dc_plant.models import make_model
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -60,8 +60,8 @@ class Driver(Node):
 
     def __init__(self, context):
         super().__init__('dc_test_driver', context=context)
-        self.state_pub = self.create_publisher(JointState, '/dc/state', STREAM_QOS)
-        self.input_pub = self.create_publisher(JointState, '/dc/input', STREAM_QOS)
+        self.state_pub = self.create_publisher(JointState, '/dc/state', LOOP_QOS)
+        self.input_pub = self.create_publisher(JointState, '/dc/input', LOOP_QOS)
         self.gains = []
         self.diagnostics = []
         self.create_subscription(Float64MultiArray, '/dc/gain', self.gains.append, GAIN_QOS)

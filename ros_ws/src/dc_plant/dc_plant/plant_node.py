@@ -38,6 +38,7 @@ published.
 
 import array
 
+from dc_plant.contract import LOOP_QOS
 from dc_plant.executor import declare_executor_parameter, spin
 from dc_plant.ros_env import confine_to_localhost
 from dc_plant.stepper import (
@@ -48,7 +49,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -57,9 +58,6 @@ DESIGNER_NODE = 'dc_designer'
 STATE_TOPIC = '/dc/state'
 INPUT_TOPIC = '/dc/input'
 DIAGNOSTICS_TOPIC = '/diagnostics'
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
 PEER_CHECK_PERIOD_S = 0.05
 DIAGNOSTICS_PERIOD_S = 1.0
 REFUSAL_WARN_PERIOD_S = 5.0
