@@ -25,7 +25,7 @@ import math
 import os
 import time
 
-from dc_designer.loop_runner import read_environ
+from dc_designer.loop_runner import descendants, read_environ
 import numpy as np
 import pytest
 
@@ -75,27 +75,6 @@ def gain_fit(X, U, K, covariance):
     return {'n': n, 'mean': float(np.mean(residual)), 'var': float(np.var(residual, ddof=1)),
             'mean_tol': Z * math.sqrt(covariance / n), 'var_tol': Z * math.sqrt(2.0 / n),
             'K_hat': K_hat.tolist(), 'chi2': float(delta @ (X.T @ X) @ delta / covariance)}
-
-
-def descendants(pid):
-    """Return the pids of all live descendants of ``pid`` (from ``/proc/*/stat``)."""
-    children = {}
-    for entry in os.listdir('/proc'):
-        if not entry.isdigit():
-            continue
-        try:
-            with open('/proc/%s/stat' % entry) as handle:
-                stat = handle.read()
-        except OSError:
-            continue
-        parent = int(stat.rsplit(')', 1)[1].split()[1])
-        children.setdefault(parent, []).append(int(entry))
-    found, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.append(child)
-            todo.append(child)
-    return found
 
 
 def designer_samples(observer):

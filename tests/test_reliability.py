@@ -38,8 +38,9 @@ import sys
 import threading
 import time
 
-from dc_designer.loop_runner import (executable_path, find_install_root, loop_environment,
-                                     NodeProcess, params_file_text, stop_all)
+from dc_designer.loop_runner import (descendants, executable_path, find_install_root,
+                                     loop_environment, NodeProcess, params_file_text,
+                                     stop_all)
 from dc_plant.contract import GAIN_QOS, LOOP_QOS
 from dc_plant.executor import BackgroundNode
 import numpy as np
@@ -342,25 +343,6 @@ def wait_log(process, pattern, timeout_s):
             pytest.fail('no log line %r from %s within %g s'
                         % (pattern, process.role, timeout_s))
         time.sleep(0.05)
-
-
-def descendants(pid):
-    """Return the pids of the live descendants of ``pid`` (from ``/proc/*/stat``)."""
-    children = {}
-    for entry in os.listdir('/proc'):
-        if entry.isdigit():
-            try:
-                with open('/proc/%s/stat' % entry) as handle:
-                    parent = int(handle.read().rsplit(')', 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            children.setdefault(parent, []).append(int(entry))
-    found, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.append(child)
-            todo.append(child)
-    return found
 
 
 def alive(pid):
@@ -1038,9 +1020,11 @@ class TestNetworkConfinement:
                 assert confined, '%s:%d: rclpy.init without confining discovery first' % (
                     os.path.relpath(path, ROOT), node.lineno)
                 checked.append(os.path.relpath(path, ROOT))
-        for expected in ('ros_ws/src/dc_plant/dc_plant/plant_node.py',
-                         'ros_ws/src/dc_controller/dc_controller/controller_node.py',
-                         'ros_ws/src/dc_designer/dc_designer/designer_node.py',
+        # The plant and the controller start rclpy through dc_plant.executor.run_node.
+        for node_file in ('ros_ws/src/dc_plant/dc_plant/plant_node.py',
+                          'ros_ws/src/dc_controller/dc_controller/controller_node.py'):
+            assert 'run_node(' in open(os.path.join(ROOT, node_file)).read(), node_file
+        for expected in ('ros_ws/src/dc_designer/dc_designer/designer_node.py',
                          # the live demo, the probes and the soak monitor start rclpy
                          # through dc_plant.executor.BackgroundNode
                          'ros_ws/src/dc_plant/dc_plant/executor.py',

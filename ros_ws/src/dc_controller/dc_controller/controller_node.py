@@ -37,14 +37,11 @@ import threading
 from dc_controller.gain import (check_bound, check_state, control_input, ExplorationNoise,
                                 GainError, GainState, parse_covariance, StateError)
 from dc_plant.contract import GAIN_QOS, LOOP_QOS
-from dc_plant.executor import declare_executor_parameter, spin
-from dc_plant.ros_env import confine_to_localhost
+from dc_plant.executor import run_node
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -291,18 +288,7 @@ class ControllerNode(Node):
 
 def main(args=None):
     """Run the controller node until shutdown; exit code 2 on a bad parameter."""
-    confine_to_localhost()
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        spin(node, declare_executor_parameter(node))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ControllerNode, args)
 
 
 if __name__ == '__main__':

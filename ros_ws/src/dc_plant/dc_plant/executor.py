@@ -138,3 +138,28 @@ class BackgroundNode:
         self._spin_executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()
         self.context.try_shutdown()
+
+
+def run_node(node_class, args=None):
+    """
+    Run a loop node the ROS way: confine discovery, init, spin, always shut down cleanly.
+
+    ``node_class()`` builds the node (a bad parameter raises ``SystemExit`` with status 2
+    from its constructor, which passes through); its ``executor`` parameter picks the
+    executor. Ctrl-C and an external shutdown end the spin quietly.
+    """
+    from dc_plant.ros_env import confine_to_localhost
+    import rclpy
+
+    confine_to_localhost()  # DDS stays on this machine unless the caller chose a range
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_class()
+        spin(node, declare_executor_parameter(node))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -39,15 +39,12 @@ published.
 import array
 
 from dc_plant.contract import LOOP_QOS
-from dc_plant.executor import declare_executor_parameter, spin
-from dc_plant.ros_env import confine_to_localhost
+from dc_plant.executor import run_node
 from dc_plant.stepper import (
     PARAMETER_DEFAULTS, PARAMETER_DESCRIPTIONS, ParameterError, plant_config_from_parameters,
     PlantStepper, REFUSALS, RUNTIME_PARAMETERS, validate_runtime_parameter)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from sensor_msgs.msg import JointState
@@ -341,18 +338,7 @@ class PlantNode(Node):
 
 def main(args=None):
     """Run the plant node until shut down (exit status 2 on an invalid parameter)."""
-    confine_to_localhost()  # DDS stays on this machine unless the caller chose a range
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlantNode()
-        spin(node, declare_executor_parameter(node))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PlantNode, args)
 
 
 if __name__ == '__main__':
