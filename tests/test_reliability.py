@@ -616,6 +616,8 @@ PERSIST_EVERY = 500
 PAIRS_BEFORE_FIRST_KILL = 1000
 PAIRS_BEFORE_SOLVE = 2500  # scenario relaxation on the paper example: a solve of seconds
 IN_FLIGHT_S = 0.4
+PROGRESS_STEPS = 500
+PROGRESS_TIMEOUT_S = 30.0
 
 
 def plant_steps_on(loop, seconds=1.0):
@@ -623,6 +625,23 @@ def plant_steps_on(loop, seconds=1.0):
     first = counter(loop.diagnostics('dc_plant'), 'step')
     time.sleep(seconds)
     return first, counter(loop.diagnostics('dc_plant'), 'step')
+
+
+def plant_progress(loop, steps=PROGRESS_STEPS, timeout_s=PROGRESS_TIMEOUT_S):
+    """
+    Return the plant's step now and once it has gone ``steps`` further (or at the timeout).
+
+    The loop going on is asserted as progress, not as a rate: on a loaded 2-core machine a
+    lockstep loop can stall for a second (seen once in CI right after a SIGKILL of the
+    designer: 59 steps in one second, at 425 Hz before), and a rate over a one-second window
+    then fails a loop that did go on.
+    """
+    first = counter(loop.diagnostics('dc_plant'), 'step')
+    deadline = time.monotonic() + timeout_s
+    last = first
+    while last < first + steps and time.monotonic() < deadline:
+        last = counter(loop.diagnostics('dc_plant'), 'step')
+    return first, last
 
 
 def restart_designer(loop, tag):
@@ -659,7 +678,7 @@ def designer_kill_run(start_loop):
     run['controller_before'] = loop.diagnostics('dc_controller')
     run['kill1_code'] = loop.kill('designer')
     run['persisted1'] = persisted_samples(output_dir)
-    run['steps_without1'] = plant_steps_on(loop)
+    run['steps_without1'] = plant_progress(loop)
     run['controller_without1'] = loop.diagnostics('dc_controller')
     run['restored1'] = restart_designer(loop, 'restart1')
     # 2. Killed in the middle of a solve.
@@ -678,7 +697,7 @@ def designer_kill_run(start_loop):
     while any(alive(pid) for pid in run['children']) and time.monotonic() < deadline:
         time.sleep(0.1)
     run['children_left'] = [pid for pid in run['children'] if alive(pid)]
-    run['steps_without2'] = plant_steps_on(loop)
+    run['steps_without2'] = plant_progress(loop)
     run['controller_without2'] = loop.diagnostics('dc_controller')
     run['restored2'] = restart_designer(loop, 'restart2')
     run['answered_after_kill'] = done.is_set()
@@ -707,7 +726,7 @@ class TestDesignerKilled:
         assert before == (0, [PAPER_K0])
         for key in ('steps_without1', 'steps_without2'):
             first, second = designer_kill_run[key]
-            assert second > first + 100, (key, first, second)
+            assert second >= first + PROGRESS_STEPS, (key, first, second)
         for key in ('controller_without1', 'controller_without2'):
             assert controller_gain(designer_kill_run[key]) == before, key
 
@@ -790,7 +809,9 @@ def controller_kill_run(start_loop):
     loop.wait_for(lambda: counter(loop.diagnostics('dc_plant'), 'step') > first + 500, 30.0,
                   'the plant to step on fresh inputs')
     run['plant_resumed1'] = loop.diagnostics('dc_plant')
-    time.sleep(1.0)
+    first = counter(run['plant_resumed1'], 'step')
+    loop.wait_for(lambda: counter(loop.diagnostics('dc_plant'), 'step') >= first
+                  + PROGRESS_STEPS, PROGRESS_TIMEOUT_S, 'the resumed loop to go on')
     run['plant_resumed2'] = loop.diagnostics('dc_plant')
     return run
 
@@ -824,7 +845,7 @@ class TestControllerKilled:
         first, second = (controller_kill_run[key]
                          for key in ('plant_resumed1', 'plant_resumed2'))
         assert counter(second, 'late_inputs') == counter(first, 'late_inputs')
-        assert counter(second, 'step') > counter(first, 'step') + 100
+        assert counter(second, 'step') >= counter(first, 'step') + PROGRESS_STEPS
         # The inputs of the restarted controller are K_NEW x exactly (no exploration).
         probe = controller_kill_run['loop'].probe
         steps, X, _ = probe.node_states(counter(first, 'step'))
