@@ -106,18 +106,24 @@ def assert_confined(loop):
 
 # -- a certified redesign on a linear plant ----------------------------------------------------
 
-@pytest.fixture(scope='class')
-def certified_run(start_loop):
-    """Run the linear loop through one redesign to ``max_steps``; return what was seen."""
-    matrices = {'linear.A': LINEAR_A, 'linear.B': LINEAR_B}
+@pytest.fixture(scope='class', params=['single', 'events'])
+def certified_run(start_loop, request):
+    """
+    Run the linear loop through one redesign to ``max_steps``; return what was seen.
+
+    Twice: every node spun by the SingleThreadedExecutor, then by the EventsExecutor
+    (parameter ``executor``), so the faster executor is held to the same counts.
+    """
+    matrices = {'linear.A': LINEAR_A, 'linear.B': LINEAR_B, 'executor': request.param}
     loop = start_loop(
-        'linear',
+        'linear_%s' % request.param,
         plant=dict(matrices, model='linear', W=LINEAR_W, mode='lockstep', seed=3,
                    max_steps=MAX_STEPS, on_divergence='halt',
                    input_timeout_s=LOCKSTEP_TIMEOUT_S),
-        controller={'K': K_START, 'V': [V], 'seed': 4},
-        designer=dict(matrices, model='linear', W=LINEAR_W, V=[V], formulation='dc',
-                      gamma=LINEAR_GAMMA, min_samples=50, persist_every=0))
+        controller={'K': K_START, 'V': [V], 'seed': 4, 'executor': request.param},
+        designer=dict(matrices, model='linear', W=LINEAR_W, V=[V],
+                      formulation='dc', gamma=LINEAR_GAMMA, min_samples=50,
+                      persist_every=0))
     observer = loop.observer
     run = {'loop': loop}
     loop.wait_for(lambda: observer.latest_step() >= 1, 60.0, 'the first plant steps')

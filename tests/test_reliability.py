@@ -564,6 +564,8 @@ BAD_STARTUP = [
     ('designer', {'auto_redesign_period_s': -1.0},
      'parameter auto_redesign_period_s: expected a finite number >= 0'),
     ('designer', {'state_bound': -1.0}, 'parameter state_bound: expected a positive finite'),
+    ('designer', {'executor': 'fast'},
+     "invalid parameter executor: expected one of 'single', 'events' but found 'fast'"),
 ]
 NODE_NAMES = {'plant': 'dc_plant', 'controller': 'dc_controller', 'designer': 'dc_designer'}
 

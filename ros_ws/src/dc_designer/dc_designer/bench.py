@@ -464,7 +464,8 @@ def _wait_for_match(subscription, process, topic):
         time.sleep(0.01)
 
 
-def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='events'):
+def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='events',
+             designer_executor=None):
     """
     Run plant and controller (and the designer) as processes; time the loop from here.
 
@@ -475,6 +476,8 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
     docstring). With ``with_designer``, the designer (paper example, DC,
     strict) runs too, idle over the first half of the steady part; from then on this
     process calls its redesign service back to back until the plant has finished.
+    ``designer_executor`` is the designer's ``executor`` parameter (default
+    ``node_executor``).
 
     Returns
     -------
@@ -563,7 +566,8 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
             processes.append(start_node('designer', {
                 'model': 'paper_example', 'formulation': 'dc', 'gamma': GAMMA,
                 'relax': 'none', 'min_samples': 20, 'persist_every': 0,
-                'output_dir': os.path.join(log_dir, 'designer_output')},
+                'output_dir': os.path.join(log_dir, 'designer_output'),
+                'executor': designer_executor or node_executor},
                 env, log_dir, install_root))
             client = node.create_client(Trigger, '/dc_designer/redesign')
             if not client.wait_for_service(timeout_sec=START_TIMEOUT_S):

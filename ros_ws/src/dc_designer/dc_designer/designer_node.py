@@ -34,6 +34,7 @@ from dc_designer.dataio import DataFileError, save_dataset, save_json
 from dc_designer.design import DesignConfig, DesignResult
 from dc_designer.recorder import check_bound, DEFAULT_BOUND, PairRecorder
 from dc_plant.contract import GAIN_QOS, LOOP_QOS
+from dc_plant.executor import declare_executor_parameter, spin
 from dc_plant.models import make_model
 from dc_plant.ros_env import confine_to_localhost
 from dc_plant.validation import check_psd
@@ -706,8 +707,11 @@ def main(args=None):
     code = 0
     try:
         node = DesignerNode()
+        # The recorder's executor (parameter ``executor``, as for the plant and controller):
+        # 'events' halves the designer's cost per recorded message, CPU the loop shares.
+        kind = declare_executor_parameter(node)
         spinner = NodeSpinner([node.service_node]).start()
-        rclpy.spin(node)
+        spin(node, kind)
     except (ParameterError, DataFileError) as error:
         rclpy.logging.get_logger(NODE_NAME).fatal(str(error))
         code = 2
