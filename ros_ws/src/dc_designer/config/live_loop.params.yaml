@@ -47,3 +47,10 @@ dc_designer:
     # Recorded states and inputs beyond these magnitudes are refused and counted.
     state_bound: 1000000.0
     input_bound: 1000000.0
+    # 'simulate': publish a design only through the trust-region acceptance test on the
+    # model (dc_designer.acceptance): rollouts x horizon steps from the newest states.
+    accept: none
+    accept_rollouts: 64
+    accept_horizon: 1000
+    # rclpy executor of the recorder: 'single' or 'events'.
+    executor: single

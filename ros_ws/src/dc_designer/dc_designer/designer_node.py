@@ -30,9 +30,12 @@ import threading
 import time
 from typing import Optional
 
+from dc_designer.acceptance import (ACCEPT_MODES, AcceptanceConfig, certify_step_on_data,
+                                    check_gain, fit_gain_in_force)
 from dc_designer.dataio import DataFileError, save_dataset, save_json
 from dc_designer.design import DesignConfig, DesignResult
 from dc_designer.recorder import check_bound, DEFAULT_BOUND, PairRecorder
+from dc_designer.workers import watch_parent
 from dc_plant.contract import GAIN_QOS, LOOP_QOS
 from dc_plant.executor import declare_executor_parameter, spin
 from dc_plant.models import make_model
@@ -84,7 +87,16 @@ PARAMETERS = {
                     'one is refused', False),
     'input_bound': (DEFAULT_BOUND, 'largest credible |u_i| of a /dc/input message (and of '
                     'the applied input a state carries); a larger one is refused', False),
+    'accept': ('none', "'none', or 'simulate': publish a design only through the "
+               'trust-region acceptance test on the model (dc_designer.acceptance)', False),
+    'accept_rollouts': (64, 'rollouts per candidate of the acceptance test', False),
+    'accept_horizon': (1000, 'steps per rollout of the acceptance test', False),
 }
+# The gain in force, for the acceptance test, is fitted to the pairs recorded since the last
+# published gain, skipping the first SWITCH_MARGIN_PAIRS of them (the switch itself), from
+# at least MIN_FIT_PAIRS pairs.
+SWITCH_MARGIN_PAIRS = 20
+MIN_FIT_PAIRS = 50
 MATRIX_PARAMETERS = ('linear.A', 'linear.B', 'Q', 'R', 'V', 'W')
 
 
@@ -111,6 +123,7 @@ class Settings:
     auto_redesign_period_s: float
     state_bound: float = DEFAULT_BOUND
     input_bound: float = DEFAULT_BOUND
+    accept_fields: Optional[dict] = None
     warnings: list = field(default_factory=list)
 
 
@@ -196,6 +209,17 @@ def parse_settings(values):
             bounds[name] = check_bound(name, values.get(name, DEFAULT_BOUND))
         except ValueError as error:
             raise ParameterError(name, str(error).split(': ', 1)[-1]) from None
+    accept_fields = None
+    if values.get('accept', 'none') not in ACCEPT_MODES:
+        raise ParameterError('accept', 'expected one of %s but found %r'
+                             % (', '.join("'%s'" % mode for mode in ACCEPT_MODES),
+                                values.get('accept')))
+    if values.get('accept', 'none') == 'simulate':
+        accept_fields = {'rollouts': _integer('accept_rollouts',
+                                              values.get('accept_rollouts', 64), 1),
+                         'horizon': _integer('accept_horizon',
+                                             values.get('accept_horizon', 1000), 1)}
+        AcceptanceConfig(**accept_fields)
     output_dir = values['output_dir'] or default_output_dir()
     output_dir = os.path.abspath(os.path.expanduser(output_dir))
     try:
@@ -211,7 +235,8 @@ def parse_settings(values):
                     window=_integer('window', values['window'], 0),
                     min_samples=min_samples, output_dir=output_dir,
                     persist_every=_integer('persist_every', values['persist_every'], 0),
-                    auto_redesign_period_s=float(period), warnings=warnings, **bounds)
+                    auto_redesign_period_s=float(period), accept_fields=accept_fields,
+                    warnings=warnings, **bounds)
 
 
 def gain_message(K):
@@ -246,18 +271,10 @@ def json_safe(value):
     return value
 
 
-def _watch_parent(parent_pid):
-    """Exit the worker when its parent is gone (a SIGKILLed node must not leave it behind)."""
-    while True:
-        time.sleep(1.0)
-        if os.getppid() != parent_pid:
-            os._exit(0)
-
-
 def _init_worker(parent_pid):
     """Initialise a solver process: low priority, and tied to the node's lifetime."""
     os.nice(10)
-    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
+    watch_parent(parent_pid)  # a SIGKILLed node must not leave it behind
 
 
 def _warm_up():
@@ -266,22 +283,67 @@ def _warm_up():
     return os.getpid()
 
 
-def solve_in_worker(X, U, model_name, model_params, config_fields):
+def solve_in_worker(X, U, model_name, model_params, config_fields, accept_fields=None,
+                    pairs_under_gain=None, seed=0):
     """
-    Run one design in the worker process; return plain, picklable results.
+    Run one design (and its acceptance test) in the worker process; return plain results.
+
+    Parameters
+    ----------
+    X, U : ndarray
+        The recorded pairs, oldest first.
+    model_name, model_params, config_fields : str, dict, dict
+        The model and the :class:`~dc_designer.design.DesignConfig` fields.
+    accept_fields : dict, optional
+        :class:`~dc_designer.acceptance.AcceptanceConfig` fields: a design's gain is then
+        published only through :func:`~dc_designer.acceptance.check_gain` against the gain
+        in force, which is fitted (:func:`~dc_designer.acceptance.fit_gain_in_force`) to
+        the newest pairs recorded under it.
+    pairs_under_gain : int, optional
+        Pairs recorded since the last published gain (``None``: the newest pairs are all
+        taken to be under the gain in force).
+    seed : int
+        Seed of the acceptance test.
 
     Returns
     -------
     dict
-        ``result`` (the ``design --json`` object), ``K`` (ndarray or None) and ``has_gain``.
+        ``result`` (the ``design --json`` object, with ``accept`` and ``K_published`` when
+        the test ran), ``K`` (the gain to publish, ndarray or None) and ``has_gain``.
 
     """
     from dc_designer.design import design_from_data
     model = make_model(model_name, **model_params)
-    result = design_from_data(X, U, model, DesignConfig(**config_fields))
-    return {'result': result.to_json_dict(),
-            'K': None if result.K is None else np.asarray(result.K, dtype=float),
-            'has_gain': bool(result.has_gain)}
+    config = DesignConfig(**config_fields)
+    result = design_from_data(X, U, model, config)
+    out = {'result': result.to_json_dict(),
+           'K': None if result.K is None else np.asarray(result.K, dtype=float),
+           'has_gain': bool(result.has_gain)}
+    if accept_fields is None or not out['has_gain']:
+        return out
+    accept = AcceptanceConfig(**accept_fields)
+    available = len(X) if pairs_under_gain is None else \
+        min(len(X), max(0, int(pairs_under_gain) - SWITCH_MARGIN_PAIRS))
+    n_fit = min(available, accept.starts)
+    try:
+        K_in_force, residual_std = fit_gain_in_force(X[len(X) - n_fit:], U[len(U) - n_fit:],
+                                                     MIN_FIT_PAIRS)
+    except ValueError as error:
+        record = {'accepted': False, 'reason': 'the gain in force: %s' % error}
+    else:
+        check = check_gain(model, K_in_force, out['K'], X[len(X) - n_fit:], accept, seed,
+                           certify_step=certify_step_on_data(X, U, model, config))
+        record = dict(check.to_json_dict(), fitted_pairs=int(n_fit),
+                      fit_residual_std=residual_std.tolist())
+        if check.accepted:
+            out['K'] = np.asarray(check.K, dtype=float)
+    out['has_gain'] = bool(record['accepted'])
+    if not record['accepted']:
+        out['K'] = None
+        out['result']['reason'] = 'refused by the acceptance test: %s' % record['reason']
+    out['result']['accept'] = record
+    out['result']['K_published'] = None if out['K'] is None else out['K'].tolist()
+    return out
 
 
 def failed_result(config_fields, status, reason, n_samples):
@@ -326,6 +388,9 @@ class DesignerNode(Node):
         self._persister = None
         try:
             self._values = self._declare_parameters()
+            # The recorder's executor (parameter ``executor``, as for the plant and the
+            # controller): 'events' costs less per recorded message, CPU the loop shares.
+            self.executor_kind = declare_executor_parameter(self)
             self._settings = parse_settings(self._values)
             for warning in self._settings.warnings:
                 self.get_logger().warning(warning)
@@ -386,6 +451,7 @@ class DesignerNode(Node):
         self.iteration = _existing_iterations(self.output_dir)
         self.redesigns = 0
         self.published_gains = 0
+        self._published_at = None  # pairs recorded in all when the last gain was published
         self.last_result = None
         self.last_redesign_s = None
         self._last_redesign_end = time.monotonic()
@@ -419,8 +485,10 @@ class DesignerNode(Node):
         self.get_logger().info(
             'recording %s and %s for model %s (n_x=%d, n_u=%d); %s; output_dir %s'
             % (STATE_TOPIC, INPUT_TOPIC, settings.model_name, self.n_x, self.n_u,
-               ', '.join('%s=%s' % item for item in sorted(settings.config_fields.items())
-                         if item[1] is not None),
+               ', '.join(['%s=%s' % item for item in sorted(settings.config_fields.items())
+                          if item[1] is not None]
+                         + ['accept=%s' % ('none' if settings.accept_fields is None else
+                                           'simulate %s' % settings.accept_fields)]),
                self.output_dir))
 
     def _start_pool(self):
@@ -516,12 +584,14 @@ class DesignerNode(Node):
         if period > 0 and time.monotonic() - self._last_redesign_end >= period:
             self.redesign(trigger='timer')
 
-    def _solve(self, snapshot, settings):
+    def _solve(self, snapshot, settings, pairs_under_gain=None):
         """Run the design in the worker process; return ``(result dict, K, has_gain)``."""
         fields = settings.config_fields
         try:
             future = self._pool.submit(solve_in_worker, snapshot.X, snapshot.U,
-                                       settings.model_name, settings.model_params, fields)
+                                       settings.model_name, settings.model_params, fields,
+                                       settings.accept_fields, pairs_under_gain,
+                                       self.iteration)
             out = future.result()
             return out['result'], out['K'], out['has_gain']
         except BrokenProcessPool as error:
@@ -568,7 +638,9 @@ class DesignerNode(Node):
                                    'only %d recorded pairs; min_samples is %d'
                                    % (n, settings.min_samples), n)
         else:
-            result, K, has_gain = self._solve(snapshot, settings)
+            under_gain = None if self._published_at is None else \
+                samples - self._published_at
+            result, K, has_gain = self._solve(snapshot, settings, under_gain)
         publish = bool(has_gain and K is not None and np.shape(K) == (self.n_u, self.n_x)
                        and np.all(np.isfinite(K)))
         body = json_safe(dict(result, iteration=iteration, samples=samples,
@@ -583,13 +655,16 @@ class DesignerNode(Node):
         if publish and not self._closing:
             self.gain_publisher.publish(gain_message(K))
             self.published_gains += 1
+            self._published_at = self.recorder.samples
         self.last_result = body
+        accept = body.get('accept')
         self.get_logger().info(
-            'redesign %d (%s): samples %d (used %d), status %s, K %s, scope %s, %.0f ms%s'
+            'redesign %d (%s): samples %d (used %d), status %s, K %s, scope %s, %.0f ms%s%s'
             % (iteration, trigger, samples, n, body['status'],
                np.array2string(np.asarray(K), precision=4) if publish else 'none',
                body.get('certified_scope'), 1000 * (time.perf_counter() - started),
-               '' if body.get('reason') is None else ', reason: %s' % body['reason']))
+               '' if body.get('reason') is None else ', reason: %s' % body['reason'],
+               '' if accept is None else ', acceptance test: %s' % accept['reason']))
         return body
 
     # -- diagnostics ----------------------------------------------------------------------
@@ -707,11 +782,8 @@ def main(args=None):
     code = 0
     try:
         node = DesignerNode()
-        # The recorder's executor (parameter ``executor``, as for the plant and controller):
-        # 'events' halves the designer's cost per recorded message, CPU the loop shares.
-        kind = declare_executor_parameter(node)
         spinner = NodeSpinner([node.service_node]).start()
-        spin(node, kind)
+        spin(node, node.executor_kind)
     except (ParameterError, DataFileError) as error:
         rclpy.logging.get_logger(NODE_NAME).fatal(str(error))
         code = 2

@@ -7,6 +7,7 @@ Usage::
         [--k0 0,0] [--gamma 10] [--relax trim] [--formulation dc] [--window 0]
         [--model paper_example | --model linear --A a11,a12,.. --B b11,..]
         [--seed 0] [--workers 1] [--json FILE] [--plot FILE.png]
+        [--accept none|simulate] [--accept-rollouts 64] [--accept-horizon 1000]
         [--yardstick-k K] [--yardstick-cost C] [--no-progress]
 
 Each seed runs one closed loop from ``x0 = 0`` under ``K0``: a block of ``steps`` steps of
@@ -14,7 +15,10 @@ the plant (with its ``W`` and ``V`` noise), then a redesign from the recorded ``
 (the newest ``window`` pairs, 0 = all) with the design core of the designer node
 (:func:`dc_designer.design.design_from_data`), and so on for ``redesigns`` redesigns; the
 plant never restarts. A new gain is applied only when the design returns one
-(``has_gain``); a refusal keeps the gain in force and is counted. A seed whose state
+(``has_gain``) and, with ``--accept simulate``, only the step towards it that passes the
+acceptance test of :mod:`dc_designer.acceptance` (rollouts on the model from the newest
+block's states, noise seeded apart from the plant's); a refusal of either kind keeps the
+gain in force and is counted. A seed whose state
 leaves ``|x|_inf < 100`` (or becomes non-finite) has diverged: it stops there and its
 remaining blocks cost ``inf``.
 
@@ -28,14 +32,18 @@ import concurrent.futures
 from dataclasses import asdict, dataclass, field
 import json
 import multiprocessing
+import os
 import queue
 import re
 import sys
 import time
 
+from dc_designer.acceptance import (ACCEPT_MODES, AcceptanceConfig, certify_step_on_data,
+                                    check_gain)
 from dc_designer.design import design_from_data, DesignConfig, RELAXATIONS, VARIANTS
 from dc_designer.progress import Progress
 from dc_designer.sdp import FORMULATIONS
+from dc_designer.workers import watch_parent
 from dc_plant.models import make_model, MODELS
 from dc_plant.simulation import simulate_closed_loop
 import numpy as np
@@ -76,6 +84,12 @@ class IterateSettings:
         Newest recorded pairs each redesign sees (0 = all).
     seed : int
         Base seed; seed ``i`` uses ``SeedSequence([seed, i])``.
+    accept : {'none', 'simulate'}
+        ``'simulate'``: a designed gain is applied only through the trust-region acceptance
+        test of :mod:`dc_designer.acceptance` (its rollouts seeded by
+        ``SeedSequence([seed, i, 1, redesign])``, apart from the plant's noise).
+    accept_rollouts, accept_horizon : int
+        Its rollouts and their length.
 
     """
 
@@ -92,11 +106,24 @@ class IterateSettings:
     backend: str = 'clarabel'
     window: int = 0
     seed: int = 0
+    accept: str = 'none'
+    accept_rollouts: int = 64
+    accept_horizon: int = 1000
 
     def design_config(self):
         """Return the design settings of every redesign."""
         return DesignConfig(formulation=self.formulation, gamma=self.gamma, relax=self.relax,
                             variant=self.variant, backend=self.backend)
+
+    def acceptance_config(self):
+        """Return the acceptance test's settings (``None`` without one)."""
+        if self.accept not in ACCEPT_MODES:
+            raise ValueError('accept: expected one of %s but found %r'
+                             % (', '.join(ACCEPT_MODES), self.accept))
+        if self.accept == 'none':
+            return None
+        return AcceptanceConfig(rollouts=self.accept_rollouts, horizon=self.accept_horizon,
+                                bound=DIVERGENCE_BOUND, starts=self.steps)
 
     def model(self):
         """Build the plant (and design) model."""
@@ -120,7 +147,8 @@ class SeedOutcome:
         Block in which the state left the bound.
     designs : list of dict
         Per redesign: ``status``, ``has_gain``, ``reason``, ``certified_scope``,
-        ``discarded``, ``n_samples``.
+        ``discarded``, ``n_samples``, ``applied`` and, with an acceptance test, ``accept``
+        (:meth:`dc_designer.acceptance.AcceptanceResult.to_json_dict`).
     design_times_s : list of float
         Wall time of each redesign (kept apart: it is the only non-reproducible output).
 
@@ -174,6 +202,7 @@ def run_seed(settings, index, report=None):
     """
     model = settings.model()
     config = settings.design_config()
+    acceptance = settings.acceptance_config()
     rng = seed_rng(settings.seed, index)
     n_blocks = settings.redesigns + 1
     K = np.array(settings.k0, dtype=float).reshape(model.n_u, model.n_x)
@@ -202,6 +231,15 @@ def run_seed(settings, index, report=None):
             if settings.window:
                 X_all, U_all = X_all[-settings.window:], U_all[-settings.window:]
             K_new, record, elapsed = _design(X_all, U_all, model, config)
+            if K_new is not None and acceptance is not None:
+                check = check_gain(
+                    model, K, K_new, X_all, acceptance,
+                    np.random.SeedSequence([settings.seed, index, 1, block]).generate_state(1)[0],
+                    certify_step=certify_step_on_data(X_all, U_all, model, config))
+                record['accept'] = check.to_json_dict()
+                elapsed += check.elapsed_s
+                K_new = check.K
+            record['applied'] = K_new is not None
             designs.append(record)
             times.append(float(elapsed))
             if K_new is not None:
@@ -215,10 +253,11 @@ def run_seed(settings, index, report=None):
 _REPORT_QUEUE = None
 
 
-def _init_worker(report_queue):
-    """Keep the progress queue of this worker process."""
+def _init_worker(report_queue, parent_pid):
+    """Keep the progress queue of this worker process; end it with its parent."""
     global _REPORT_QUEUE
     _REPORT_QUEUE = report_queue
+    watch_parent(parent_pid)
 
 
 def _run_seed_in_worker(settings, index):
@@ -243,7 +282,7 @@ def run_seeds(settings, workers=1, progress=None):
     report_queue = context.Queue()
     with concurrent.futures.ProcessPoolExecutor(
             max_workers=workers, mp_context=context, initializer=_init_worker,
-            initargs=(report_queue,)) as pool:
+            initargs=(report_queue, os.getpid())) as pool:
         futures = [pool.submit(_run_seed_in_worker, settings, index)
                    for index in range(settings.seeds)]
         try:
@@ -314,12 +353,15 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
     diverged = [outcome.index for outcome in outcomes if outcome.diverged_block is not None]
     by_redesign = [0] * settings.redesigns
     attempted = [0] * settings.redesigns
+    by_acceptance = 0
     status_counts = {}
     for outcome in outcomes:
         for redesign, record in enumerate(outcome.designs):
             attempted[redesign] += 1
-            if not record['has_gain']:
+            if not record['applied']:
                 by_redesign[redesign] += 1
+            if record['has_gain'] and not record['applied']:
+                by_acceptance += 1
             status_counts[record['status']] = status_counts.get(record['status'], 0) + 1
     times = [t for outcome in outcomes for t in outcome.design_times_s]
     final_median = median[-1] if median else None
@@ -332,6 +374,7 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
         'divergence_blocks': {str(outcome.index): outcome.diverged_block
                               for outcome in outcomes if outcome.diverged_block is not None},
         'refusals': {'total': int(sum(by_redesign)), 'by_redesign': by_redesign,
+                     'by_acceptance_test': by_acceptance,
                      'designs_by_redesign': attempted,
                      'status_counts': dict(sorted(status_counts.items()))},
         'diverged_handling': DIVERGED_HANDLING,
@@ -504,6 +547,13 @@ def build_parser():
                         help='base seed; seed i draws from SeedSequence([seed, i])')
     parser.add_argument('--workers', type=_typed('--workers', int, 1), default=1,
                         help='processes (spawn); the numbers do not depend on it')
+    parser.add_argument('--accept', choices=ACCEPT_MODES, default='none',
+                        help="'simulate': apply a design only through the trust-region "
+                        'acceptance test on the model (default none)')
+    parser.add_argument('--accept-rollouts', type=_typed('--accept-rollouts', int, 1),
+                        default=64, help='rollouts per candidate (default 64)')
+    parser.add_argument('--accept-horizon', type=_typed('--accept-horizon', int, 1),
+                        default=1000, help='steps per rollout (default 1000)')
     parser.add_argument('--json', metavar='FILE', help='write the results as JSON')
     parser.add_argument('--plot', metavar='FILE.png', help='write the cost and gain paths')
     parser.add_argument('--yardstick-k', type=lambda t: _numbers(t, '--yardstick-k'),
@@ -540,9 +590,11 @@ def settings_from_args(args, parser):
         k0=np.reshape(args.k0, (model.n_u, model.n_x)).tolist(), seeds=args.seeds,
         redesigns=args.redesigns, steps=args.steps, gamma=args.gamma,
         formulation=args.formulation, relax=args.relax, variant=args.variant,
-        backend=args.backend, window=args.window, seed=args.seed)
+        backend=args.backend, window=args.window, seed=args.seed, accept=args.accept,
+        accept_rollouts=args.accept_rollouts, accept_horizon=args.accept_horizon)
     try:
         settings.design_config()
+        settings.acceptance_config()
     except ValueError as error:
         parser.error(str(error))
     return settings
@@ -631,10 +683,12 @@ def format_summary(summary):
         lines.append('%5d   %19s  %17s  %s'
                      % (b, cell(summary['cost_median_by_redesign'][b]),
                         cell(summary['cost_median_survivors_by_redesign'][b]), refused))
-    lines.append('divergences %d of %d seeds %s; refusals %d of %d designs; %.0f s'
+    lines.append('divergences %d of %d seeds %s; refusals %d of %d designs (%d by the '
+                 'acceptance test); %.0f s'
                  % (summary['divergences'], summary['seeds'], summary['diverged_seeds'],
                     summary['refusals']['total'],
-                    sum(summary['refusals']['designs_by_redesign']), summary['elapsed_s']))
+                    sum(summary['refusals']['designs_by_redesign']),
+                    summary['refusals']['by_acceptance_test'], summary['elapsed_s']))
     if summary['target'] is not None:
         lines.append('target (no divergence, final median <= %.3f): %s'
                      % (summary['target']['final_cost_limit'],

@@ -275,6 +275,10 @@ def build_parser():
     parser.add_argument('--relax', default='trim', choices=RELAXATIONS,
                         help="designer relaxation (default trim; 'none' = strict designs "
                         'only, which the paper example refuses as infeasible)')
+    parser.add_argument('--accept', default='none', choices=('none', 'simulate'),
+                        help="designer acceptance test: 'simulate' publishes a design only "
+                        'through the trust-region test on the model (dc_designer.acceptance; '
+                        'default none)')
     parser.add_argument('--iterations', type=int, default=5, help='redesigns (default 5)')
     parser.add_argument('--steps-per-iteration', type=int, default=500,
                         help='steps of each block before a redesign (default 500)')
@@ -352,13 +356,13 @@ class Demo:
         env['ROS_LOG_DIR'] = os.path.join(log_dir, 'ros_log')
         self.domain_id = int(env['ROS_DOMAIN_ID'])
         self.say('live demo: paper example, lockstep, K0 = %s; designer dc, gamma %g, relax '
-                 '%s, window %s; ROS domain %s, discovery %s; logs in %s'
-                 % (format_gain(self.K0), args.gamma, args.relax,
+                 '%s, accept %s, window %s; ROS domain %s, discovery %s; logs in %s'
+                 % (format_gain(self.K0), args.gamma, args.relax, args.accept,
                     '%d pairs (the newest block)' % self.window if self.window else 'all data',
                     env['ROS_DOMAIN_ID'], env['ROS_AUTOMATIC_DISCOVERY_RANGE'], log_dir))
         designer = {'model': 'paper_example', 'formulation': 'dc', 'gamma': args.gamma,
                     'relax': args.relax, 'output_dir': designer_dir, 'persist_every': 0,
-                    'window': self.window}
+                    'window': self.window, 'accept': args.accept}
         controller = {'K': self.K0.reshape(-1).tolist(), 'seed': args.seed + 1}
         plant = {'model': 'paper_example', 'mode': 'lockstep', 'seed': args.seed,
                  'on_divergence': 'reset'}
@@ -510,8 +514,11 @@ class Demo:
                        **{key: body.get(key) for key in (
                            'status', 'certified', 'certified_scope', 'K', 'n_samples',
                            'n_vertices', 'divergence', 'reason', 'samples', 'published')})
+            # With the acceptance test, the gain published is the step it took (K_published).
+            row['K_published'] = body.get('K_published', body.get('K') if success else None)
+            row['accept_alpha'] = (body.get('accept') or {}).get('alpha')
             if success:
-                gain = self.wait_for_gain(body['K'], version)
+                gain = self.wait_for_gain(row['K_published'], version)
                 gain, version = self.gain_in_force()
             row['plant_divergences'] = self.reported_divergences
             self.rows.append(row)
@@ -549,6 +556,9 @@ class Demo:
         if row['success']:
             text += ', K=%s, divergence %s, certified on %s' % (
                 format_gain(row['K']), _number(row['divergence']), row['certified_scope'])
+            if row.get('accept_alpha') is not None:
+                text += '; acceptance test took alpha %g: K=%s published' % (
+                    row['accept_alpha'], format_gain(row['K_published']))
         else:
             text += ' -- REFUSED, no gain published, K stays %s; reason: %s' % (
                 format_gain(row['gain_in_force']), row['reason'])
@@ -561,7 +571,8 @@ class Demo:
             'ros_domain_id': self.domain_id,
             'config': {'model': 'paper_example', 'mode': 'lockstep', 'K0': self.K0.tolist(),
                        'formulation': 'dc', 'gamma': args.gamma, 'relax': args.relax,
-                       'seed': args.seed, 'steps_per_iteration': args.steps_per_iteration,
+                       'accept': args.accept, 'seed': args.seed,
+                       'steps_per_iteration': args.steps_per_iteration,
                        'iterations': args.iterations, 'on_divergence': 'reset',
                        'window': self.window},
             'iterations': self.rows,

@@ -30,6 +30,7 @@ from dc_designer import experiment
 from dc_designer.experiment import (CONTROLLERS, DEPARTURES, MODES, PAPER_TABLE1,
                                     SWEEP_GAMMAS)
 from dc_designer.progress import Progress
+from dc_designer.workers import watch_parent
 import numpy as np
 
 # --no-<flag> of every departure, in DEPARTURES order.
@@ -161,8 +162,9 @@ def run_trials(protocol, n_trials, workers, progress):
             progress.update(len(chunk))
         return outcomes
     context = multiprocessing.get_context('spawn')
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers,
-                                                mp_context=context) as pool:
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                                initializer=watch_parent,
+                                                initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(experiment.run_chunk, protocol, chunk): len(chunk)
                    for chunk in chunks}
         try:

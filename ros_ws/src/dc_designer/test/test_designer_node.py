@@ -14,7 +14,8 @@ import threading
 import time
 
 from dc_designer.dataio import load_dataset
-from dc_designer.designer_node import DesignerNode, NodeSpinner, ParameterError
+from dc_designer.designer_node import (DesignerNode, NodeSpinner, ParameterError,
+                                       solve_in_worker)
 from dc_plant.contract import GAIN_QOS, LOOP_QOS
 from dc_plant.models import make_model
 from diagnostic_msgs.msg import DiagnosticArray
@@ -175,6 +176,9 @@ def linear_overrides(**extra):
     ({'state_bound': 0.0}, 'state_bound'),
     ({'input_bound': float('inf')}, 'input_bound'),
     ({'output_dir': '/proc/dc_designer_cannot_be_here'}, 'output_dir'),
+    ({'accept': 'maybe'}, 'accept'),
+    ({'accept': 'simulate', 'accept_rollouts': 0}, 'accept_rollouts'),
+    ({'accept': 'simulate', 'accept_horizon': -1}, 'accept_horizon'),
 ])
 def test_bad_parameters_at_start_up_name_the_parameter(
         ros_context, tmp_path, overrides, name):
@@ -306,6 +310,60 @@ def test_redesign_publishes_a_certified_gain_while_recording_goes_on(
     assert json.loads((out / 'latest.json').read_text()) == body
     assert len(load_dataset(out / 'dataset.npz')['X']) >= body['n_samples']
     assert designer.published_gains == 1
+
+
+LINEAR_FIELDS = {'formulation': 'dc', 'gamma': 10.0, 'variant': 'paper', 'relax': 'none',
+                 'min_samples': 20, 'W': np.diag([0.01, 0.01])}
+ACCEPT_FIELDS = {'rollouts': 16, 'horizon': 300}
+
+
+def test_worker_acceptance_fits_the_gain_in_force_and_gates_the_gain():
+    X, U = linear_data(600, seed=5)
+    params = {'A': A_LINEAR, 'B': B_LINEAR}
+    out = solve_in_worker(X, U, 'linear', params, LINEAR_FIELDS, ACCEPT_FIELDS, None, 1)
+    accept = out['result']['accept']
+    assert out['result']['status'] == 'optimal'
+    # The data were recorded under K = 0: that is the gain in force the test compares with.
+    np.testing.assert_allclose(accept['K_incumbent'], [[0.0, 0.0]], atol=0.05)
+    assert accept['fitted_pairs'] == 500  # the newest AcceptanceConfig.starts pairs
+    np.testing.assert_allclose(accept['fit_residual_std'], [np.sqrt(0.05)], rtol=0.15)
+    assert out['has_gain'] == accept['accepted']
+    if accept['accepted']:
+        np.testing.assert_allclose(out['K'], out['result']['K_published'])
+        np.testing.assert_allclose(out['K'], accept['K'])
+    else:
+        assert out['K'] is None and out['result']['K_published'] is None
+        assert out['result']['reason'].startswith('refused by the acceptance test')
+    # Too few pairs since the last published gain: no estimate, so nothing is published.
+    out = solve_in_worker(X, U, 'linear', params, LINEAR_FIELDS, ACCEPT_FIELDS, 40, 1)
+    assert out['has_gain'] is False and out['K'] is None
+    assert 'only 20 pairs under the gain in force' in out['result']['accept']['reason']
+    # Without an acceptance test the design's gain is returned as it is.
+    out = solve_in_worker(X, U, 'linear', params, LINEAR_FIELDS)
+    assert out['has_gain'] and 'accept' not in out['result']
+
+
+def test_redesign_through_the_acceptance_test_publishes_what_it_accepted(
+        make_designer, driver):
+    designer = make_designer(**linear_overrides(formulation='dc', gamma=10.0,
+                                                accept='simulate', accept_rollouts=16,
+                                                accept_horizon=300))
+    X, U = linear_data(600, seed=3)
+    assert driver.feed(designer, X, U) == 600
+    assert driver.client.wait_for_service(timeout_sec=10.0)
+    future = driver.client.call_async(Trigger.Request())
+    wait_until(future.done, 120, 'the redesign response')
+    body = json.loads(future.result().message)
+    accept = body['accept']
+    assert body['status'] == 'optimal', body
+    assert future.result().success is body['published'] is accept['accepted'], body
+    if accept['accepted']:
+        wait_until(lambda: len(driver.gains) == 1, 10, 'the gain on /dc/gain')
+        np.testing.assert_allclose(np.array(driver.gains[0].data).reshape(1, 2),
+                                   body['K_published'], rtol=1e-12)
+    else:
+        time.sleep(1.0)
+        assert driver.gains == [] and designer.published_gains == 0
 
 
 def test_data_survive_a_restart(make_designer, driver, tmp_path):

@@ -155,7 +155,7 @@ def test_yardstick_defaults_for_the_paper_example(tmp_path):
     assert summary['yardstick']['K'] == [-0.1026, -1.7815]
     assert summary['yardstick']['cost'] == pytest.approx(7.165)
     assert summary['refusals'] == {'total': 0, 'by_redesign': [], 'designs_by_redesign': [],
-                                   'status_counts': {}}
+                                   'by_acceptance_test': 0, 'status_counts': {}}
     assert main(['--seeds', '1', '--redesigns', '0', '--steps', '20', '--no-progress',
                  '--yardstick-cost', '5', '--json', str(path)]) == 0
     assert json.loads(path.read_text())['yardstick']['cost'] == 5.0
@@ -171,3 +171,44 @@ def test_negative_lists_and_bad_options(capsys):
             main(argv + ['--no-progress'])
         assert exit_info.value.code == 2
         assert word in capsys.readouterr().err
+
+
+def test_acceptance_test_gates_every_applied_gain():
+    # On the linear plant the strict DC designs exist; with --accept simulate each one is
+    # applied only as the step the acceptance test took, and a refused one keeps the gain.
+    settings = linear_settings(accept='simulate', accept_rollouts=16, accept_horizon=200,
+                               seeds=2, redesigns=4)
+    outcomes = run_seeds(settings)
+    summary = summarise(settings, outcomes, None, 0.0)
+    by_acceptance = 0
+    for outcome in outcomes:
+        for block, record in enumerate(outcome.designs):
+            K_before = np.array(outcome.K_path[block])
+            K_after = np.array(outcome.K_path[block + 1])
+            assert record['has_gain'], record
+            accept = record['accept']
+            assert record['applied'] == accept['accepted']
+            np.testing.assert_allclose(accept['K_incumbent'], K_before)
+            if accept['accepted']:
+                step = K_before + accept['alpha'] * (np.array(accept['K_design']) - K_before)
+                np.testing.assert_allclose(K_after, step)
+                passed = accept['candidates'][-1]
+                assert passed['diverged'] == 0 and 2 * passed['wins'] > 16
+                assert passed['median_cost'] < accept['incumbent_median_cost']
+            else:
+                by_acceptance += 1
+                np.testing.assert_array_equal(K_after, K_before)
+    assert summary['refusals']['by_acceptance_test'] == by_acceptance
+    assert summary['refusals']['total'] == by_acceptance
+    # The first design improves on the poor K0 by far: it is taken.
+    assert all(outcome.designs[0]['applied'] for outcome in outcomes)
+    # Reproducible: the acceptance rollouts are seeded from the seed, not the clock.
+    again = run_seed(settings, 0)
+    assert again.K_path == outcomes[0].K_path and again.cost_path == outcomes[0].cost_path
+
+
+def test_bad_accept_option_is_refused(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(['--accept', 'maybe', '--seeds', '1', '--redesigns', '0'])
+    assert exit_info.value.code == 2
+    assert "--accept: invalid choice: 'maybe'" in capsys.readouterr().err

@@ -50,8 +50,8 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
         Number of steps.
     rng : numpy.random.Generator
         Source of the process noise ``w ~ N(0, W)`` and exploration noise ``v ~ N(0, V)``.
-    x0 : array_like, shape (n_x,), optional
-        Initial state, default zero.
+    x0 : array_like, shape (n_x,) or (trials, n_x), optional
+        Initial state of every trial, or one per trial; default zero.
     trials : int
         Number of independent trials.
     V, W, Q, R : array_like, optional
@@ -76,7 +76,14 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
     chol_v = _sqrt_psd(V)
     X = np.full((trials, steps + 1, n_x), np.nan)
     U = np.full((trials, steps, n_u), np.nan)
-    x = np.zeros((trials, n_x)) if x0 is None else np.tile(np.asarray(x0, float), (trials, 1))
+    if x0 is None:
+        x = np.zeros((trials, n_x))
+    else:
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape not in ((n_x,), (trials, n_x)):
+            raise ValueError('x0: expected shape (%d,) or (%d, %d) but found %s'
+                             % (n_x, trials, n_x, x0.shape))
+        x = np.broadcast_to(x0, (trials, n_x)).copy()
     X[:, 0] = x
     alive = np.all(np.isfinite(x), axis=1) & (np.max(np.abs(x), axis=1) < bound)
     for k in range(steps):

@@ -1,0 +1,147 @@
+"""Tests of the simulated trust-region acceptance test (``dc_designer.acceptance``)."""
+
+from dc_designer.acceptance import (AcceptanceConfig, certify_step_on_data, check_gain,
+                                    fit_gain_in_force, rollout_costs)
+from dc_designer.design import DesignConfig
+from dc_plant.models import make_model
+from dc_plant.simulation import simulate_closed_loop
+import numpy as np
+import pytest
+import scipy.linalg
+
+A = [[1.02, 0.1], [0.0, 0.95]]
+B = [[0.0], [0.5]]
+K_POOR = np.array([[-0.2, -0.5]])  # stabilising, spectral radius about 0.92
+K_UNSTABLE = np.array([[0.5, 1.0]])  # spectral radius above 1
+SMALL = AcceptanceConfig(rollouts=16, horizon=300, starts=200)
+
+
+def linear_model():
+    return make_model('linear', A=A, B=B, W=[[0.02, 0.0], [0.0, 0.02]])
+
+
+def lqr_gain(model):
+    """Return the discrete LQR gain ``u = K x`` from scipy's Riccati solver (independent)."""
+    P = scipy.linalg.solve_discrete_are(model.A, model.B, model.Q, model.R)
+    return -np.linalg.solve(model.R + model.B.T @ P @ model.B, model.B.T @ P @ model.A)
+
+
+def recorded_states(model, K, steps=400, seed=0):
+    run = simulate_closed_loop(model, K, steps, np.random.default_rng(seed))
+    return run.X[0, :-1], run.U[0]
+
+
+def spectral_radius(model, K):
+    return max(abs(np.linalg.eigvals(model.A + model.B @ K)))
+
+
+def test_better_gain_is_accepted_whole():
+    model = linear_model()
+    states, _ = recorded_states(model, K_POOR)
+    K_lqr = lqr_gain(model)
+    result = check_gain(model, K_POOR, K_lqr, states, SMALL, seed=1)
+    assert result.accepted and result.alpha == 1.0, result.reason
+    np.testing.assert_allclose(result.K, K_lqr)
+    assert result.candidates[0]['median_cost'] < result.incumbent_median_cost
+    assert result.candidates[0]['diverged'] == 0
+    assert 2 * result.candidates[0]['wins'] > SMALL.rollouts
+
+
+def test_unstable_design_is_never_accepted_as_is():
+    model = linear_model()
+    states, _ = recorded_states(model, K_POOR)
+    result = check_gain(model, K_POOR, K_UNSTABLE, states,
+                        AcceptanceConfig(rollouts=16, horizon=2000, starts=200), seed=2)
+    assert result.candidates[0]['alpha'] == 1.0
+    assert result.candidates[0]['diverged'] > 0
+    if result.accepted:
+        # Only a short step can pass, and it must be stable and better on the rollouts.
+        assert result.alpha < 1.0
+        assert spectral_radius(model, result.K) < 1.0
+        assert result.candidates[-1]['median_cost'] < result.incumbent_median_cost
+        expected = K_POOR + result.alpha * (K_UNSTABLE - K_POOR)
+        np.testing.assert_allclose(result.K, expected)
+
+
+def test_a_worse_design_is_refused_and_the_gain_stays():
+    # From the optimal gain every step towards a design far from it costs more.
+    model = linear_model()
+    K_lqr = lqr_gain(model)
+    states, _ = recorded_states(model, K_lqr)
+    result = check_gain(model, K_lqr, K_lqr + [[2.0, 2.0]], states, SMALL, seed=3)
+    assert not result.accepted and result.K is None and result.alpha is None
+    assert len(result.candidates) == len(SMALL.alphas)
+    assert 'no step' in result.reason
+
+
+def test_common_random_numbers_and_reproducibility():
+    model = linear_model()
+    states, _ = recorded_states(model, K_POOR)
+    x0s = states[:8]
+    stable_a, cost_a = rollout_costs(model, K_POOR, x0s, 200, seed=5, bound=100.0)
+    stable_b, cost_b = rollout_costs(model, K_POOR, x0s, 200, seed=5, bound=100.0)
+    np.testing.assert_array_equal(cost_a, cost_b)
+    assert stable_a.all() and stable_b.all()
+    first = check_gain(model, K_POOR, lqr_gain(model), states, SMALL, seed=9).to_json_dict()
+    second = check_gain(model, K_POOR, lqr_gain(model), states, SMALL, seed=9).to_json_dict()
+    first.pop('elapsed_s')
+    second.pop('elapsed_s')
+    assert first == second
+
+
+def test_uncertified_steps_are_passed_over():
+    model = linear_model()
+    states, _ = recorded_states(model, K_POOR)
+    seen = []
+
+    def refuse(K):
+        seen.append(np.array(K))
+        return False, 'none'
+
+    # A design the rollouts refuse at alpha = 1 but may take at a shorter step.
+    result = check_gain(model, K_POOR, K_UNSTABLE, states,
+                        AcceptanceConfig(rollouts=16, horizon=2000, starts=200), seed=2,
+                        certify_step=refuse)
+    assert not result.accepted
+    assert all(c.get('certified_scope', 'none') == 'none' for c in result.candidates)
+
+
+def test_certify_step_on_data_certifies_a_stabilising_gain():
+    model = linear_model()
+    X, U = recorded_states(model, K_POOR)
+    certify = certify_step_on_data(X, U, model, DesignConfig(formulation='dc'))
+    certified, scope = certify(K_POOR)
+    assert certified and scope.startswith('hull of 400 of 400 recorded points')
+    certified, scope = certify(K_UNSTABLE)
+    assert not certified and scope == 'none'
+
+
+def test_fit_gain_in_force_recovers_the_gain():
+    model = linear_model()
+    X, U = recorded_states(model, K_POOR, steps=2000, seed=4)
+    K, residual_std = fit_gain_in_force(X, U, 50)
+    np.testing.assert_allclose(K, K_POOR, atol=0.03)
+    np.testing.assert_allclose(residual_std, np.sqrt(np.diag(model.V)), rtol=0.1)
+    with pytest.raises(ValueError, match='only 10 pairs under the gain in force'):
+        fit_gain_in_force(X[:10], U[:10], 50)
+    with pytest.raises(ValueError, match='rank 1'):
+        fit_gain_in_force(np.ones((60, 2)), np.ones((60, 1)), 50)
+
+
+@pytest.mark.parametrize('fields, message', [
+    ({'rollouts': 0}, 'rollouts: expected an integer >= 1'),
+    ({'horizon': 2.5}, 'horizon: expected an integer >= 1'),
+    ({'alphas': (1.0, 0.0)}, r'alphas: expected steps in \(0, 1\]'),
+    ({'bound': float('inf')}, 'bound: expected a positive finite number'),
+])
+def test_config_errors_name_the_field(fields, message):
+    with pytest.raises(ValueError, match=message):
+        AcceptanceConfig(**fields)
+
+
+def test_bad_input_is_refused_with_a_clear_error():
+    model = linear_model()
+    with pytest.raises(ValueError, match='states: expected shape'):
+        check_gain(model, K_POOR, K_POOR, np.zeros((5, 3)), SMALL, seed=0)
+    with pytest.raises(ValueError, match='expected finite gains'):
+        check_gain(model, K_POOR, [[np.nan, 0.0]], np.zeros((5, 2)), SMALL, seed=0)
