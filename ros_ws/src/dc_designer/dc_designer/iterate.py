@@ -400,6 +400,43 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
     return summary
 
 
+def evaluate_final_gains(settings, outcomes, trials, steps=500, seed=2024, yardstick_K=None):
+    """
+    Evaluate each seed's final gain in the yardstick's protocol (DESIGN.md section 4).
+
+    ``trials`` closed loops of ``steps`` steps from ``x0 = 0`` with the model's noise, the
+    same draws for every gain (``default_rng(seed)``), so the figures compare the gains, not
+    the noise: the block costs of a running loop are noisy (a block is 500 steps of one
+    trajectory), this is not.
+
+    Returns
+    -------
+    dict
+        ``trials``, ``steps``, ``seed``; ``per_seed``: ``stable_pct`` and ``median_cost``
+        (over the stable trials) of each final gain; ``median_cost_over_seeds``,
+        ``min_stable_pct``; and ``yardstick`` (the same for ``yardstick_K``) if given.
+
+    """
+    model = settings.model()
+
+    def evaluate(K):
+        run = simulate_closed_loop(model, np.asarray(K, dtype=float), steps,
+                                   np.random.default_rng(seed), trials=trials,
+                                   bound=DIVERGENCE_BOUND)
+        stable = run.cost[run.stable]
+        return {'stable_pct': float(100.0 * np.mean(run.stable)),
+                'median_cost': float(np.median(stable)) if stable.size else None}
+
+    per_seed = [evaluate(_last_gain(outcome.K_path)) for outcome in outcomes]
+    costs = [entry['median_cost'] for entry in per_seed if entry['median_cost'] is not None]
+    out = {'trials': int(trials), 'steps': int(steps), 'seed': int(seed), 'per_seed': per_seed,
+           'median_cost_over_seeds': float(np.median(costs)) if costs else None,
+           'min_stable_pct': min(entry['stable_pct'] for entry in per_seed)}
+    if yardstick_K is not None:
+        out['yardstick'] = evaluate(np.reshape(yardstick_K, (model.n_u, model.n_x)))
+    return out
+
+
 def _last_gain(path):
     """Return the last gain in force on a ``K_path`` (the one a diverged seed died with)."""
     return [gain for gain in path if gain is not None][-1]
@@ -455,10 +492,12 @@ def write_plot(summary, path):
     left.set_xlabel('redesign number (block b runs the gain of redesign b)')
     left.set_ylabel("block mean of x'Qx + u'Ru")
     settings = summary['settings']
-    left.set_title('%d seeds, %d steps per block, %s gamma=%g relax=%s: %d diverged'
+    left.set_title('%d seeds, %d steps per block, %s gamma=%g relax=%s window=%s accept=%s: '
+                   '%d diverged'
                    % (summary['seeds'], summary['steps'], settings['formulation'],
-                      settings['gamma'], settings['relax'], summary['divergences']),
-                   fontsize=9)
+                      settings['gamma'], settings['relax'], settings['window'] or 'all',
+                      settings.get('accept', 'none'), summary['divergences']),
+                   fontsize=8)
     running = np.sum([[c is not None for c in path] for path in summary['cost_path']], axis=0)
     seeds_axis = left.twinx()
     seeds_axis.step(blocks, running, where='mid', color='tab:gray', linewidth=1.0,
@@ -554,6 +593,10 @@ def build_parser():
                         default=64, help='rollouts per candidate (default 64)')
     parser.add_argument('--accept-horizon', type=_typed('--accept-horizon', int, 1),
                         default=1000, help='steps per rollout (default 1000)')
+    parser.add_argument('--evaluate-trials', type=_typed('--evaluate-trials', int, 0),
+                        default=1000, help='evaluate each final gain (and the yardstick '
+                        'gain) over this many trials of the yardstick protocol, common '
+                        'noise (default 1000; 0 = off)')
     parser.add_argument('--json', metavar='FILE', help='write the results as JSON')
     parser.add_argument('--plot', metavar='FILE.png', help='write the cost and gain paths')
     parser.add_argument('--yardstick-k', type=lambda t: _numbers(t, '--yardstick-k'),
@@ -658,6 +701,10 @@ def main(argv=None):
         return 1
     summary = summarise(settings, outcomes, yardstick, time.perf_counter() - started,
                         workers=args.workers)
+    if args.evaluate_trials:
+        summary['final_gain_evaluation'] = evaluate_final_gains(
+            settings, outcomes, args.evaluate_trials,
+            yardstick_K=(yardstick or {}).get('K'))
     if args.json:
         with open(args.json, 'w') as handle:
             json.dump(summary, handle, indent=1, allow_nan=False)
@@ -689,6 +736,15 @@ def format_summary(summary):
                     summary['refusals']['total'],
                     sum(summary['refusals']['designs_by_redesign']),
                     summary['refusals']['by_acceptance_test'], summary['elapsed_s']))
+    evaluation = summary.get('final_gain_evaluation')
+    if evaluation:
+        line = ('final gains in the yardstick protocol (%d trials from x0 = 0, common '
+                'noise): stable %.1f %% or more, median cost over seeds %s'
+                % (evaluation['trials'], evaluation['min_stable_pct'],
+                   cell(evaluation['median_cost_over_seeds'])))
+        if evaluation.get('yardstick'):
+            line += ' (yardstick gain: %s)' % cell(evaluation['yardstick']['median_cost'])
+        lines.append(line)
     if summary['target'] is not None:
         lines.append('target (no divergence, final median <= %.3f): %s'
                      % (summary['target']['final_cost_limit'],

@@ -103,7 +103,7 @@ def test_divergence_stops_the_seed_and_is_counted():
 def test_json_invariants_and_reproducibility(tmp_path):
     argv = ['--model', 'linear', '--A', '1.02,0.1,0,0.95', '--B', '0,0.5', '--relax', 'none',
             '--k0', '-0.2,-0.5', '--seeds', '3', '--redesigns', '4', '--steps', '150',
-            '--no-progress']
+            '--evaluate-trials', '200', '--no-progress']
     outputs = []
     for run, workers in enumerate((1, 1, 2)):
         path = tmp_path / ('run%d.json' % run)
@@ -137,6 +137,18 @@ def test_json_invariants_and_reproducibility(tmp_path):
     assert 'inf' in summary['diverged_handling']
     costs = np.array(summary['cost_path'], dtype=float)
     assert np.allclose(np.median(costs, axis=0), summary['cost_median_by_redesign'])
+    # The final gains in the yardstick protocol: on this linear plant every final gain is
+    # stabilising (checked by its eigenvalues), so every trial stays bounded.
+    evaluation = summary['final_gain_evaluation']
+    assert (evaluation['trials'], evaluation['steps']) == (200, 500)
+    assert len(evaluation['per_seed']) == summary['seeds']
+    A, B = np.array([[1.02, 0.1], [0.0, 0.95]]), np.array([[0.0], [0.5]])
+    for K, entry in zip(summary['final_K'], evaluation['per_seed']):
+        assert max(abs(np.linalg.eigvals(A + B @ np.array(K)))) < 1.0
+        assert entry['stable_pct'] == 100.0 and entry['median_cost'] > 0.0
+    assert evaluation['min_stable_pct'] == 100.0
+    assert evaluation['median_cost_over_seeds'] == pytest.approx(
+        np.median([entry['median_cost'] for entry in evaluation['per_seed']]))
 
 
 def test_window_limits_the_data_of_each_redesign():
