@@ -1137,3 +1137,44 @@ class TestNetworkConfinement:
             assert ipv4 or ipv6, 'no IP traffic traced from the %s' % role
             destinations += ipv4 + ipv6
         assert set(destinations) <= {'127.0.0.1', '::1'}, sorted(set(destinations))
+
+
+# -- SIGINT stops every node cleanly -----------------------------------------------------------
+
+SIGINT_STOPS = 3
+
+
+@pytest.fixture(scope='class')
+def sigint_stops(start_loop):
+    """Stop a loop running at full speed with SIGINT, several times; keep reports and logs."""
+    runs = []
+    for index in range(SIGINT_STOPS):
+        loop = start_loop(
+            'sigint%d' % index,
+            plant=dict(LINEAR, model='linear', W=LINEAR_W, mode='lockstep', seed=60 + index),
+            controller={'K': K_START, 'seed': 70 + index},
+            designer=dict(LINEAR, model='linear', W=LINEAR_W, V=[0.05], persist_every=0))
+        first = counter(loop.diagnostics('dc_plant'), 'step')
+        loop.wait_for(lambda: counter(loop.diagnostics('dc_plant'), 'step') > first + 500, 30.0,
+                      'the loop to run')
+        reports = loop.stop()
+        runs.append((reports, {process.role: process.log_text()
+                               for process in loop.processes}))
+    return runs
+
+
+class TestSigintStop:
+    """SIGINT in the middle of a lockstep loop: every node exits 0, without a traceback."""
+
+    def test_every_node_exits_0_after_sigint(self, sigint_stops):
+        # Before the fix in dc_plant.executor.spin, 2 of 4 such stops ended a node with a
+        # RuntimeError from a take in flight when the signal shut the context down.
+        for reports, _ in sigint_stops:
+            assert [(r.role, r.returncode, r.how) for r in reports] == [
+                (role, 0, 'SIGINT') for role in ('designer', 'controller', 'plant')], \
+                [str(r) for r in reports]
+
+    def test_no_traceback_in_any_log(self, sigint_stops):
+        for _, logs in sigint_stops:
+            for role, text in logs.items():
+                assert 'Traceback' not in text, (role, text[-3000:])

@@ -664,7 +664,8 @@ class DesignerNode(Node):
                np.array2string(np.asarray(K), precision=4) if publish else 'none',
                body.get('certified_scope'), 1000 * (time.perf_counter() - started),
                '' if body.get('reason') is None else ', reason: %s' % body['reason'],
-               '' if accept is None else ', acceptance test: %s' % accept['reason']))
+               ', acceptance test: %s' % accept['reason']
+               if accept is not None and accept['accepted'] else ''))
         return body
 
     # -- diagnostics ----------------------------------------------------------------------

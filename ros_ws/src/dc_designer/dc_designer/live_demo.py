@@ -2,8 +2,9 @@
 Live demo: the plant, the controller and the designer as three processes, redesigning in turn.
 
 The demo starts ``dc_plant`` (paper example, lockstep, ``on_divergence='reset'``),
-``dc_controller`` (a conservative initial gain ``K0``) and ``dc_designer`` (formulation
-``dc``, ``gamma`` 10, ``--relax``) as separate processes, each with DDS discovery confined
+``dc_controller`` (initial gain ``K0``, default zero) and ``dc_designer`` (formulation
+``dc``, ``gamma`` 10, ``--relax`` soft, ``--accept`` simulate, designing on the newest 2000
+pairs: the configuration ``iterate`` measures offline) as separate processes, each with DDS discovery confined
 to this machine and a ROS domain of the demo's own. A node of its own
 (:class:`LoopObserver`) records ``/dc/state``, ``/dc/input`` and ``/diagnostics``. It lets
 the loop run a block of steps under the gain in force, calls ``/dc_designer/redesign``,
@@ -34,7 +35,8 @@ from std_srvs.srv import Trigger
 
 REDESIGN_SERVICE = '/dc_designer/redesign'
 NS_PER_S = 1_000_000_000
-DEFAULT_K0 = (-0.1, -1.0)
+DEFAULT_K0 = (0.0, 0.0)
+DEFAULT_WINDOW = 2000
 RELAXATIONS = ('none', 'soft', 'scenario', 'trim')
 PEER_SETTLE_S = 1.0
 
@@ -272,18 +274,18 @@ def build_parser():
     parser = argparse.ArgumentParser(
         prog='live_demo', description='Run plant, controller and designer as three processes '
         'and redesign the gain from live data, block after block.')
-    parser.add_argument('--relax', default='trim', choices=RELAXATIONS,
-                        help="designer relaxation (default trim; 'none' = strict designs "
+    parser.add_argument('--relax', default='soft', choices=RELAXATIONS,
+                        help="designer relaxation (default soft; 'none' = strict designs "
                         'only, which the paper example refuses as infeasible)')
-    parser.add_argument('--accept', default='none', choices=('none', 'simulate'),
-                        help="designer acceptance test: 'simulate' publishes a design only "
-                        'through the trust-region test on the model (dc_designer.acceptance; '
-                        'default none)')
-    parser.add_argument('--iterations', type=int, default=5, help='redesigns (default 5)')
+    parser.add_argument('--accept', default='simulate', choices=('none', 'simulate'),
+                        help="designer acceptance test: 'simulate' (default) publishes a "
+                        'design only through the trust-region test on the model '
+                        "(dc_designer.acceptance); 'none' publishes every certified design")
+    parser.add_argument('--iterations', type=int, default=6, help='redesigns (default 6)')
     parser.add_argument('--steps-per-iteration', type=int, default=500,
                         help='steps of each block before a redesign (default 500)')
     parser.add_argument('--K0', default=','.join('%g' % v for v in DEFAULT_K0),
-                        help='initial gain of the controller, row-major (default -0.1,-1.0)')
+                        help='initial gain of the controller, row-major (default 0,0)')
     parser.add_argument('--seed', type=int, default=1, help='seed of the plant noise '
                         '(the controller uses seed + 1; default 1)')
     parser.add_argument('--gamma', type=float, default=10.0, help='DC weight (default 10)')
@@ -295,9 +297,8 @@ def build_parser():
                         help='node logs, parameter files and the designer output '
                         '(default out/live_demo_run)')
     parser.add_argument('--window', type=int, default=None,
-                        help='designer window: design on the newest this many pairs (default: '
-                        '--steps-per-iteration, i.e. the block under the gain in force; 0 = '
-                        'all data)')
+                        help='designer window: design on the newest this many pairs (default '
+                        '%d; 0 = all data)' % DEFAULT_WINDOW)
     parser.add_argument('--service-timeout', type=float, default=90.0,
                         help='seconds to wait for one redesign (default 90)')
     return parser
@@ -331,7 +332,7 @@ class Demo:
         self.redesign_steps = []
         self.reported_divergences = 0
         self.reported_gaps = 0
-        self.window = (args.steps_per_iteration if args.window is None else args.window)
+        self.window = DEFAULT_WINDOW if args.window is None else args.window
         self._tty = sys.stdout.isatty()
 
     def say(self, text):
@@ -358,7 +359,7 @@ class Demo:
         self.say('live demo: paper example, lockstep, K0 = %s; designer dc, gamma %g, relax '
                  '%s, accept %s, window %s; ROS domain %s, discovery %s; logs in %s'
                  % (format_gain(self.K0), args.gamma, args.relax, args.accept,
-                    '%d pairs (the newest block)' % self.window if self.window else 'all data',
+                    'the newest %d pairs' % self.window if self.window else 'all data',
                     env['ROS_DOMAIN_ID'], env['ROS_AUTOMATIC_DISCOVERY_RANGE'], log_dir))
         designer = {'model': 'paper_example', 'formulation': 'dc', 'gamma': args.gamma,
                     'relax': args.relax, 'output_dir': designer_dir, 'persist_every': 0,
@@ -594,8 +595,8 @@ class Demo:
         steps, X = self.observer.trajectory()
         if len(steps):
             plot_run(args.plot, self.blocks, steps, X, self.redesign_steps,
-                     title='live loop, paper example: dc, gamma %g, relax %s'
-                     % (args.gamma, args.relax))
+                     title='live loop, paper example: dc, gamma %g, relax %s, accept %s'
+                     % (args.gamma, args.relax, args.accept))
             self.say('figure: %s' % args.plot)
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, 'w') as handle:

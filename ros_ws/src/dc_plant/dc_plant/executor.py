@@ -76,6 +76,13 @@ def spin(node, kind):
             executor.spin()
     except ExternalShutdownException:
         pass  # the context was shut down (SIGINT, or rclpy.shutdown elsewhere)
+    except RuntimeError:
+        # SIGINT shuts the context down from the signal handler; a take in flight then fails
+        # in rclpy's C layer ("Unable to convert call argument '0' to Python object"),
+        # measured in 2 of 4 stops of a loop at full speed. That is the shutdown too; any
+        # other RuntimeError (the context still up) is a real failure.
+        if node.context.ok():
+            raise
     finally:
         executor.shutdown()
 
