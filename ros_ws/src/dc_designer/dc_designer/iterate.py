@@ -739,7 +739,8 @@ def format_summary(summary):
     evaluation = summary.get('final_gain_evaluation')
     if evaluation:
         line = ('final gains in the yardstick protocol (%d trials from x0 = 0, common '
-                'noise): stable %.1f %% or more, median cost over seeds %s'
+                'noise): the least stable one stable in %.1f %% of trials, median cost over '
+                'seeds %s'
                 % (evaluation['trials'], evaluation['min_stable_pct'],
                    cell(evaluation['median_cost_over_seeds'])))
         if evaluation.get('yardstick'):
