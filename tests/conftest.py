@@ -189,8 +189,8 @@ def start_loop(tmp_path_factory):
     """
     Return ``start(name, plant=..., controller=..., designer=...)`` starting a :class:`LiveLoop`.
 
-    ``probe=`` and ``designer_last=`` are passed on to :class:`LiveLoop`. Every loop started is stopped at the end
-    of the test class.
+    ``probe=`` and ``designer_last=`` are passed on to :class:`LiveLoop`. Every loop started
+    is stopped at the end of the test class.
     """
     loops = []
 

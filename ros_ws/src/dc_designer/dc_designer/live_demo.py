@@ -4,8 +4,8 @@ Live demo: the plant, the controller and the designer as three processes, redesi
 The demo starts ``dc_plant`` (paper example, lockstep, ``on_divergence='reset'``),
 ``dc_controller`` (initial gain ``K0``, default zero) and ``dc_designer`` (formulation
 ``dc``, ``gamma`` 10, ``--relax`` soft, ``--accept`` simulate, designing on the newest 2000
-pairs: the configuration ``iterate`` measures offline) as separate processes, each with DDS discovery confined
-to this machine and a ROS domain of the demo's own. A node of its own
+pairs: the configuration ``iterate`` measures offline) as separate processes, each with DDS
+discovery confined to this machine and a ROS domain of the demo's own. A node of its own
 (:class:`LoopObserver`) records ``/dc/state``, ``/dc/input`` and ``/diagnostics``. It lets
 the loop run a block of steps under the gain in force, calls ``/dc_designer/redesign``,
 waits until the controller applies a published gain, and repeats; it prints one line per
