@@ -40,7 +40,10 @@ K_START = [-0.4, -0.5]  # A + B K_START has spectral radius ~0.94
 # A small DC weight, so that the new gain differs clearly from K_START (with gamma 10 the
 # design stays within ~0.01 of the gain that produced the data: nothing to tell apart).
 LINEAR_GAMMA = 0.1
-MAX_STEPS = 6000
+# Steps per run. The loop runs at full speed (1-2.5 kHz) while the redesign is called after
+# REDESIGN_AFTER_STEPS pairs and answered seconds later, so the run must be long enough for
+# MIN_PAIRS_AFTER_SWITCH pairs after the switch (with 6000 steps, once only 1064 were left).
+MAX_STEPS = {'single': 15000, 'events': 15000}
 # Far above any answer time: every step waits for the input answering its state.
 LOCKSTEP_TIMEOUT_S = 10.0
 QUIESCENCE_TIMEOUT_S = 10.0
@@ -115,17 +118,18 @@ def certified_run(start_loop, request):
     (parameter ``executor``), so the faster executor is held to the same counts.
     """
     matrices = {'linear.A': LINEAR_A, 'linear.B': LINEAR_B, 'executor': request.param}
+    max_steps = MAX_STEPS[request.param]
     loop = start_loop(
         'linear_%s' % request.param,
         plant=dict(matrices, model='linear', W=LINEAR_W, mode='lockstep', seed=3,
-                   max_steps=MAX_STEPS, on_divergence='halt',
+                   max_steps=max_steps, on_divergence='halt',
                    input_timeout_s=LOCKSTEP_TIMEOUT_S),
         controller={'K': K_START, 'V': [V], 'seed': 4, 'executor': request.param},
         designer=dict(matrices, model='linear', W=LINEAR_W, V=[V],
                       formulation='dc', gamma=LINEAR_GAMMA, min_samples=50,
                       persist_every=0))
     observer = loop.observer
-    run = {'loop': loop}
+    run = {'loop': loop, 'max_steps': max_steps}
     loop.wait_for(lambda: observer.latest_step() >= 1, 60.0, 'the first plant steps')
     run['plant_early'] = loop.diagnostics('dc_plant')
     loop.wait_for(lambda: designer_samples(observer) >= REDESIGN_AFTER_STEPS, 60.0,
@@ -140,7 +144,7 @@ def certified_run(start_loop, request):
         run['controller_after'] = observer.diagnostics('dc_controller')
         run['switch_step'] = observer.latest_step() + SWITCH_MARGIN_STEPS
     loop.wait_for(lambda: (observer.diagnostics('dc_plant') or {}).get('finished') == 'true',
-                  120.0, 'the plant to reach max_steps=%d' % MAX_STEPS)
+                  120.0, 'the plant to reach max_steps=%d' % max_steps)
     # Quiescent: the plant has stopped. A reliable sample lost in transport is resent after
     # the writer's next heartbeat (Fast DDS: every 3 s), so wait until every state and
     # input published has reached the designer (paired or pending, or a bucket of loss).
@@ -149,7 +153,7 @@ def certified_run(start_loop, request):
         final = run['designer_final'] = loop.diagnostics('dc_designer')
         received = [int(final['samples']) + int(final['unpaired'])
                     + int(final[key]) for key in ('pending_states', 'pending_inputs')]
-        if min(received) >= MAX_STEPS + 1 or time.monotonic() > deadline:
+        if min(received) >= max_steps + 1 or time.monotonic() > deadline:
             break
     run['plant_final'] = loop.diagnostics('dc_plant')
     run['controller_final'] = loop.diagnostics('dc_controller')
@@ -202,22 +206,23 @@ class TestCertifiedRedesign:
         assert old['chi2'] > CHI2_2DOF_1E4, ('the test cannot tell the gains apart', fit, old)
 
     def test_one_recorded_pair_per_plant_step(self, certified_run):
-        # The plant took MAX_STEPS steps, each with the input answering its state, and
-        # published MAX_STEPS + 1 states; the controller answered the last one too. The
+        # The plant took max_steps steps, each with the input answering its state, and
+        # published max_steps + 1 states; the controller answered the last one too. The
         # designer records a pair once the next state confirms the input was applied, so
         # one pair per step, and the last state and its answer stay pending.
         plant, designer = certified_run['plant_final'], certified_run['designer_final']
         controller = certified_run['controller_final']
-        assert plant['finished'] == 'true' and int(plant['step']) == MAX_STEPS, plant
+        max_steps = certified_run['max_steps']
+        assert plant['finished'] == 'true' and int(plant['step']) == max_steps, plant
         # Every step applied the input answering its state (none held, none refused).
         assert plant['late_inputs'] == '0' and plant['refused_inputs'] == '0', plant
         assert plant['stale_inputs'] == '0', plant
-        assert int(controller['inputs_published']) == MAX_STEPS + 1, controller
+        assert int(controller['inputs_published']) == max_steps + 1, controller
         # dropped_late > 0 with late_inputs == 0: the designer received some u_k after
         # x_{k+1} and took it for late; unpaired > 0: it lost messages (or took them so).
         counts = {key: int(designer[key]) for key in ('samples', 'dropped_late', 'unpaired',
                                                       'pending_states', 'pending_inputs')}
-        assert counts == {'samples': MAX_STEPS, 'dropped_late': 0, 'unpaired': 0,
+        assert counts == {'samples': max_steps, 'dropped_late': 0, 'unpaired': 0,
                           'pending_states': 1, 'pending_inputs': 1}, (counts, plant)
 
     def test_processes_confined_to_localhost(self, certified_run):

@@ -36,7 +36,7 @@ from dc_designer.dataio import DataFileError, save_dataset, save_json
 from dc_designer.design import DesignConfig, DesignResult
 from dc_designer.recorder import check_bound, DEFAULT_BOUND, PairRecorder
 from dc_designer.workers import watch_parent
-from dc_plant.contract import GAIN_QOS, LOOP_QOS
+from dc_plant.contract import GAIN_QOS, RECORDER_QOS
 from dc_plant.executor import declare_executor_parameter, spin
 from dc_plant.models import make_model
 from dc_plant.ros_env import confine_to_localhost
@@ -460,9 +460,9 @@ class DesignerNode(Node):
         # The input subscription first: when both topics are ready in one wait, the
         # executor then takes u_k before x_{k+1}, so no in-time input is called late.
         self._input_sub = self.create_subscription(JointState, INPUT_TOPIC, self._on_input,
-                                                   LOOP_QOS)
+                                                   RECORDER_QOS)
         self._state_sub = self.create_subscription(JointState, STATE_TOPIC, self._on_state,
-                                                   LOOP_QOS)
+                                                   RECORDER_QOS)
         self.gain_publisher = self.create_publisher(Float64MultiArray, GAIN_TOPIC, GAIN_QOS)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray,
                                                             DIAGNOSTICS_TOPIC, 10)
