@@ -86,7 +86,7 @@ LOOP_STEPS = 20000
 QUICK_LOOP_STEPS = 6000
 START_TIMEOUT_S = 60.0
 STALL_TIMEOUT_S = 10.0
-DISCOVERY_SETTLE_S = 0.5
+DISCOVERY_SETTLE_S = 1.0
 BENCH_QUEUE_DEPTH = 100_000
 REDESIGN_TIMEOUT_S = 60.0
 PLANT_DT_NS = 100_000_000  # the plant's default dt (0.1 s): x_k is stamped k * dt
@@ -576,20 +576,23 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
                                                       processes[-1].log_text(2000)))
             redesigner = _Redesigner(client, Trigger)
             redesigner.start()
-        # The plant starts stepping once it has matched the controller and every reader
-        # of /dc/state it sees. So start it first and let this process match it (the plant
-        # then sees this reader too and waits for it), then start the controller. Inputs
-        # that discovery still hides from this process at the start are left out below.
+        # The controller first: this process's /dc/input reader matching its writer is not
+        # enough, the writer must also have matched the reader, a discovery round later
+        # (with the plant started first, a fresh CI machine once missed every input of two
+        # runs of 6000 steps). So let the controller settle before the plant exists. The
+        # plant starts stepping once it has matched the controller and every reader of
+        # /dc/state it sees, this process's too. Inputs that discovery still hides from this
+        # process at the start are left out below.
+        processes.append(start_node('controller', {
+            'K': list(STABLE_GAIN), 'seed': 1, 'executor': node_executor},
+            env, log_dir, install_root))
+        _wait_for_match(input_subscription, processes[-1], '/dc/input')
+        time.sleep(DISCOVERY_SETTLE_S)
         processes.append(start_node('plant', {
             **LOOP_PLANT, 'mode': 'lockstep', 'wait_for_designer': False,
             'max_steps': int(steps), 'seed': 0, 'executor': node_executor},
             env, log_dir, install_root))
         _wait_for_match(state_subscription, processes[-1], '/dc/state')
-        time.sleep(DISCOVERY_SETTLE_S)
-        processes.append(start_node('controller', {
-            'K': list(STABLE_GAIN), 'seed': 1, 'executor': node_executor},
-            env, log_dir, install_root))
-        _wait_for_match(input_subscription, processes[-1], '/dc/input')
         started = time.monotonic()
         while not states['source']:
             if time.monotonic() - started > START_TIMEOUT_S:
