@@ -431,9 +431,13 @@ class DesignerNode(Node):
         self.n_x, self.n_u = settings.model.n_x, settings.model.n_u
         self.output_dir = settings.output_dir
         self.dataset_path = os.path.join(self.output_dir, DATASET_FILE)
+        # The pairing horizon and the pending tables match the reader history: the input
+        # queue may lag the state queue by as much as the history holds.
         self.recorder = PairRecorder(self.n_x, self.n_u, window=settings.window,
                                      state_bound=settings.state_bound,
-                                     input_bound=settings.input_bound)
+                                     input_bound=settings.input_bound,
+                                     late_horizon=RECORDER_QOS.depth,
+                                     max_pending=2 * RECORDER_QOS.depth)
         if os.path.exists(self.dataset_path):
             try:
                 restored = self.recorder.restore(self.dataset_path)

@@ -363,7 +363,10 @@ class Demo:
                     env['ROS_DOMAIN_ID'], env['ROS_AUTOMATIC_DISCOVERY_RANGE'], log_dir))
         designer = {'model': 'paper_example', 'formulation': 'dc', 'gamma': args.gamma,
                     'relax': args.relax, 'output_dir': designer_dir, 'persist_every': 0,
-                    'window': self.window, 'accept': args.accept}
+                    'window': self.window, 'accept': args.accept,
+                    # Cheaper per recorded message: the designer keeps up with the full-speed
+                    # lockstep loop on 2 cores better (it is not in the loop; nothing waits).
+                    'executor': 'events'}
         controller = {'K': self.K0.reshape(-1).tolist(), 'seed': args.seed + 1}
         plant = {'model': 'paper_example', 'mode': 'lockstep', 'seed': args.seed,
                  'on_divergence': 'reset'}
