@@ -20,11 +20,13 @@ start-up), ``design_NNNN.json`` (one per redesign, numbering continues after a r
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
+import faulthandler
 import json
 import math
 import multiprocessing
 import os
 import re
+import signal
 import sys
 import threading
 import time
@@ -48,6 +50,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
@@ -96,6 +99,7 @@ PARAMETERS = {
 # published gain, skipping the first SWITCH_MARGIN_PAIRS of them (the switch itself), from
 # at least MIN_FIT_PAIRS pairs.
 SWITCH_MARGIN_PAIRS = 20
+SPIN_POLL_S = 0.1  # the main thread's wait, so SIGINT is handled within it
 MIN_FIT_PAIRS = 50
 MATRIX_PARAMETERS = ('linear.A', 'linear.B', 'Q', 'R', 'V', 'W')
 
@@ -773,22 +777,43 @@ class NodeSpinner:
     def stop(self, timeout_s=5.0):
         """Shut the executors down and join the threads (each bounded by ``timeout_s``)."""
         for executor in self._executors:
-            executor.shutdown(timeout_sec=timeout_s)
+            # After SIGINT the context is already down and each executor returns by itself.
+            # Shutting one down then triggers its guard condition while its thread may still
+            # wait on it: the designer crashed there (SIGSEGV, faulthandler stack in
+            # GuardCondition.trigger) in about 1 of 10 stops. So only a live context's
+            # executors are shut down from here.
+            if executor.context.ok():
+                executor.shutdown(timeout_sec=timeout_s)
         for thread in self._threads:
             thread.join(timeout=timeout_s)
 
 
 def main(args=None):
     """Run the designer: the recorder node on the main thread, the service node beside it."""
+    # A crash in native code (rclpy, Fast DDS) prints every thread's Python stack to the log.
+    faulthandler.enable()
     confine_to_localhost()
-    rclpy.init(args=args)
+    # No rclpy signal handler: it shuts the context down from the signal, while the service
+    # node's thread waits on it, and that wait crashed (SIGSEGV, faulthandler stack in
+    # _wait_for_ready_callbacks) in about 1 of 3 SIGINT stops. A KeyboardInterrupt is no
+    # better: raised inside rclpy's take it surfaces as a RuntimeError. So SIGINT and SIGTERM
+    # only set an event; the main loop polls it (every SPIN_POLL_S) and the stop below is
+    # orderly: the service executor is shut down while the context is live.
+    stop_requested = threading.Event()
+
+    def request_stop(signum, frame):
+        stop_requested.set()
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: Optional[DesignerNode] = None
     spinner = None
     code = 0
     try:
         node = DesignerNode()
         spinner = NodeSpinner([node.service_node]).start()
-        spin(node, node.executor_kind)
+        spin(node, node.executor_kind, poll_s=SPIN_POLL_S, stop_event=stop_requested)
     except (ParameterError, DataFileError) as error:
         rclpy.logging.get_logger(NODE_NAME).fatal(str(error))
         code = 2

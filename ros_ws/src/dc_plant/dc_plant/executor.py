@@ -49,7 +49,7 @@ def declare_executor_parameter(node):
     return value
 
 
-def spin(node, kind):
+def spin(node, kind, poll_s=None, stop_event=None):
     """
     Spin ``node`` with the executor ``kind`` until its context shuts down.
 
@@ -59,6 +59,13 @@ def spin(node, kind):
         The node; the executor is created on its context.
     kind : {'single', 'events'}
         See :data:`EXECUTORS`.
+    poll_s : float, optional
+        Spin the SingleThreadedExecutor with ``spin_once(timeout_sec=poll_s)`` in a loop
+        instead of ``spin()``, so that a Python signal handler (KeyboardInterrupt) runs
+        within ``poll_s`` (``spin()`` waits in C with no timeout).
+    stop_event : threading.Event, optional
+        With ``poll_s``: return once it is set (a signal handler sets it, so no exception is
+        ever raised inside an rclpy call).
 
     """
     if kind == 'events':
@@ -69,9 +76,10 @@ def spin(node, kind):
         executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     try:
-        if kind == 'events':
-            while node.context.ok():
-                executor.spin_once(timeout_sec=SPIN_ONCE_TIMEOUT_S)
+        if kind == 'events' or poll_s is not None:
+            timeout = SPIN_ONCE_TIMEOUT_S if poll_s is None else poll_s
+            while node.context.ok() and not (stop_event is not None and stop_event.is_set()):
+                executor.spin_once(timeout_sec=timeout)
         else:
             executor.spin()
     except ExternalShutdownException:
