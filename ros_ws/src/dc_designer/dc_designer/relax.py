@@ -153,20 +153,31 @@ def _soft_solve(A, B, stats, weights, config, started):
     from dc_designer.design import design_from_vertices
 
     Q, R = weights[0], weights[1]
-    penalty = SOFT_PENALTY * float(np.trace(Q) + np.trace(R))
+    scale = SOFT_PENALTY if config.soft_penalty is None else float(config.soft_penalty)
+    penalty = scale * float(np.trace(Q) + np.trace(R))
     return design_from_vertices(A, B, stats, weights, config, started=started,
                                 slack_penalty=penalty)
 
 
-def fixed_gain_lyapunov(K, A, B, V, W, Q, R, cert_tol):
+def fixed_gain_lyapunov(K, A, B, V, W, Q, R, cert_tol, backend='clarabel'):
     """
     Find the covariance bound of a fixed gain on vertices ``A, B``, if one exists.
 
     For fixed ``K`` the quadratic-stability condition is an LMI in ``Sigma`` alone,
     ``Sigma >= A_cl Sigma A_cl' + B V B' + W`` at every vertex; minimise the LQR cost bound
     ``tr((Q + K'RK) Sigma)`` over it. Returns ``Sigma`` when the solve is optimal and the
-    independent certificate holds, else ``None``.
+    independent certificate holds, else ``None``. ``backend``: ``'clarabel'`` assembles
+    the problem directly (:func:`dc_designer.sdp_clarabel.solve_fixed_gain_lyapunov`, a
+    few milliseconds), ``'cvxpy'`` states it in cvxpy (the reference; tests hold them to
+    the same verdicts).
     """
+    if backend == 'clarabel':
+        from dc_designer.sdp_clarabel import solve_fixed_gain_lyapunov
+
+        status, value = solve_fixed_gain_lyapunov(K, A, B, V, W, Q, R)
+        if status != 'optimal':
+            return None
+        return value if certify(K, value, A, B, V, W, rel_tol=cert_tol).certified else None
     import cvxpy as cp
 
     n_x = A.shape[1]
@@ -209,7 +220,7 @@ def certify_gain_scope(K, A_all, B_all, weights, config):
         points = order[:count]
         vertices = points[hull_of_models(A_all[points], B_all[points])]
         Sigma = fixed_gain_lyapunov(K, A_all[vertices], B_all[vertices], V, W, Q, R,
-                                    config.cert_tol)
+                                    config.cert_tol, backend=config.backend)
         return SimpleNamespace(has_gain=Sigma is not None, scope=(points, vertices, Sigma))
 
     count, best = _largest_feasible_prefix(attempt, 1, eligible)

@@ -48,6 +48,7 @@ import numpy as np
 
 FORMULATIONS = ('lqr', 'robust', 'dc')
 Z1_BLOCKS = ('paper', 'published')
+ASSEMBLIES = ('reduced', 'literal')
 
 
 @dataclass
@@ -75,6 +76,16 @@ class SdpSpec:
         ``None``: strict vertex LMIs. A number ``rho``: soft LMIs, a slack ``s_i >= 0`` per
         vertex added as ``s_i I`` to the ``Sigma - W`` block, and ``rho * sum(s_i)`` added
         to the objective (see :mod:`dc_designer.relax`).
+    assembly : {'reduced', 'literal'}
+        How the direct Clarabel backend states the problem (the cvxpy reference always
+        states the literal one; both have the same optimum). ``'reduced'``: each vertex LMI
+        after the Schur complement of its identity block, ``2 n_x`` square instead of
+        ``2 n_x + n_u``, with ``B V B'`` moved into the constant, and the cost scaled to unit
+        max-norm (fewer interior-point iterations; see :mod:`dc_designer.sdp_clarabel`).
+        ``'literal'``: the LMIs as the paper writes them and the cost unscaled, which is what
+        a modelling layer such as JuMP hands the solver; the published mode uses it, because
+        its gains are read from the iterates of infeasible solves, which depend on the
+        solver's path.
 
     """
 
@@ -90,6 +101,7 @@ class SdpSpec:
     z1_block: str = 'paper'
     sigma_min: float = 1e-6
     slack_penalty: Optional[float] = None
+    assembly: str = 'reduced'
 
     @property
     def n_x(self):

@@ -20,17 +20,33 @@ otherwise the solver's last iterate is kept in ``stats['iterate']`` for diagnosi
 a gain. For an infeasible status Clarabel normalises that iterate by ``kappa`` instead of
 ``tau`` (it reports a certificate), so ``Sigma`` and ``L`` there are tiny, but they share
 one positive factor: ``L Sigma^-1`` is the iterate's gain all the same.
+
+Two ways of stating the problem (``spec.assembly``). ``'literal'`` passes the vertex LMIs
+as written, ``[[Sigma - W, A Sigma + B L, B V^1/2], [., Sigma, 0], [., 0, I]] >= 0``, and the
+cost as it is. ``'reduced'``, the default, takes the Schur complement of the identity block,
+``[[Sigma - W - B V B', A Sigma + B L], [., Sigma]] >= 0`` (equivalent because ``I > 0``),
+so each vertex cone is ``2 n_x`` square and has no zero block for Clarabel's chordal
+decomposition to split (which, on the literal form, doubles the cones and adds the
+overlap variables); the decomposition is then switched off. It also hands Clarabel
+``q / max|q|``: the DC cost weights ``gamma Gamma^-1`` are in the thousands when the data
+are concentrated, while ``Q`` and ``R`` are of order one, and with the scaled cost the
+interior-point method needs fewer iterations (on the bench's 40-vertex DC problem, 16
+instead of 20). The objective is reported in the original scale, and the tolerances apply
+to the scaled problem (relative gap unchanged).
 """
 
+import dataclasses
 import time
 
 import clarabel
-from dc_designer.sdp import (DEFAULT_SOLVER_OPTIONS, FORMULATIONS, psd_sqrt, SdpSolution,
-                             Z1_BLOCKS)
+from dc_designer.sdp import (ASSEMBLIES, DEFAULT_SOLVER_OPTIONS, FORMULATIONS, psd_sqrt,
+                             SdpSolution, Z1_BLOCKS)
 import numpy as np
 import scipy.sparse as sp
 
 _SQRT2 = np.sqrt(2.0)
+# Clarabel defaults of the reduced assembly, under the caller's solver_options.
+REDUCED_SOLVER_OPTIONS = {'chordal_decomposition_enable': False}
 
 _CLARABEL_STATUS = {
     'Solved': 'optimal',
@@ -211,6 +227,9 @@ def _check_spec(spec):
     if spec.formulation not in FORMULATIONS:
         raise ValueError('formulation: expected one of %s but found %r'
                          % (FORMULATIONS, spec.formulation))
+    if spec.assembly not in ASSEMBLIES:
+        raise ValueError('assembly: expected one of %s but found %r'
+                         % (ASSEMBLIES, spec.assembly))
     if spec.formulation == 'dc':
         if spec.stats is None:
             raise ValueError('stats: the dc formulation needs the data statistics')
@@ -285,16 +304,20 @@ def build_conic(spec):
     problem.add_lmi(z0)
 
     # The vertex LMIs, all m at once, over the Sigma and L columns only.
-    V_sqrt = psd_sqrt(spec.V)
-    size = 2 * n_x + n_u
+    reduced = spec.assembly == 'reduced'
+    size = 2 * n_x if reduced else 2 * n_x + n_u
     vertex = _Lmi(m, size, i_L + n_u * n_x - i_sigma, i_sigma)
     vertex.put(0, 0, E_x, i_sigma)
     vertex.put(n_x, n_x, E_x, i_sigma)
     vertex.put(0, n_x, np.einsum('mab,bck->mack', A_vert, E_x), i_sigma)
     vertex.put(0, n_x, np.einsum('mab,bck->mack', B_vert, F_L), i_L)
-    vertex.put_constant(0, 0, -W)
-    vertex.put_constant(0, 2 * n_x, B_vert @ V_sqrt)
-    vertex.put_constant(2 * n_x, 2 * n_x, eye_u)
+    if reduced:
+        vertex.put_constant(0, 0, -W - B_vert @ np.asarray(spec.V, dtype=float)
+                            @ np.transpose(B_vert, (0, 2, 1)))
+    else:
+        vertex.put_constant(0, 0, -W)
+        vertex.put_constant(0, 2 * n_x, B_vert @ psd_sqrt(spec.V))
+        vertex.put_constant(2 * n_x, 2 * n_x, eye_u)
     first = problem.add_lmi(vertex)
     if soft:
         # s_i I in the Sigma - W block: the diagonal rows of that block in vertex i's svec.
@@ -359,11 +382,20 @@ def _add_dc_blocks(spec, layout, problem, q):
     q[layout.columns('Z3')] = gamma * np.einsum('ij,ijk->k', stats.Sigma, E_x)
 
 
-def _settings(solver_options):
-    """Return Clarabel settings: quiet, the project's tolerances, then ``solver_options``."""
+def _settings(solver_options, assembly='literal'):
+    """
+    Return Clarabel settings for one solve.
+
+    Quiet, the project's tolerances, the assembly's defaults
+    (:data:`REDUCED_SOLVER_OPTIONS`), then ``solver_options``.
+    """
     settings = clarabel.DefaultSettings()
     settings.verbose = False
-    for name, value in dict(DEFAULT_SOLVER_OPTIONS, **(solver_options or {})).items():
+    options = dict(DEFAULT_SOLVER_OPTIONS)
+    if assembly == 'reduced':
+        options.update(REDUCED_SOLVER_OPTIONS)
+    options.update(solver_options or {})
+    for name, value in options.items():
         if not hasattr(settings, name):
             raise ValueError('solver_options: %r is not a Clarabel setting' % (name,))
         setattr(settings, name, value)
@@ -378,9 +410,20 @@ def _variables(x, layout, n_x, n_u):
     return Sigma, L, slacks
 
 
+# Outcomes of the reduced statement that send the problem to the literal one: the solver
+# stalled short of the tolerances, not a verdict about the problem.
+_FALLBACK_SOLVER_STATUSES = ('AlmostSolved', 'InsufficientProgress', 'NumericalError')
+
+
 def solve_spec_clarabel(spec, solver_options=None):
     """
     Build and solve ``spec`` with Clarabel's own API.
+
+    With ``spec.assembly == 'reduced'``, a solve that stalls short of the tolerances
+    (``AlmostSolved``, ``InsufficientProgress``, ``NumericalError``) is repeated in the
+    literal statement, and that answer is returned with ``stats['fallback']`` naming the
+    first outcome; its times include both solves. On 300 random problems this happened in
+    3 (and the literal statement alone stalled in 4 others that the reduced one solved).
 
     Parameters
     ----------
@@ -400,16 +443,34 @@ def solve_spec_clarabel(spec, solver_options=None):
     Raises
     ------
     ValueError
-        Bad formulation, ``z1_block``, missing statistics, or an unknown setting.
+        Bad formulation, ``z1_block``, ``assembly``, missing statistics, or an unknown
+        setting.
 
     """
+    solution = _solve_once(spec, solver_options)
+    if spec.assembly != 'reduced' or solution.solver_status not in _FALLBACK_SOLVER_STATUSES:
+        return solution
+    literal = _solve_once(dataclasses.replace(spec, assembly='literal'), solver_options)
+    literal.stats['fallback'] = {'from': 'reduced', 'solver_status': solution.solver_status,
+                                 'iterations': solution.stats.get('iterations')}
+    literal.setup_time_s += solution.setup_time_s
+    literal.solve_time_s += solution.solve_time_s
+    return literal
+
+
+def _solve_once(spec, solver_options):
+    """Solve ``spec`` in its own assembly (see :func:`solve_spec_clarabel`)."""
     start = time.perf_counter()
     conic = build_conic(spec)
-    settings = _settings(solver_options)
+    settings = _settings(solver_options, spec.assembly)
+    q_solver, cost_scale = conic['q'], 1.0
+    if spec.assembly == 'reduced' and np.max(np.abs(q_solver)) > 0:
+        cost_scale = 1.0 / float(np.max(np.abs(q_solver)))
+        q_solver = q_solver * cost_scale
     setup_time = time.perf_counter() - start
     start = time.perf_counter()
     try:
-        solver = clarabel.DefaultSolver(conic['P'], conic['q'], conic['A'], conic['b'],
+        solver = clarabel.DefaultSolver(conic['P'], q_solver, conic['A'], conic['b'],
                                         conic['cones'], settings)
         result = solver.solve()
     except BaseException as error:  # noqa: B036 - Clarabel's Rust panics are BaseException
@@ -418,13 +479,15 @@ def solve_spec_clarabel(spec, solver_options=None):
         return SdpSolution(status='solver_error', Sigma=None, L=None, objective=None,
                            solver_status='exception', setup_time_s=setup_time,
                            solve_time_s=time.perf_counter() - start,
-                           stats={'solver': 'CLARABEL', 'backend': 'clarabel'},
+                           stats={'solver': 'CLARABEL', 'backend': 'clarabel',
+                                  'assembly': spec.assembly, 'cost_scale': cost_scale},
                            message='%s: %s' % (type(error).__name__, error))
     elapsed = time.perf_counter() - start
     solver_status = str(result.status)
     status = _CLARABEL_STATUS.get(solver_status, 'solver_error')
     stats = {'solver': 'CLARABEL', 'backend': 'clarabel', 'solver_status': solver_status,
-             'iterations': int(result.iterations), 'solver_time_s': float(result.solve_time)}
+             'iterations': int(result.iterations), 'solver_time_s': float(result.solve_time),
+             'assembly': spec.assembly, 'cost_scale': cost_scale}
     x = np.asarray(result.x, dtype=float)
     Sigma, L, slacks = _variables(x, conic['layout'], spec.n_x, spec.n_u)
     if status in ('optimal', 'inaccurate') and np.all(np.isfinite(x)):
@@ -442,3 +505,56 @@ def solve_spec_clarabel(spec, solver_options=None):
                        solve_time_s=elapsed, stats=stats,
                        message=None if status != 'solver_error' else
                        'Clarabel stopped with status %s' % solver_status)
+
+
+def solve_fixed_gain_lyapunov(K, A, B, V, W, Q, R, solver_options=None):
+    """
+    Solve the fixed-gain Lyapunov LMI for ``Sigma`` with Clarabel directly.
+
+    Minimise ``tr((Q + K'RK) Sigma)`` s.t. ``Sigma >= 0`` and, at every vertex,
+    ``Sigma - A_cl Sigma A_cl' - B V B' - W >= 0`` with ``A_cl = A_i + B_i K`` fixed:
+    the fixed-gain certificate problem of :func:`dc_designer.relax.fixed_gain_lyapunov`,
+    assembled for Clarabel directly (an LMI in ``Sigma`` alone: ``n_x (n_x + 1) / 2``
+    variables, one ``n_x`` cone per vertex). The cvxpy statement there is the reference.
+
+    Returns
+    -------
+    status : str
+        ``'optimal'``, ``'inaccurate'``, ``'infeasible'`` or ``'solver_error'``.
+    Sigma : ndarray or None
+        The minimiser for ``'optimal'`` only.
+
+    """
+    K, A, B = (np.asarray(value, dtype=float) for value in (K, A, B))
+    V, W, Q, R = (np.asarray(value, dtype=float) for value in (V, W, Q, R))
+    m, n_x = A.shape[0], A.shape[1]
+    E = symmetric_basis(n_x)
+    n_sym = E.shape[-1]
+    A_cl = A + B @ K
+    # G[i, :, :, k] = E_k - A_cl,i E_k A_cl,i'
+    G = E[None] - np.einsum('mab,bck,mdc->madk', A_cl, E, A_cl)
+    C = -(B @ V @ np.transpose(B, (0, 2, 1)) + W)
+    size_svec = n_x * (n_x + 1) // 2
+    rows, cols, scale = svec_indices(n_x)
+    vertex_A = -(G[:, rows, cols, :] * scale[None, :, None]).reshape(m * size_svec, n_sym)
+    vertex_b = (C[:, rows, cols] * scale[None, :]).reshape(m * size_svec)
+    psd_A = -(E[rows, cols, :] * scale[:, None])
+    A_conic = sp.csc_matrix(np.vstack([psd_A, vertex_A]))
+    b_conic = np.concatenate([np.zeros(size_svec), vertex_b])
+    cones = [clarabel.PSDTriangleConeT(n_x)] * (m + 1)
+    q = np.einsum('ij,ijk->k', Q + K.T @ R @ K, E)
+    scale_q = 1.0 / float(np.max(np.abs(q))) if np.max(np.abs(q)) > 0 else 1.0
+    settings = _settings(solver_options, 'reduced')
+    try:
+        solver = clarabel.DefaultSolver(sp.csc_matrix((n_sym, n_sym)), q * scale_q, A_conic,
+                                        b_conic, cones, settings)
+        result = solver.solve()
+    except BaseException as error:  # noqa: B036 - Clarabel's Rust panics are BaseException
+        if isinstance(error, (KeyboardInterrupt, SystemExit)):
+            raise
+        return 'solver_error', None
+    status = _CLARABEL_STATUS.get(str(result.status), 'solver_error')
+    x = np.asarray(result.x, dtype=float)
+    if status != 'optimal' or not np.all(np.isfinite(x)):
+        return status, None
+    return status, _upper_from_entries(x, n_x)

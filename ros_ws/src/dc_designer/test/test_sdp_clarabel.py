@@ -14,7 +14,7 @@ import scipy.sparse as sp
 
 
 def random_spec(seed, n_x, n_u, n_vertices, formulation, gamma=0.0, z1_block='paper',
-                slack_penalty=None, spread=0.03):
+                slack_penalty=None, spread=0.03, assembly='reduced'):
     """
     Return a random spec whose vertices scatter by ``spread`` around a nominal model.
 
@@ -33,7 +33,8 @@ def random_spec(seed, n_x, n_u, n_vertices, formulation, gamma=0.0, z1_block='pa
     W = 0.1 * np.eye(n_x)
     stats = data_statistics(rng.normal(size=(80, n_x)) * 0.3, rng.normal(size=(80, n_u)) * 0.3)
     return SdpSpec(formulation=formulation, A=A, B=B, Q=Q, R=R, V=V, W=W, gamma=gamma,
-                   stats=stats, z1_block=z1_block, slack_penalty=slack_penalty)
+                   stats=stats, z1_block=z1_block, slack_penalty=slack_penalty,
+                   assembly=assembly)
 
 
 def _cases():
@@ -56,15 +57,16 @@ def _cases():
                              'slack_penalty': 1.0, 'spread': 0.4})
             for variant in variants:
                 seed += 1
-                cases.append({**shape, 'seed': seed, **variant})
+                for assembly in ('reduced', 'literal'):
+                    cases.append({**shape, 'seed': seed, **variant, 'assembly': assembly})
     return cases
 
 
 def _case_id(case):
     """Return a readable test id."""
     return '%(formulation)s-nx%(n_x)d-nu%(n_u)d-m%(n_vertices)d-s%(seed)d' % case + ''.join(
-        '-%s=%s' % (key, case[key]) for key in ('gamma', 'z1_block', 'slack_penalty')
-        if key in case)
+        '-%s=%s' % (key, case[key])
+        for key in ('gamma', 'z1_block', 'slack_penalty', 'assembly') if key in case)
 
 
 def gain(solution):
@@ -81,6 +83,10 @@ def test_backends_agree_on_random_feasible_problems(case):
     assert direct.status == 'optimal'
     assert direct.stats['backend'] == 'clarabel' and direct.stats['solver'] == 'CLARABEL'
     assert direct.stats['iterations'] > 0 and direct.stats['solver_time_s'] > 0
+    # A reduced solve that stalls is repeated in the literal statement (and says so).
+    used = 'literal' if 'fallback' in direct.stats else spec.assembly
+    assert direct.stats['assembly'] == used
+    assert (direct.stats['cost_scale'] == 1.0) == (used == 'literal')
     assert 'iterate' not in direct.stats
     np.testing.assert_allclose(gain(direct), gain(reference), rtol=0, atol=1e-4)
     assert direct.objective == pytest.approx(reference.objective, rel=1e-6)
@@ -92,7 +98,11 @@ def test_backends_agree_on_random_feasible_problems(case):
         assert direct.slacks is None
     else:
         assert direct.slacks.shape == (spec.n_vertices,) and np.all(direct.slacks >= 0)
-        np.testing.assert_allclose(direct.slacks, reference.slacks, atol=1e-6)
+        # The slacks are weakly determined: tightening the reference's own tolerances from
+        # 1e-9 to 1e-11 moves them by up to 2e-5 (measured), so 1e-4, as for K. The literal
+        # assembly follows cvxpy's path exactly and agrees to ~1e-10 here.
+        np.testing.assert_allclose(direct.slacks, reference.slacks,
+                                   atol=1e-4 if spec.assembly == 'reduced' else 1e-6)
         assert np.max(direct.slacks) > 1e-3, 'spread chosen so that some slack is active'
 
 
@@ -126,9 +136,11 @@ def test_svec_convention_matches_clarabel(size):
     assert svec(X) @ svec(C) == pytest.approx(np.trace(X @ C))
 
 
-def test_conic_rows_reproduce_the_vertex_and_z0_lmis():
-    # s = b - A x at an arbitrary point must equal svec of the LMI matrices of sdp.py.
-    spec = random_spec(3, 3, 2, 4, 'robust', slack_penalty=2.0)
+@pytest.mark.parametrize('assembly', ['literal', 'reduced'])
+def test_conic_rows_reproduce_the_vertex_and_z0_lmis(assembly):
+    # s = b - A x at an arbitrary point must equal svec of the LMI matrices of sdp.py
+    # (literal) or of their Schur complements in the identity block (reduced).
+    spec = random_spec(3, 3, 2, 4, 'robust', slack_penalty=2.0, assembly=assembly)
     conic = build_conic(spec)
     layout = conic['layout']
     rng = np.random.default_rng(0)
@@ -149,13 +161,40 @@ def test_conic_rows_reproduce_the_vertex_and_z0_lmis():
                 svec(np.block([[Z0, L], [L.T, Sigma]]))]
     for A_i, B_i, s_i in zip(spec.A, spec.B, slacks):
         AB = A_i @ Sigma + B_i @ L
-        expected.append(svec(np.block([
-            [Sigma - spec.W + s_i * np.eye(n_x), AB, B_i @ V_sqrt],
-            [AB.T, Sigma, np.zeros((n_x, n_u))],
-            [(B_i @ V_sqrt).T, np.zeros((n_u, n_x)), np.eye(n_u)]])))
+        if assembly == 'literal':
+            expected.append(svec(np.block([
+                [Sigma - spec.W + s_i * np.eye(n_x), AB, B_i @ V_sqrt],
+                [AB.T, Sigma, np.zeros((n_x, n_u))],
+                [(B_i @ V_sqrt).T, np.zeros((n_u, n_x)), np.eye(n_u)]])))
+        else:
+            expected.append(svec(np.block([
+                [Sigma - spec.W - B_i @ spec.V @ B_i.T + s_i * np.eye(n_x), AB],
+                [AB.T, Sigma]])))
     np.testing.assert_allclose(s, np.concatenate(expected), atol=1e-12)
-    dims = [spec.n_vertices, 6, 6, 15] + [36] * spec.n_vertices
+    vertex_dim = 36 if assembly == 'literal' else 21
+    dims = [spec.n_vertices, 6, 6, 15] + [vertex_dim] * spec.n_vertices
     assert s.size == sum(dims) and len(conic['cones']) == 3 + 1 + spec.n_vertices
+
+
+def test_reduced_assembly_needs_fewer_iterations_on_the_bench_problem():
+    # The bench's 40-vertex DC problem (concentrated data: DC weights ~1e3): the reduced
+    # statement and the scaled cost cut the interior-point iterations, same optimum.
+    from dc_designer.bench import paper_dataset
+    model = make_model('paper_example')
+    X, U = paper_dataset()
+    A, B = model_vertices(model, X, U, 'dc')
+    indices = hull_of_models(A, B)
+    solutions = {}
+    for assembly in ('literal', 'reduced'):
+        spec = SdpSpec(formulation='dc', A=A[indices], B=B[indices], Q=model.Q, R=model.R,
+                       V=model.V, W=model.W, gamma=10.0, stats=data_statistics(X, U),
+                       assembly=assembly)
+        solutions[assembly] = solve_spec_clarabel(spec)
+        assert solutions[assembly].status == 'optimal'
+    literal, reduced = solutions['literal'], solutions['reduced']
+    assert reduced.stats['iterations'] < literal.stats['iterations']
+    np.testing.assert_allclose(gain(reduced), gain(literal), atol=1e-4)
+    assert reduced.objective == pytest.approx(literal.objective, rel=1e-6)
 
 
 def paper_protocol_spec(formulation, gamma=0.0, slack_penalty=None):
@@ -202,11 +241,28 @@ def test_bad_arguments_raise_naming_the_field():
     with pytest.raises(ValueError, match='backend'):
         solve_spec(spec, backend='mosek')
     for field, value, message in (('formulation', 'h2', 'formulation'),
-                                  ('stats', None, 'stats'), ('z1_block', 'x', 'z1_block')):
+                                  ('stats', None, 'stats'), ('z1_block', 'x', 'z1_block'),
+                                  ('assembly', 'dense', 'assembly')):
         bad = random_spec(1, 2, 1, 2, 'dc', gamma=1.0)
         setattr(bad, field, value)
         with pytest.raises(ValueError, match=message):
             solve_spec_clarabel(bad)
+
+
+def test_a_stalled_reduced_solve_is_repeated_in_the_literal_statement():
+    # Seed 14 of the agreement cases: the reduced statement stops AlmostSolved at the
+    # project's 1e-9 tolerances (primal residual 6e-9 after 17 iterations), the literal
+    # one solves it; found in the agreement test, kept as a regression case.
+    case = [case for case in _cases()
+            if case['seed'] == 14 and case['assembly'] == 'reduced'][0]
+    spec = random_spec(**case)
+    from dc_designer.sdp_clarabel import _solve_once
+    assert _solve_once(spec, None).solver_status == 'AlmostSolved'
+    solution = solve_spec_clarabel(spec)
+    assert solution.status == 'optimal'
+    assert solution.stats['fallback']['solver_status'] == 'AlmostSolved'
+    assert solution.stats['assembly'] == 'literal'
+    assert solution.solve_time_s > solution.stats['solver_time_s']
 
 
 def test_solver_options_reach_clarabel():
@@ -215,3 +271,28 @@ def test_solver_options_reach_clarabel():
     assert limited.status == 'solver_error' and limited.solver_status == 'MaxIterations'
     assert limited.Sigma is None and limited.stats['iterations'] == 2
     assert 'iterate' in limited.stats
+
+
+def test_fixed_gain_lyapunov_backends_agree():
+    # The direct assembly of the fixed-gain certificate LMI against its cvxpy statement:
+    # same verdict on every case, the same Sigma where one exists; both kinds occur.
+    from dc_designer.relax import fixed_gain_lyapunov
+    model = make_model('paper_example')
+    rng = np.random.default_rng(0)
+    verdicts = []
+    for _ in range(30):
+        n = int(rng.integers(3, 30))
+        X = rng.normal(size=(n, 2)) * rng.choice([0.1, 0.3, 0.6])
+        U = rng.normal(size=(n, 1)) * 0.3
+        A, B = model.jacobians(X, U)
+        K = np.array([[-0.1, -1.5]]) + 0.3 * rng.normal(size=(1, 2))
+        direct, reference = (fixed_gain_lyapunov(K, A, B, model.V, model.W, model.Q, model.R,
+                                                 1e-6, backend=backend)
+                             for backend in ('clarabel', 'cvxpy'))
+        assert (direct is None) == (reference is None)
+        verdicts.append(direct is not None)
+        if direct is not None:
+            np.testing.assert_allclose(direct, reference, rtol=1e-4,
+                                       atol=1e-4 * np.abs(reference).max())
+            assert certify(K, direct, A, B, model.V, model.W).certified
+    assert 0 < sum(verdicts) < len(verdicts), 'both feasible and infeasible cases'
