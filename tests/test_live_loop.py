@@ -12,6 +12,9 @@ process that records ``/dc/state``, ``/dc/input`` and ``/diagnostics`` and calls
   designer recorded exactly one pair per plant step.
 * ``TestRefusedRedesign``: the paper example, whose strict DC design on data of the
   conservative gain ``K0`` is infeasible: the redesign is refused and ``K0`` stays in force.
+* ``TestFixedPointRedesign``: the same loop with ``relax: fixedpoint``: the designer
+  iterates design and data region on the model in its solver process and publishes a gain
+  certified on its own closed-loop samples, with that scope in the answer.
 
 Statistics: with ``n`` pairs ``(x_k, u_k)`` and ``r_k = u_k - K x_k = v_k ~ N(0, V)``
 independent of ``x_k``, the residual mean has standard error ``sqrt(V / n)``, the sample
@@ -284,3 +287,65 @@ class TestRefusedRedesign:
 
     def test_processes_confined_to_localhost(self, refused_run):
         assert_confined(refused_run['loop'])
+
+
+# -- the fixedpoint relaxation on the paper example --------------------------------------------
+
+@pytest.fixture(scope='class')
+def fixedpoint_run(start_loop):
+    """Run the paper example under ``K0``, redesign with ``relax fixedpoint``."""
+    loop = start_loop(
+        'paper_fixedpoint',
+        plant={'model': 'paper_example', 'mode': 'lockstep', 'seed': 7,
+               'on_divergence': 'reset'},
+        controller={'K': PAPER_K0, 'seed': 8},
+        designer={'model': 'paper_example', 'formulation': 'dc', 'gamma': 10.0,
+                  'relax': 'fixedpoint', 'min_samples': 50, 'persist_every': 0})
+    observer = loop.observer
+    run = {'loop': loop}
+    loop.wait_for(lambda: designer_samples(observer) >= PAPER_STEPS, 60.0,
+                  '%d pairs recorded by the designer' % PAPER_STEPS)
+    run['controller_before'] = loop.diagnostics('dc_controller')
+    run['success'], run['body'] = observer.redesign(timeout_s=120.0)
+    version_before = controller_gain(run['controller_before'])[0]
+    if run['success']:
+        loop.wait_for(lambda: controller_gain(observer.diagnostics('dc_controller'))[0]
+                      > version_before, 10.0, 'the controller to report the new gain')
+        run['controller_after'] = observer.diagnostics('dc_controller')
+    return run
+
+
+class TestFixedPointRedesign:
+    """The paper example with ``relax: fixedpoint``: a scoped gain is published."""
+
+    def test_redesign_publishes_a_scoped_gain(self, fixedpoint_run):
+        body = fixedpoint_run['body']
+        assert fixedpoint_run['success'] is True, body
+        assert body['status'] == 'optimal' and body['relaxation'] == 'fixedpoint', body
+        assert body['certified'] is True and body['published'] is True, body
+        assert body['full_hull_certified'] is False, body
+        assert 'closed-loop model samples under the gain itself' in body['certified_scope']
+        assert body['details']['strict_status'] in ('infeasible', 'uncertified'), body
+        assert body['details']['fixedpoint']['rounds_accepted'] >= 1, body
+
+    def test_the_gain_stabilises_the_plant_model(self, fixedpoint_run):
+        # Independent of the designer: the linearisation at the origin is Schur under K,
+        # and 200 closed loops of the paper example from x0 = 0 stay bounded.
+        from dc_plant.models import make_model
+        from dc_plant.simulation import simulate_closed_loop
+        K = np.array(fixedpoint_run['body']['K'], dtype=float)
+        model = make_model('paper_example')
+        A, B = model.jacobians(np.zeros((1, 2)), np.zeros((1, 1)))
+        assert max(abs(np.linalg.eigvals(A[0] + B[0] @ K))) < 1.0
+        run = simulate_closed_loop(model, K, 500, np.random.default_rng(11), x0=np.zeros(2),
+                                   trials=200, bound=100.0)
+        assert np.all(run.stable)
+
+    def test_controller_applies_the_new_gain(self, fixedpoint_run):
+        before_version, _ = controller_gain(fixedpoint_run['controller_before'])
+        version, gain = controller_gain(fixedpoint_run['controller_after'])
+        assert version == before_version + 1
+        np.testing.assert_allclose(gain, np.array(fixedpoint_run['body']['K']), rtol=1e-12)
+
+    def test_processes_confined_to_localhost(self, fixedpoint_run):
+        assert_confined(fixedpoint_run['loop'])

@@ -158,7 +158,11 @@ def rollout_costs(model, K, x0s, horizon, seed, bound):
     return run.stable, run.cost
 
 
-def check_gain(model, K_incumbent, K_design, states, config, seed, certify_step=None):
+ACCEPT_RULES = ('improve', 'fewer_divergences')
+
+
+def check_gain(model, K_incumbent, K_design, states, config, seed, certify_step=None,
+               rule='improve'):
     """
     Run the trust-region acceptance test of ``K_design`` against ``K_incumbent``.
 
@@ -178,6 +182,13 @@ def check_gain(model, K_incumbent, K_design, states, config, seed, certify_step=
         ``certify_step(K) -> (certified, scope)`` for a step ``alpha < 1`` that passed the
         rollouts (the design's certificate covers ``alpha = 1`` only); a step it does not
         certify is passed over, so every accepted gain carries a certificate.
+    rule : {'improve', 'fewer_divergences'}
+        ``'improve'``: no rollout diverges, the median cost is lower than the gain in
+        force's and lower in more than half of the rollouts. ``'fewer_divergences'``: that,
+        or fewer divergent rollouts than the gain in force, or any step when the gain in
+        force diverges in every rollout (nothing is lost; for an incumbent that is itself
+        unstable, :mod:`dc_designer.fixedpoint`; with a divergence-free incumbent it is
+        ``'improve'``).
 
     Returns
     -------
@@ -187,6 +198,9 @@ def check_gain(model, K_incumbent, K_design, states, config, seed, certify_step=
 
     """
     started = time.perf_counter()
+    if rule not in ACCEPT_RULES:
+        raise ValueError('rule: expected one of %s but found %r' % (', '.join(ACCEPT_RULES),
+                                                                    rule))
     shape = (model.n_u, model.n_x)
     K_old = np.asarray(K_incumbent, dtype=float).reshape(shape)
     K_new = np.asarray(K_design, dtype=float).reshape(shape)
@@ -216,16 +230,23 @@ def check_gain(model, K_incumbent, K_design, states, config, seed, certify_step=
         candidate = {'alpha': alpha, 'median_cost': median, 'diverged': diverged,
                      'wins': wins}
         result.candidates.append(candidate)
-        if diverged == 0 and median < incumbent_median and 2 * wins > config.rollouts:
+        improves = diverged == 0 and median < incumbent_median and 2 * wins > config.rollouts
+        if rule == 'fewer_divergences' and (
+                diverged < result.incumbent_diverged
+                or result.incumbent_diverged == config.rollouts):
+            improves = True
+        if improves:
             if alpha < 1.0 and certify_step is not None:
                 certified, candidate['certified_scope'] = certify_step(K)
                 if not certified:
                     continue
             result.accepted, result.K, result.alpha = True, K, alpha
-            result.reason = ('alpha %g: median cost %.4g < %.4g of the gain in force, lower '
-                             'in %d of %d rollouts of %d steps, none diverged'
-                             % (alpha, median, incumbent_median, wins, config.rollouts,
-                                config.horizon))
+            result.reason = ('rule %s, alpha %g: median cost %.4g against %.4g of the gain in '
+                             'force, '
+                             'lower in %d of %d rollouts of %d steps, %d diverged (the gain '
+                             'in force: %d)'
+                             % (rule, alpha, median, incumbent_median, wins, config.rollouts,
+                                config.horizon, diverged, result.incumbent_diverged))
             break
     if not result.accepted:
         result.reason = ('no step in %s improved on the gain in force (median cost %.4g) '

@@ -22,7 +22,7 @@ from dc_plant.validation import check_psd
 import numpy as np
 
 VARIANTS = ('paper', 'published')
-RELAXATIONS = ('none', 'soft', 'scenario', 'trim')
+RELAXATIONS = ('none', 'soft', 'scenario', 'trim', 'fixedpoint')
 STATUSES = ('optimal', 'infeasible', 'inaccurate', 'uncertified', 'bad_input', 'solver_error')
 
 
@@ -45,9 +45,10 @@ class DesignConfig:
         (DESIGN.md section 5 items 1, 2 and 4): ``W = 0`` in the SDP, their ``Z1`` block and
         ``Upsilon``, statistics divided by ``N``. Their margins ``Sigma >= 1e-5 I`` (LQR,
         robust) and ``1e-6 I`` (DC) come with it; the paper variant uses ``1e-6 I``.
-    relax : {'none', 'soft', 'scenario', 'trim'}
-        ``'none'``: strict. The others (:mod:`dc_designer.relax`) apply only when the strict
-        problem has no certified gain, and state what their gain is certified for.
+    relax : {'none', 'soft', 'scenario', 'trim', 'fixedpoint'}
+        ``'none'``: strict. The others (:mod:`dc_designer.relax`,
+        :mod:`dc_designer.fixedpoint`) apply only when the strict problem has no certified
+        gain, and state what their gain is certified for.
     normalisation : {'n_plus_1', 'n'} or None
         Override the variant's normalisation of the statistics (item 4).
     w_zero : bool or None
@@ -64,6 +65,13 @@ class DesignConfig:
         Relative tolerance of the certificate's LMI check.
     solver_options : dict
         Passed to Clarabel through cvxpy.
+    soft_penalty : float or None
+        Weight of the slacks of ``relax='soft'`` in units of ``tr Q + tr R``; ``None``:
+        :data:`dc_designer.relax.SOFT_PENALTY` (``fixedpoint`` sets its own).
+    seed : int
+        Seed of the model rollouts of ``relax='fixedpoint'`` (unused otherwise).
+    fixedpoint_rounds : int
+        Most design rounds of ``relax='fixedpoint'``.
 
     """
 
@@ -82,6 +90,9 @@ class DesignConfig:
     min_samples: int = 1
     cert_tol: float = DEFAULT_REL_TOL
     solver_options: dict = field(default_factory=dict)
+    soft_penalty: Optional[float] = None
+    seed: int = 0
+    fixedpoint_rounds: int = 10
 
     def __post_init__(self):
         """Check the fields that do not need the model."""
@@ -118,6 +129,19 @@ class DesignConfig:
                              % (self.min_samples,))
         if not (np.isfinite(self.cert_tol) and self.cert_tol >= 0):
             raise ValueError('cert_tol: expected a finite number >= 0')
+        if self.soft_penalty is not None and not (
+                isinstance(self.soft_penalty, (int, float)) and not isinstance(
+                    self.soft_penalty, bool) and np.isfinite(self.soft_penalty)
+                and self.soft_penalty > 0):
+            raise ValueError('soft_penalty: expected a finite number > 0 or None but found %r'
+                             % (self.soft_penalty,))
+        if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
+            raise ValueError('seed: expected an integer >= 0 but found %r' % (self.seed,))
+        if (isinstance(self.fixedpoint_rounds, bool)
+                or int(self.fixedpoint_rounds) != self.fixedpoint_rounds
+                or self.fixedpoint_rounds < 1):
+            raise ValueError('fixedpoint_rounds: expected an integer >= 1 but found %r'
+                             % (self.fixedpoint_rounds,))
 
     def weights(self, model):
         """
@@ -345,6 +369,12 @@ def design_from_data(X, U, model, config, X_next=None):
         return _failure(config, 'bad_input', str(error), started,
                         n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
     t_stats = time.perf_counter()
+    if config.relax == 'fixedpoint' and config.formulation != 'lqr':
+        from dc_designer.fixedpoint import design_fixed_point
+
+        result = design_fixed_point(X, U, model, config, started)
+        result.timings['statistics_s'] = t_stats - started
+        return result
     A_all, B_all = model_vertices(model, X, U, config.formulation)
     if config.relax != 'none' and config.formulation != 'lqr':
         from dc_designer.relax import design_relaxed

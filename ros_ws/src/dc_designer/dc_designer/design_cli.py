@@ -48,6 +48,8 @@ def build_parser():
                         help="'published': the authors' Z1 block and Upsilon, W = 0 in the "
                         'design, statistics divided by N')
     parser.add_argument('--relax', choices=RELAXATIONS, default='none')
+    parser.add_argument('--seed', type=int, default=0,
+                        help='seed of the model rollouts of --relax fixedpoint (default 0)')
     parser.add_argument('--model', choices=sorted(MODELS), default='paper_example')
     parser.add_argument('--A', help='linear model: A, comma-separated row-major')
     parser.add_argument('--B', help='linear model: B, comma-separated row-major')
@@ -92,7 +94,8 @@ def main(argv=None):
         weights = {name: parse_values(name, getattr(args, name))
                    for name in ('Q', 'R', 'V', 'W') if getattr(args, name)}
         config = DesignConfig(formulation=args.formulation, gamma=args.gamma,
-                              variant=args.variant, relax=args.relax, **weights)
+                              variant=args.variant, relax=args.relax, seed=args.seed,
+                              **weights)
         data = load_dataset(args.data)
     except (ValueError, DataFileError) as error:
         print('design: bad input: %s' % error, file=sys.stderr)

@@ -78,7 +78,8 @@ PARAMETERS = {
           False),
     'variant': ('paper', "'paper' or 'published' (the authors' code)", False),
     'relax': ('none', "'none' (strict designs only), or a relaxation used when the strict "
-              "design fails: 'soft', 'scenario', 'trim' (dc_designer.relax)", False),
+              "design fails: 'soft', 'scenario', 'trim' (dc_designer.relax), 'fixedpoint' "
+              '(dc_designer.fixedpoint)', False),
     'window': (0, 'design on the newest window pairs only (0 = all)', False),
     'min_samples': (20, 'fewer recorded pairs than this is bad_input', False),
     'output_dir': ('', 'data set and results directory ('' = $ROS_HOME/dc_designer)', True),
@@ -307,7 +308,8 @@ def solve_in_worker(X, U, model_name, model_params, config_fields, accept_fields
         Pairs recorded since the last published gain (``None``: the newest pairs are all
         taken to be under the gain in force).
     seed : int
-        Seed of the acceptance test.
+        Seed of the acceptance test and of the model rollouts of ``relax='fixedpoint'``
+        (the node passes its redesign count).
 
     Returns
     -------
@@ -318,7 +320,7 @@ def solve_in_worker(X, U, model_name, model_params, config_fields, accept_fields
     """
     from dc_designer.design import design_from_data
     model = make_model(model_name, **model_params)
-    config = DesignConfig(**config_fields)
+    config = DesignConfig(**dict(config_fields, seed=int(seed)))
     result = design_from_data(X, U, model, config)
     out = {'result': result.to_json_dict(),
            'K': None if result.K is None else np.asarray(result.K, dtype=float),

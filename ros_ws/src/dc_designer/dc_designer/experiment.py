@@ -18,9 +18,11 @@ controllers.
 
 Modes. ``strict``: :class:`~dc_designer.design.DesignConfig` ``variant='paper'``,
 ``relax='none'``; a trial without a certified gain counts as *no design* (never stable).
-``soft``, ``scenario``, ``trim``: the same with ``relax=<mode>`` (a gain counts when
-``has_gain``, whatever its certified scope). ``published``: the authors' notebook, with the
-six departures of DESIGN.md section 5 each switchable (:data:`DEPARTURES`):
+``soft``, ``scenario``, ``trim``, ``fixedpoint``: the same with ``relax=<mode>`` (a gain
+counts when ``has_gain``, whatever its certified scope; ``fixedpoint`` simulates the model
+while it designs, seeded by its own stream, apart from the evaluation noise).
+``published``: the authors' notebook, with the six departures of DESIGN.md section 5 each
+switchable (:data:`DEPARTURES`):
 
 ``w_zero``
     ``W = 0`` in every design SDP (the simulation keeps ``W``).
@@ -59,7 +61,7 @@ from dc_plant.models import make_model
 from dc_plant.simulation import simulate_closed_loop
 import numpy as np
 
-MODES = ('strict', 'published', 'soft', 'scenario', 'trim')
+MODES = ('strict', 'published', 'soft', 'scenario', 'trim', 'fixedpoint')
 CONTROLLERS = ('lqr', 'robust', 'dc')
 DEPARTURES = ('w_zero', 'z1_published', 'first_hull_dc', 'normalise_n', 'read_iterate',
               'nan_stable')
@@ -73,7 +75,7 @@ STEPS = 500
 BOUND = 100.0
 # Clarabel's own defaults (Clarabel.jl as the authors ran it), replacing the project's 1e-9.
 PUBLISHED_SOLVER_OPTIONS = {'tol_gap_abs': 1e-8, 'tol_gap_rel': 1e-8, 'tol_feas': 1e-8}
-_GRID_STREAM, _NOISE_STREAM = 0, 1
+_GRID_STREAM, _NOISE_STREAM, _DESIGN_STREAM = 0, 1, 2
 
 
 def default_departures(mode):
@@ -212,10 +214,11 @@ def published_config(formulation, gamma, departures):
                         backend='clarabel', solver_options=dict(PUBLISHED_SOLVER_OPTIONS))
 
 
-def project_config(mode, formulation, gamma):
+def project_config(mode, formulation, gamma, seed=0):
     """Return the :class:`DesignConfig` of the strict and relaxation modes."""
     return DesignConfig(formulation=formulation, gamma=gamma, variant='paper',
-                        relax='none' if mode == 'strict' else mode, backend='clarabel')
+                        relax='none' if mode == 'strict' else mode, backend='clarabel',
+                        seed=seed)
 
 
 def published_design(model, X, U, formulation, gamma, departures, use_hull):
@@ -253,7 +256,9 @@ def published_design(model, X, U, formulation, gamma, departures, use_hull):
         indices = hull_of_models(A, B)
         A, B = A[indices], B[indices]
     spec = SdpSpec(formulation=formulation, A=A, B=B, Q=Q, R=R, V=V, W=W, gamma=config.gamma,
-                   stats=stats, z1_block=config.resolved_z1_block, sigma_min=config.sigma_min)
+                   stats=stats, z1_block=config.resolved_z1_block, sigma_min=config.sigma_min,
+                   assembly='literal')
+    # The literal statement, as JuMP passes it: the gain comes from the solver's path.
     solution = solve_spec(spec, backend='clarabel', solver_options=config.solver_options)
     Sigma, L, source = solution.Sigma, solution.L, 'solution'
     if solution.status != 'optimal':
@@ -275,21 +280,32 @@ def published_design(model, X, U, formulation, gamma, departures, use_hull):
     return GainDesign(status=solution.status, K=K, source=source)
 
 
-def project_design(model, X, U, mode, formulation, gamma):
-    """Design with the project's rules (:func:`design_from_data`); a gain only if certified."""
-    result = design_from_data(X, U, model, project_config(mode, formulation, gamma))
+def project_design(model, X, U, mode, formulation, gamma, seed=0):
+    """
+    Design with the project's rules (:func:`design_from_data`); a gain only if certified.
+
+    ``seed`` seeds the model rollouts of the ``fixedpoint`` mode (unused by the others).
+    """
+    result = design_from_data(X, U, model, project_config(mode, formulation, gamma, seed))
     if not result.has_gain:
         return GainDesign(status=result.status)
     return GainDesign(status=result.status, K=result.K, certified=True,
                       full_hull=bool(result.full_hull_certified), source='solution')
 
 
-def design_gain(model, X, U, protocol, formulation, gamma=0.0, use_hull=True):
-    """Design one gain under the protocol's mode."""
+def design_gain(model, X, U, protocol, formulation, gamma=0.0, use_hull=True, trial=0):
+    """
+    Design one gain under the protocol's mode.
+
+    The ``fixedpoint`` mode's rollouts draw from ``SeedSequence([seed, trial, 2])``, a
+    stream apart from the grid's (0) and the evaluation noise's (1).
+    """
     if protocol.published:
         return published_design(model, X, U, formulation, gamma, protocol.departures,
                                 use_hull)
-    return project_design(model, X, U, protocol.mode, formulation, gamma)
+    seed = int(np.random.SeedSequence([int(protocol.seed), int(trial), _DESIGN_STREAM])
+               .generate_state(1)[0])
+    return project_design(model, X, U, protocol.mode, formulation, gamma, seed)
 
 
 def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0):
@@ -377,10 +393,11 @@ def run_trial(model, protocol, trial):
     X, U = sample_grid(model, protocol.seed, trial)
     per_trial_hull = not (protocol.published and protocol.departures['first_hull_dc'])
     designs = {'lqr': protocol.lqr,
-               'robust': design_gain(model, X, U, protocol, 'robust', use_hull=per_trial_hull)}
+               'robust': design_gain(model, X, U, protocol, 'robust', use_hull=per_trial_hull,
+                                     trial=trial)}
     for gamma in protocol.gammas:
         designs[('dc', gamma)] = (protocol.fixed_dc[gamma] if protocol.fixed_dc else
-                                  design_gain(model, X, U, protocol, 'dc', gamma))
+                                  design_gain(model, X, U, protocol, 'dc', gamma, trial=trial))
     names = [name for name, design in designs.items() if design.designed]
     outcomes = {name: ControllerOutcome(status=design.status, designed=False, stable=False,
                                         cost=float('nan'))

@@ -3,7 +3,7 @@
 
 Usage::
 
-    ros2 run dc_designer reproduce [--mode strict|published|soft|scenario|trim]
+    ros2 run dc_designer reproduce [--mode strict|published|soft|scenario|trim|fixedpoint]
         [--trials 1000] [--seed 0] [--workers 1] [--gamma 10] [--json FILE]
         [--plot FILE.png] [--sweep [--sweep-json FILE] [--sweep-plot FILE.png]]
         [--no-w-zero] [--no-z1-published] [--no-first-hull-dc] [--no-normalise-n]
@@ -87,7 +87,9 @@ def build_parser():
     parser.add_argument('--mode', choices=MODES, default='strict',
                         help="strict: the paper's rules, a gain only if certified; "
                         "published: the authors' notebook (departures below); soft, "
-                        'scenario, trim: the relaxations of dc_designer.relax')
+                        'scenario, trim: the relaxations of dc_designer.relax; fixedpoint: '
+                        'design and data region iterated on the model '
+                        '(dc_designer.fixedpoint)')
     parser.add_argument('--trials', type=positive_int, default=1000)
     parser.add_argument('--seed', type=non_negative_int, default=0)
     parser.add_argument('--workers', type=positive_int, default=1,

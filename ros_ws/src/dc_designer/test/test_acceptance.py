@@ -145,3 +145,32 @@ def test_bad_input_is_refused_with_a_clear_error():
         check_gain(model, K_POOR, K_POOR, np.zeros((5, 3)), SMALL, seed=0)
     with pytest.raises(ValueError, match='expected finite gains'):
         check_gain(model, K_POOR, [[np.nan, 0.0]], np.zeros((5, 2)), SMALL, seed=0)
+
+
+def test_fewer_divergences_rule_only_matters_for_an_unstable_incumbent():
+    # Incumbent unstable (diverges in every rollout): a stabilising design is a step up by
+    # the lexicographic rule, and by the plain rule too when none of its rollouts diverge.
+    model = linear_model()
+    states, _ = recorded_states(model, K_POOR)
+    config = AcceptanceConfig(rollouts=16, horizon=2000, starts=200)
+    plain = check_gain(model, K_UNSTABLE, K_POOR, states, config, seed=4)
+    lexicographic = check_gain(model, K_UNSTABLE, K_POOR, states, config, seed=4,
+                               rule='fewer_divergences')
+    assert plain.incumbent_diverged == config.rollouts
+    assert lexicographic.accepted and lexicographic.alpha == 1.0
+    assert plain.accepted and plain.alpha == 1.0
+    # A design that itself diverges in some rollouts passes only the lexicographic rule.
+    K_marginal = np.array([[-0.019, 0.0]])  # spectral radius 1.0016: diverges in 10 of 16
+    plain = check_gain(model, K_UNSTABLE, K_marginal, states, config, seed=4)
+    lexicographic = check_gain(model, K_UNSTABLE, K_marginal, states, config, seed=4,
+                               rule='fewer_divergences')
+    first = lexicographic.candidates[0]
+    assert 0 < first['diverged'] < config.rollouts, 'test premise: some rollouts diverge'
+    assert not plain.accepted
+    assert lexicographic.accepted and lexicographic.alpha == 1.0
+    assert 'diverged' in lexicographic.reason
+    # With a divergence-free incumbent the flag changes nothing.
+    for flag in ('improve', 'fewer_divergences'):
+        result = check_gain(model, K_POOR, K_UNSTABLE, states, config, seed=2,
+                            rule=flag)
+        assert result.K is None or result.candidates[-1]['diverged'] == 0

@@ -1,0 +1,106 @@
+"""The ``fixedpoint`` relaxation: design and data region iterated on the model."""
+
+from dc_designer.certificate import certify, spectral_radii
+from dc_designer.design import design_from_data, DesignConfig
+from dc_plant.models import make_model
+from dc_plant.simulation import simulate_closed_loop
+import numpy as np
+import pytest
+
+
+def small_region_data(seed=9, scale=0.096, n=500):
+    """Return data near the origin where the strict SDPs of the paper example are feasible."""
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, 2)) * scale, rng.normal(size=(n, 1)) * scale
+
+
+def paper_protocol_data(seed=0, n=500):
+    """Return the paper's grid, for which the strict SDPs are infeasible."""
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, 2)) * np.sqrt(0.5), rng.normal(size=(n, 1)) * np.sqrt(0.5)
+
+
+@pytest.fixture(scope='module')
+def paper_design():
+    model = make_model('paper_example')
+    X, U = paper_protocol_data()
+    config = DesignConfig(formulation='robust', relax='fixedpoint', seed=3)
+    return model, X, U, config, design_from_data(X, U, model, config)
+
+
+def test_strict_feasible_data_give_the_strict_gain():
+    model = make_model('paper_example')
+    X, U = small_region_data()
+    strict = design_from_data(X, U, model, DesignConfig(formulation='dc'))
+    relaxed = design_from_data(X, U, model, DesignConfig(formulation='dc', relax='fixedpoint'))
+    assert strict.has_gain and relaxed.has_gain
+    np.testing.assert_array_equal(relaxed.K, strict.K)
+    assert relaxed.full_hull_certified and relaxed.discarded == 0
+    assert relaxed.max_violation == 0.0 and 'fixedpoint' not in relaxed.extras
+    assert relaxed.to_json_dict()['relaxation'] == 'fixedpoint'
+
+
+def test_infeasible_data_give_a_scoped_gain_certified_on_its_own_closed_loop(paper_design):
+    model, X, U, config, result = paper_design
+    assert result.has_gain and np.all(np.isfinite(result.K))
+    assert not result.full_hull_certified
+    assert 'closed-loop model samples' in result.certified_scope
+    payload = result.to_json_dict()
+    assert payload['relaxation'] == 'fixedpoint'
+    assert payload['details']['strict_status'] == 'infeasible'
+    report = payload['details']['fixedpoint']
+    accepted = [record for record in report['rounds'] if record['accepted']]
+    assert len(accepted) == report['rounds_accepted'] >= 1
+    assert accepted[-1]['K'] == result.K.tolist() and accepted[-1]['diverged'] == 0
+    assert payload['discarded'] == result.discarded
+    # Re-derive the scope's models from its points and check the certificate independently:
+    # the LMI with the returned Sigma and every closed-loop eigenvalue inside the unit disc.
+    points = result.extras['scope_vertex_points']
+    A, B = model.jacobians(np.array(points['X']), np.array(points['U']))
+    _, _, V, W = config.weights(model)
+    assert certify(result.K, result.Sigma, A, B, V, W).certified
+    assert np.all(spectral_radii(result.K, A, B) < 1.0)
+
+
+def test_the_gain_is_stable_on_the_true_plant_from_the_protocols_start(paper_design):
+    # The protocol's own test, on fresh noise: 200 closed loops of 500 steps from x0 = 0.
+    model, _, _, _, result = paper_design
+    run = simulate_closed_loop(model, result.K, 500, np.random.default_rng(2024),
+                               x0=np.zeros(2), trials=200, bound=100.0)
+    assert np.all(run.stable)
+
+
+def test_reproducible_from_its_seed(paper_design):
+    model, X, U, config, result = paper_design
+    again = design_from_data(X, U, model, config)
+    np.testing.assert_array_equal(again.K, result.K)
+    assert again.extras['fixedpoint']['seed'] == config.seed == 3
+
+
+@pytest.mark.parametrize('fields, message', [({'seed': -1}, 'seed'),
+                                             ({'seed': 1.5}, 'seed'),
+                                             ({'fixedpoint_rounds': 0}, 'fixedpoint_rounds'),
+                                             ({'fixedpoint_rounds': True},
+                                              'fixedpoint_rounds')])
+def test_config_errors_name_the_field(fields, message):
+    with pytest.raises(ValueError, match=message):
+        DesignConfig(relax='fixedpoint', **fields)
+
+
+def test_a_refused_first_round_redesigns_from_the_closed_loop_of_the_gain_in_force():
+    # Trial 60 of reproduce's protocol (seed 0): the DC soft gain of the open-loop grid is
+    # refused in round 0 against the fitted gain in force (about 0); the next round designs
+    # from fresh closed loops of that gain and the procedure still ends with a gain that is
+    # stable on the true plant. Found in the 1000-trial run (it had no design before).
+    from dc_designer import experiment
+    model = make_model('paper_example')
+    X, U = experiment.sample_grid(model, 0, 60)
+    seed = int(np.random.SeedSequence([0, 60, 2]).generate_state(1)[0])
+    result = design_from_data(X, U, model, experiment.project_config('fixedpoint', 'dc',
+                                                                     10.0, seed))
+    rounds = result.extras['fixedpoint']['rounds']
+    assert not rounds[0]['accepted'] and 'fresh_data' in rounds[0]
+    assert result.has_gain
+    run = simulate_closed_loop(model, result.K, 500, np.random.default_rng(7),
+                               x0=np.zeros(2), trials=200, bound=100.0)
+    assert np.all(run.stable)

@@ -1,0 +1,86 @@
+"""
+Probe the ``fixedpoint`` relaxation on the first trials of the paper's protocol.
+
+For each slack penalty given, runs the first ``--trials`` trials of ``reproduce --mode
+fixedpoint`` (the same grids, design seeds and evaluation noise, one formulation) in
+``--workers`` processes and prints a row: stable trials, trials without a design, median
+cost of the stable ones, the certified scopes' sizes, the rounds run, and the time. The
+measurement behind the constants of ``dc_designer.fixedpoint``; the 1000-trial figures
+come from ``reproduce``.
+
+Usage: ``python tools/probe_fixedpoint.py --trials 60 --penalties 100,1000,10000,100000``
+"""
+
+import argparse
+import concurrent.futures
+import multiprocessing
+import time
+
+from dc_designer import experiment
+from dc_designer import fixedpoint
+from dc_designer.design import design_from_data
+from dc_plant.models import make_model
+import numpy as np
+
+
+def run_trials(penalty, formulation, trials):
+    """
+    Return ``(stable, no_design, costs, scopes, rounds)`` of the protocol's ``trials``.
+
+    The design is ``reproduce``'s (same grid, same design seed, same evaluation noise);
+    ``scopes`` are the certified scopes' point counts, ``rounds`` the rounds run.
+    """
+    fixedpoint.FIXEDPOINT_SOFT_PENALTY = float(penalty)
+    model = make_model('paper_example')
+    gamma = 10.0 if formulation == 'dc' else 0.0
+    stable, no_design, costs, scopes, rounds = 0, 0, [], [], []
+    for trial in trials:
+        X, U = experiment.sample_grid(model, 0, trial)
+        seed = int(np.random.SeedSequence([0, int(trial), 2]).generate_state(1)[0])
+        result = design_from_data(X, U, model, experiment.project_config(
+            'fixedpoint', formulation, gamma, seed))
+        rounds.append(len(result.extras.get('fixedpoint', {}).get('rounds', [])))
+        if not result.has_gain:
+            no_design += 1
+            continue
+        scopes.append(int(result.extras.get('scope_point_count', 0)))
+        run = experiment.simulate_gains(model, np.asarray(result.K)[None],
+                                        experiment.trial_rng(0, trial, 1))
+        verdict, strictly = experiment.closed_loop_verdicts(run)
+        stable += int(verdict[0])
+        if strictly[0]:
+            costs.append(float(run.cost[0]))
+    return stable, no_design, costs, scopes, rounds
+
+
+def main():
+    """Run the probe and print one row per penalty."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
+    parser.add_argument('--trials', type=int, default=60)
+    parser.add_argument('--penalties', default='100,1000,10000,100000')
+    parser.add_argument('--formulation', choices=('robust', 'dc'), default='dc')
+    parser.add_argument('--workers', type=int, default=2)
+    args = parser.parse_args()
+    print('penalty  stable  no design  median cost  scope points (median, min-max)  '
+          'rounds (median, max)  time')
+    context = multiprocessing.get_context('spawn')
+    for penalty in [float(text) for text in args.penalties.split(',')]:
+        started = time.perf_counter()
+        chunks = [range(start, args.trials, args.workers) for start in range(args.workers)]
+        with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=context) as pool:
+            parts = list(pool.map(run_trials, [penalty] * len(chunks),
+                                  [args.formulation] * len(chunks), chunks))
+        stable = sum(part[0] for part in parts)
+        no_design = sum(part[1] for part in parts)
+        costs = [cost for part in parts for cost in part[2]]
+        scopes = [count for part in parts for count in part[3]] or [0]
+        rounds = [count for part in parts for count in part[4]]
+        print('%7g  %3d/%d  %9d  %11.3f  %14d (%d-%d)  %13d (%d)  %4.0f s'
+              % (penalty, stable, args.trials, no_design,
+                 np.median(costs) if costs else float('nan'), np.median(scopes),
+                 min(scopes), max(scopes), np.median(rounds), max(rounds),
+                 time.perf_counter() - started), flush=True)
+
+
+if __name__ == '__main__':
+    main()
