@@ -294,13 +294,15 @@ class TestRefusedRedesign:
 @pytest.fixture(scope='class')
 def fixedpoint_run(start_loop):
     """Run the paper example under ``K0``, redesign with ``relax fixedpoint``."""
+    # Also the cpu_affinity parameter: the loop on the last CPU, the designer on the first.
     loop = start_loop(
         'paper_fixedpoint',
         plant={'model': 'paper_example', 'mode': 'lockstep', 'seed': 7,
-               'on_divergence': 'reset'},
-        controller={'K': PAPER_K0, 'seed': 8},
+               'on_divergence': 'reset', 'cpu_affinity': LOOP_CPUS},
+        controller={'K': PAPER_K0, 'seed': 8, 'cpu_affinity': LOOP_CPUS},
         designer={'model': 'paper_example', 'formulation': 'dc', 'gamma': 10.0,
-                  'relax': 'fixedpoint', 'min_samples': 50, 'persist_every': 0})
+                  'relax': 'fixedpoint', 'min_samples': 50, 'persist_every': 0,
+                  'cpu_affinity': DESIGNER_CPUS})
     observer = loop.observer
     run = {'loop': loop}
     loop.wait_for(lambda: designer_samples(observer) >= PAPER_STEPS, 60.0,
@@ -315,8 +317,37 @@ def fixedpoint_run(start_loop):
     return run
 
 
+LOOP_CPUS = [os.cpu_count() - 1]
+DESIGNER_CPUS = [0]
+
+
+def thread_affinities(pid):
+    """Return ``{tid: set of CPUs}`` for every thread of process ``pid``."""
+    out = {}
+    for name in os.listdir('/proc/%d/task' % pid):
+        try:
+            out[int(name)] = os.sched_getaffinity(int(name))
+        except ProcessLookupError:
+            continue
+    return out
+
+
 class TestFixedPointRedesign:
     """The paper example with ``relax: fixedpoint``: a scoped gain is published."""
+
+    def test_every_thread_and_child_runs_on_its_cpus(self, fixedpoint_run):
+        expected = {'plant': set(LOOP_CPUS), 'controller': set(LOOP_CPUS),
+                    'designer': set(DESIGNER_CPUS)}
+        children = 0
+        for process in fixedpoint_run['loop'].processes:
+            for pid in [process.pid] + descendants(process.pid):
+                affinities = thread_affinities(pid)
+                if pid == process.pid:  # the node: its DDS threads are in the check
+                    assert len(affinities) > 1, (process.role, pid)
+                assert set(map(frozenset, affinities.values())) == {
+                    frozenset(expected[process.role])}, (process.role, pid, affinities)
+                children += pid != process.pid
+        assert children >= 1, 'the designer solver process was checked too'
 
     def test_redesign_publishes_a_scoped_gain(self, fixedpoint_run):
         body = fixedpoint_run['body']

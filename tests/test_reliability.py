@@ -566,6 +566,12 @@ BAD_STARTUP = [
     ('designer', {'state_bound': -1.0}, 'parameter state_bound: expected a positive finite'),
     ('designer', {'executor': 'fast'},
      "invalid parameter executor: expected one of 'single', 'events' but found 'fast'"),
+    ('plant', {'cpu_affinity': [4096]},
+     'invalid parameter cpu_affinity: expected CPUs among the'),
+    ('controller', {'cpu_affinity': [0, 0]},
+     'invalid parameter cpu_affinity: expected distinct CPU indices'),
+    ('designer', {'cpu_affinity': [4096]},
+     'invalid parameter cpu_affinity: expected CPUs among the'),
 ]
 NODE_NAMES = {'plant': 'dc_plant', 'controller': 'dc_controller', 'designer': 'dc_designer'}
 

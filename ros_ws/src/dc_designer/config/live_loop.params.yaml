@@ -13,6 +13,10 @@ dc_plant:
     on_divergence: halt
     wait_for_designer: true
     W: [0.2, 0.0, 0.0, 0.1]
+    # CPU pinning (every node takes it; read-only, integers): e.g. plant and controller
+    # cpu_affinity: [1] and the designer [0] keep the solver off the loop's CPU (README,
+    # Speed). Left unset here: the right CPUs depend on the machine.
+    # cpu_affinity: [1]
 
 dc_controller:
   ros__parameters:

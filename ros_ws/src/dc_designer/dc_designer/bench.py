@@ -4,7 +4,7 @@
 Usage::
 
     ros2 run dc_designer bench [--json FILE] [--quick] [--no-loop] [--steps N]
-                               [--executor {single,events}] [--log-dir DIR]
+                               [--executor {single,events}] [--log-dir DIR] [--no-pin]
 
 Measures, and prints as a table (progress goes to stderr):
 
@@ -18,6 +18,9 @@ Measures, and prints as a table (progress goes to stderr):
   rate over the steady part and step latency (``x_k`` on ``/dc/state`` to the ``u_k`` with
   the same stamp on ``/dc/input``, both subscribed here; see Timing), then the same with the
   designer running, idle first, then with ``/dc_designer/redesign`` called back to back;
+  by default with plant and controller pinned to the last CPU and the designer, its solver
+  and this process to the others (``cpu_affinity``, :mod:`dc_plant.affinity`), and the same
+  pair again unpinned for comparison;
 - scaling rows: redesign time against the number of samples and against the state dimension
   (synthetic vertices, :func:`dc_designer.design.design_from_vertices`), both backends where
   cvxpy fits in :data:`CVXPY_BUDGET_S`.
@@ -51,6 +54,7 @@ from dc_designer.certificate import lyapunov_margins
 from dc_designer.design import design_from_data, design_from_vertices, DesignConfig
 from dc_designer.loop_runner import find_install_root, start_node, stop_all
 from dc_designer.moments import data_statistics
+from dc_plant.affinity import allowed_cpus, pin_process
 from dc_plant.executor import EXECUTORS
 from dc_plant.models import make_model
 from dc_plant.ros_env import confine_to_localhost, isolated_ros_env
@@ -100,6 +104,20 @@ TARGETS = {
     'loop_p99_during_redesign': ('loop_p99_ms_during_redesign', '<=', 1.2,
                                  'p99 during redesign <= 1.2 x p99'),
 }
+
+
+def cpu_plan(pin):
+    """
+    Return how the loop's processes are pinned: ``None``, or ``{'loop': [...], 'rest': [...]}``.
+
+    With ``pin`` and at least two CPUs available, plant and controller (which take turns in
+    lockstep, so one CPU serves both) get the last CPU, and the designer, its solver and
+    this process the others (the ``cpu_affinity`` parameter, :mod:`dc_plant.affinity`).
+    """
+    cpus = allowed_cpus()
+    if not pin or len(cpus) < 2:
+        return None
+    return {'loop': cpus[-1:], 'rest': cpus[:-1]}
 
 
 class BenchError(RuntimeError):
@@ -465,7 +483,7 @@ def _wait_for_match(subscription, process, topic):
 
 
 def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='events',
-             designer_executor=None):
+             designer_executor=None, plan=None):
     """
     Run plant and controller (and the designer) as processes; time the loop from here.
 
@@ -477,7 +495,8 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
     strict) runs too, idle over the first half of the steady part; from then on this
     process calls its redesign service back to back until the plant has finished.
     ``designer_executor`` is the designer's ``executor`` parameter (default
-    ``node_executor``).
+    ``node_executor``). ``plan`` (:func:`cpu_plan`) pins plant and controller to
+    ``plan['loop']`` and the designer and this process to ``plan['rest']`` for the run.
 
     Returns
     -------
@@ -525,6 +544,11 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
     newest = [-1]  # stamp key of the newest state
     # With the designer: idle for the first half of the steady part, then redesigning.
     redesign_key = (warmup + (steps - warmup) // 2) * PLANT_DT_NS
+    loop_cpus = {'cpu_affinity': list(plan['loop'])} if plan else {}
+    rest_cpus = {'cpu_affinity': list(plan['rest'])} if plan else {}
+    own_cpus = set(allowed_cpus())
+    if plan:
+        pin_process(set(plan['rest']))  # before rclpy starts this process's DDS threads
     context = Context()
     rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
     node = executor = spinner = redesigner = None
@@ -567,7 +591,7 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
                 'model': 'paper_example', 'formulation': 'dc', 'gamma': GAMMA,
                 'relax': 'none', 'min_samples': 20, 'persist_every': 0,
                 'output_dir': os.path.join(log_dir, 'designer_output'),
-                'executor': designer_executor or node_executor},
+                'executor': designer_executor or node_executor, **rest_cpus},
                 env, log_dir, install_root))
             client = node.create_client(Trigger, '/dc_designer/redesign')
             if not client.wait_for_service(timeout_sec=START_TIMEOUT_S):
@@ -584,13 +608,13 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
         # /dc/state it sees, this process's too. Inputs that discovery still hides from this
         # process at the start are left out below.
         processes.append(start_node('controller', {
-            'K': list(STABLE_GAIN), 'seed': 1, 'executor': node_executor},
+            'K': list(STABLE_GAIN), 'seed': 1, 'executor': node_executor, **loop_cpus},
             env, log_dir, install_root))
         _wait_for_match(input_subscription, processes[-1], '/dc/input')
         time.sleep(DISCOVERY_SETTLE_S)
         processes.append(start_node('plant', {
             **LOOP_PLANT, 'mode': 'lockstep', 'wait_for_designer': False,
-            'max_steps': int(steps), 'seed': 0, 'executor': node_executor},
+            'max_steps': int(steps), 'seed': 0, 'executor': node_executor, **loop_cpus},
             env, log_dir, install_root))
         _wait_for_match(state_subscription, processes[-1], '/dc/state')
         started = time.monotonic()
@@ -632,6 +656,8 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
             if node is not None:
                 node.destroy_node()
         context.try_shutdown()
+        if plan:
+            pin_process(own_cpus)
     first_key = steady_start_key(states['source'], inputs['source'], warmup)
 
     def statistics(label, window_ns=None):
@@ -732,6 +758,12 @@ def format_table(results):
         ('loop_p99_ms_during_redesign_reception', '  p99 by arrival here, DDS reception (ms)',
          3),
         ('loop_p99_ms_during_redesign_callback', '  p99 by arrival here, callback (ms)', 3),
+        ('loop_hz_unpinned', 'loop rate, not pinned (Hz)', 0),
+        ('loop_p99_ms_unpinned', 'step latency p99, not pinned (ms)', 3),
+        ('loop_p99_ms_designer_idle_unpinned', 'step latency p99, designer idle, not pinned '
+         '(ms)', 3),
+        ('loop_p99_ms_during_redesign_unpinned', 'step latency p99 during redesign, not '
+         'pinned (ms)', 3),
     ]
     for key, label, digits in rows:
         if key in results:
@@ -742,9 +774,14 @@ def format_table(results):
             lines.append('  %-8s phases (median ms): %s' % (backend, ', '.join(
                 '%s %.2f' % (name, value) for name, value in phases.items())))
     if 'loop_executor' in results:
+        plan = results.get('cpu_plan')
         lines.append('  loop figures: plant and controller with executor %r, linear plant, '
-                     'lockstep' % results['loop_executor'])
-    for label in ('loop', 'loop_single_executor', 'loop_during_redesign'):
+                     'lockstep, %s' % (results['loop_executor'],
+                                       'plant and controller on CPU %s, the rest on %s'
+                                       % (plan['loop'], plan['rest']) if plan
+                                       else 'not pinned'))
+    for label in ('loop', 'loop_single_executor', 'loop_during_redesign', 'loop_unpinned',
+                  'loop_during_redesign_unpinned'):
         loop = results.get(label)
         if not loop:
             continue
@@ -779,22 +816,28 @@ def format_table(results):
     return '\n'.join(lines)
 
 
-def loop_runs(executor, quick):
+def loop_runs(executor, quick, plan=None):
     """
-    Return the loop measurements to make: ``(label, with_designer, node executor, suffix)``.
+    Return the loop measurements: ``(label, with_designer, node executor, suffix, plan)``.
 
-    ``loop`` and ``loop_during_redesign`` use ``executor`` (the headline figures); unless
-    ``quick`` or ``executor`` is already the default, ``loop_single_executor`` repeats the
-    first with the nodes' default SingleThreadedExecutor, the baseline.
+    ``loop`` and ``loop_during_redesign`` use ``executor`` and the CPU ``plan`` (the
+    headline figures); unless ``quick`` or ``executor`` is already the default,
+    ``loop_single_executor`` repeats the first with the nodes' default
+    SingleThreadedExecutor, the baseline; with a ``plan`` and not ``quick``,
+    ``loop_unpinned`` and ``loop_during_redesign_unpinned`` repeat the headline pair
+    without pinning, for comparison.
     """
-    runs = [('loop', False, executor, '')]
+    runs = [('loop', False, executor, '', plan)]
     if not quick and executor != EXECUTORS[0]:
-        runs.append(('loop_single_executor', False, EXECUTORS[0], '_single_executor'))
-    runs.append(('loop_during_redesign', True, executor, None))
+        runs.append(('loop_single_executor', False, EXECUTORS[0], '_single_executor', plan))
+    runs.append(('loop_during_redesign', True, executor, '', plan))
+    if plan and not quick:
+        runs.append(('loop_unpinned', False, executor, '_unpinned', None))
+        runs.append(('loop_during_redesign_unpinned', True, executor, '_unpinned', None))
     return runs
 
 
-def _loop_with_retry(steps, with_designer, log_dir, executor):
+def _loop_with_retry(steps, with_designer, log_dir, executor, plan=None):
     """
     Run :func:`run_loop`; once more if discovery hid half of the steady part from us.
 
@@ -804,7 +847,8 @@ def _loop_with_retry(steps, with_designer, log_dir, executor):
     for attempt in (1, 2):
         try:
             run = run_loop(steps, with_designer,
-                           os.path.join(log_dir, 'attempt%d' % attempt), node_executor=executor)
+                           os.path.join(log_dir, 'attempt%d' % attempt), node_executor=executor,
+                           plan=plan)
         except DiscoveryError as error:
             if attempt == 2:
                 raise
@@ -818,16 +862,22 @@ def _loop_with_retry(steps, with_designer, log_dir, executor):
                  % (run['steady']['latency']['n'], steps - run['warmup_steps']))
 
 
-def measure_loops(steps, executor, quick, log_dir):
+def measure_loops(steps, executor, quick, log_dir, plan=None):
     """Run the loop measurements of :func:`loop_runs`; return the JSON entries they give."""
     results = {}
-    for label, with_designer, node_executor, suffix in loop_runs(executor, quick):
-        progress('%s: plant and controller%s as processes (executor %s), %d lockstep steps'
-                 % (label, ' and designer' if with_designer else '', node_executor, steps))
+    for label, with_designer, node_executor, suffix, run_plan in loop_runs(executor, quick,
+                                                                           plan):
+        pinning = ('loop on CPU %s, the rest on %s' % (run_plan['loop'], run_plan['rest'])
+                   if run_plan else 'not pinned')
+        progress('%s: plant and controller%s as processes (executor %s, %s), %d lockstep '
+                 'steps' % (label, ' and designer' if with_designer else '', node_executor,
+                            pinning, steps))
         run = _loop_with_retry(steps, with_designer, os.path.join(log_dir, label),
-                               node_executor)
+                               node_executor, run_plan)
+        run['cpu_plan'] = run_plan
         results[label] = run
-        parts = ((('during_redesign', '_during_redesign'), ('designer_idle', '_designer_idle'))
+        parts = ((('during_redesign', '_during_redesign' + suffix),
+                  ('designer_idle', '_designer_idle' + suffix))
                  if with_designer else (('steady', suffix),))
         for part, key_suffix in parts:
             # Headline from the publication times (see the module docstring); the same
@@ -844,7 +894,7 @@ def measure_loops(steps, executor, quick, log_dir):
     return results
 
 
-def run_bench(quick=False, loop=True, steps=None, log_dir=None, executor='events'):
+def run_bench(quick=False, loop=True, steps=None, log_dir=None, executor='events', pin=True):
     """
     Run every measurement; return the JSON object (see the module docstring).
 
@@ -860,6 +910,9 @@ def run_bench(quick=False, loop=True, steps=None, log_dir=None, executor='events
         Directory for the nodes' logs and parameter files (default: a temporary one).
     executor : {'events', 'single'}
         The ``executor`` parameter of plant and controller for the headline loop figures.
+    pin : bool
+        Pin the loop to one CPU and the rest to the others (:func:`cpu_plan`) for the
+        headline loop figures.
 
     """
     started = time.perf_counter()
@@ -876,8 +929,10 @@ def run_bench(quick=False, loop=True, steps=None, log_dir=None, executor='events
     if loop:
         steps = (QUICK_LOOP_STEPS if quick else LOOP_STEPS) if steps is None else steps
         results['loop_executor'] = executor
+        plan = cpu_plan(pin)
+        results['cpu_plan'] = plan
         with tempfile.TemporaryDirectory(prefix='dc_bench_') as scratch:
-            results.update(measure_loops(steps, executor, quick, log_dir or scratch))
+            results.update(measure_loops(steps, executor, quick, log_dir or scratch, plan))
     results['scaling'] = scaling_rows(
         samples=QUICK_SCALING_SAMPLES if quick else SCALING_SAMPLES,
         state_dims=QUICK_SCALING_STATE_DIMS if quick else SCALING_STATE_DIMS,
@@ -905,6 +960,9 @@ def build_parser():
                         '(default events; then a baseline run with single follows)')
     parser.add_argument('--log-dir', help='keep the logs of the nodes here (default: a '
                         'temporary directory)')
+    parser.add_argument('--no-pin', action='store_true',
+                        help='do not pin the loop to its own CPU (by default plant and '
+                        'controller get the last CPU, the designer and the bench the others)')
     return parser
 
 
@@ -915,7 +973,7 @@ def main(argv=None):
         build_parser().error('--steps: expected at least 400')
     try:
         results = run_bench(quick=args.quick, loop=not args.no_loop, steps=args.steps,
-                            log_dir=args.log_dir, executor=args.executor)
+                            log_dir=args.log_dir, executor=args.executor, pin=not args.no_pin)
     except BenchError as error:
         progress('failed: %s' % error)
         return 1

@@ -38,8 +38,9 @@ from dc_designer.dataio import DataFileError, save_dataset, save_json
 from dc_designer.design import DesignConfig, DesignResult
 from dc_designer.recorder import check_bound, DEFAULT_BOUND, PairRecorder
 from dc_designer.workers import watch_parent
+from dc_plant.affinity import pin_process
 from dc_plant.contract import GAIN_QOS, RECORDER_QOS
-from dc_plant.executor import declare_executor_parameter, spin
+from dc_plant.executor import declare_affinity_parameter, declare_executor_parameter, spin
 from dc_plant.models import make_model
 from dc_plant.ros_env import confine_to_localhost
 from dc_plant.validation import check_psd
@@ -276,9 +277,11 @@ def json_safe(value):
     return value
 
 
-def _init_worker(parent_pid):
-    """Initialise a solver process: low priority, and tied to the node's lifetime."""
+def _init_worker(parent_pid, cpus=None):
+    """Initialise a solver process: low priority, the node's CPUs, tied to its lifetime."""
     os.nice(10)
+    if cpus:
+        pin_process(set(cpus))
     watch_parent(parent_pid)  # a SIGKILLed node must not leave it behind
 
 
@@ -397,6 +400,9 @@ class DesignerNode(Node):
             # The recorder's executor (parameter ``executor``, as for the plant and the
             # controller): 'events' costs less per recorded message, CPU the loop shares.
             self.executor_kind = declare_executor_parameter(self)
+            # Read-only CPU pinning (dc_plant.affinity), before the solver process starts:
+            # it inherits the affinity, and pins itself to the same CPUs as well.
+            self.cpus = declare_affinity_parameter(self)
             self._settings = parse_settings(self._values)
             for warning in self._settings.warnings:
                 self.get_logger().warning(warning)
@@ -504,7 +510,8 @@ class DesignerNode(Node):
     def _start_pool(self):
         self._pool = ProcessPoolExecutor(max_workers=1,
                                          mp_context=multiprocessing.get_context('spawn'),
-                                         initializer=_init_worker, initargs=(os.getpid(),))
+                                         initializer=_init_worker,
+                                         initargs=(os.getpid(), sorted(self.cpus or ())))
         self._pool.submit(_warm_up)
 
     # -- parameters -----------------------------------------------------------------------

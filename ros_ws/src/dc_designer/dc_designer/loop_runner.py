@@ -108,6 +108,9 @@ def loop_environment(install_root, base=None, domain_id=None):
     return env
 
 
+INTEGER_ARRAY_PARAMETERS = ('cpu_affinity',)
+
+
 def params_file_text(node_name, params):
     """Return a ROS 2 parameters file (YAML) setting ``params`` of node ``node_name``."""
     lines = ['%s:' % node_name, '  ros__parameters:']
@@ -115,8 +118,10 @@ def params_file_text(node_name, params):
         if isinstance(value, np.ndarray):
             value = value.reshape(-1).tolist()
         if isinstance(value, (list, tuple)):
-            # Every element a float, so that ROS reads a double array.
-            value = [float(item) for item in value]
+            # Every element a float, so that ROS reads a double array; the integer arrays
+            # (CPU indices) stay integers.
+            kind = int if name in INTEGER_ARRAY_PARAMETERS else float
+            value = [kind(item) for item in value]
         lines.append('    %s: %s' % (name, json.dumps(value)))
     return '\n'.join(lines) + '\n'
 

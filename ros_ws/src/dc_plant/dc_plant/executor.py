@@ -6,7 +6,8 @@ The ``executor`` parameter of the loop's nodes: which rclpy executor spins them.
   these wheels (DESIGN.md section 7), looped with ``spin_once(timeout_sec=...)`` because its
   ``spin()`` runs no callback in these wheels.
 
-Used by the ``main()`` of :mod:`dc_plant.plant_node` and :mod:`dc_controller.controller_node`.
+Also the ``cpu_affinity`` parameter (:func:`declare_affinity_parameter`). Used by the
+``main()`` of :mod:`dc_plant.plant_node` and :mod:`dc_controller.controller_node`.
 :class:`BackgroundNode` is the spinning helper of the processes that watch the loop.
 """
 
@@ -47,6 +48,55 @@ def declare_executor_parameter(node):
                                 % (EXECUTOR_PARAMETER, expected, value))
         raise SystemExit(2)
     return value
+
+
+def declare_affinity_parameter(node):
+    """
+    Declare the read-only ``cpu_affinity`` parameter on ``node`` and apply it.
+
+    An integer array of CPU indices (default empty: the affinity is left alone); when set,
+    every thread of the process is pinned to those CPUs (:mod:`dc_plant.affinity`), and so
+    are the threads and processes it starts later.
+
+    Returns
+    -------
+    set of int or None
+        The CPUs pinned to.
+
+    Raises
+    ------
+    SystemExit
+        With status 2 after logging the parameter and what was expected.
+
+    """
+    from dc_plant.affinity import parse_cpu_set, pin_process, PARAMETER
+    from rcl_interfaces.msg import ParameterType
+    from rclpy.parameter import Parameter
+
+    descriptor = ParameterDescriptor(
+        type=ParameterType.PARAMETER_INTEGER_ARRAY, read_only=True,
+        description='CPUs to pin every thread of this process to, e.g. [1]; empty: leave '
+                    'the affinity alone')
+    try:
+        parameter = node.declare_parameter(PARAMETER, Parameter.Type.INTEGER_ARRAY,
+                                           descriptor)
+    except (InvalidParameterTypeException, InvalidParameterValueException) as error:
+        node.get_logger().error('invalid parameter %s: expected an integer array of CPU '
+                                'indices (%s)' % (PARAMETER, error))
+        raise SystemExit(2) from None
+    try:
+        cpus = parse_cpu_set(None if parameter.value is None else list(parameter.value))
+    except ValueError as error:
+        node.get_logger().error('invalid parameter %s' % (error,))
+        raise SystemExit(2) from None
+    if cpus is not None:
+        try:
+            threads = pin_process(cpus)
+        except ValueError as error:
+            node.get_logger().error('invalid parameter %s' % (error,))
+            raise SystemExit(2) from None
+        node.get_logger().info('pinned %d threads to CPUs %s' % (threads, sorted(cpus)))
+    return cpus
 
 
 def spin(node, kind, poll_s=None, stop_event=None):
@@ -171,6 +221,7 @@ def run_node(node_class, args=None):
     node = None
     try:
         node = node_class()
+        declare_affinity_parameter(node)
         spin(node, declare_executor_parameter(node))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
