@@ -225,7 +225,8 @@ def design_fixed_point(X, U, model, config, started):
     # The figures of the last soft problem do not describe the returned gain: restate them
     # for the gain and its own closed-loop samples.
     result.objective = None
-    result.n_samples = int(n_points)
+    result.n_samples = int(len(X))  # the recorded pairs; the closed-loop ones are below
+    result.extras['closed_loop_samples'] = int(n_points)
     result.Gamma_data = data_statistics(data_X, data_U, config.resolved_normalisation).Gamma
     result.Gamma_des = design_covariance(Sigma, K, V)
     result.divergence = jeffreys_divergence(result.Gamma_data, result.Gamma_des)

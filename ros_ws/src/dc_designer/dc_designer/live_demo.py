@@ -23,6 +23,7 @@ import sys
 import threading
 import time
 
+from dc_designer.design import RELAXATIONS
 from dc_designer.loop_runner import (find_install_root, format_gain, loop_environment,
                                      plot_run, stage_costs, start_node, stop_all)
 from dc_plant.contract import LOOP_QOS
@@ -37,7 +38,6 @@ REDESIGN_SERVICE = '/dc_designer/redesign'
 NS_PER_S = 1_000_000_000
 DEFAULT_K0 = (0.0, 0.0)
 DEFAULT_WINDOW = 2000
-RELAXATIONS = ('none', 'soft', 'scenario', 'trim')
 PEER_SETTLE_S = 1.0
 
 

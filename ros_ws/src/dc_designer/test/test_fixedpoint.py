@@ -53,6 +53,10 @@ def test_infeasible_data_give_a_scoped_gain_certified_on_its_own_closed_loop(pap
     assert len(accepted) == report['rounds_accepted'] >= 1
     assert accepted[-1]['K'] == result.K.tolist() and accepted[-1]['diverged'] == 0
     assert payload['discarded'] == result.discarded
+    # n_samples counts the recorded pairs; the scope's samples are the gain's own.
+    assert result.n_samples == len(X) == 500
+    assert result.extras['closed_loop_samples'] == result.discarded + \
+        result.extras['scope_point_count']
     # Re-derive the scope's models from its points and check the certificate independently:
     # the LMI with the returned Sigma and every closed-loop eigenvalue inside the unit disc.
     points = result.extras['scope_vertex_points']
