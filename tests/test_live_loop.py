@@ -59,6 +59,10 @@ MIN_PAIRS_AFTER_SWITCH = 1500
 PAPER_K0 = [-0.1, -1.0]
 PAPER_STEPS = 500
 PAPER_PAIRS_AFTER = 1000
+# The fixedpoint loop also runs pinned: plant and controller on the last CPU, the designer
+# (and its solver process) on the first.
+LOOP_CPUS = [os.cpu_count() - 1]
+DESIGNER_CPUS = [0]
 
 
 def gain_fit(X, U, K, covariance):
@@ -91,6 +95,23 @@ def designer_samples(observer):
 def controller_gain(values):
     """Return ``(version, K)`` from the controller's diagnostics values."""
     return int(values['gain_version']), np.array(json.loads(values['gain']), dtype=float)
+
+
+def redesign_and_await_gain(loop, run, timeout_s):
+    """
+    Call the redesign; if it published, wait for the controller to report the new gain.
+
+    Fills ``run`` with ``controller_before``, ``success``, ``body`` and, after a published
+    gain, ``controller_after``.
+    """
+    observer = loop.observer
+    run['controller_before'] = loop.diagnostics('dc_controller')
+    run['success'], run['body'] = observer.redesign(timeout_s=timeout_s)
+    version_before = controller_gain(run['controller_before'])[0]
+    if run['success']:
+        loop.wait_for(lambda: controller_gain(observer.diagnostics('dc_controller'))[0]
+                      > version_before, 10.0, 'the controller to report the new gain')
+        run['controller_after'] = observer.diagnostics('dc_controller')
 
 
 def assert_confined(loop):
@@ -138,13 +159,8 @@ def certified_run(start_loop, request):
     loop.wait_for(lambda: designer_samples(observer) >= REDESIGN_AFTER_STEPS, 60.0,
                   '%d pairs recorded by the designer' % REDESIGN_AFTER_STEPS)
     run['plant_later'] = loop.diagnostics('dc_plant')
-    run['controller_before'] = loop.diagnostics('dc_controller')
-    run['success'], run['body'] = observer.redesign(timeout_s=60.0)
-    version_before = controller_gain(run['controller_before'])[0]
+    redesign_and_await_gain(loop, run, timeout_s=60.0)
     if run['success']:
-        loop.wait_for(lambda: controller_gain(observer.diagnostics('dc_controller'))[0]
-                      > version_before, 10.0, 'the controller to report the new gain')
-        run['controller_after'] = observer.diagnostics('dc_controller')
         run['switch_step'] = observer.latest_step() + SWITCH_MARGIN_STEPS
     loop.wait_for(lambda: (observer.diagnostics('dc_plant') or {}).get('finished') == 'true',
                   120.0, 'the plant to reach max_steps=%d' % max_steps)
@@ -294,7 +310,6 @@ class TestRefusedRedesign:
 @pytest.fixture(scope='class')
 def fixedpoint_run(start_loop):
     """Run the paper example under ``K0``, redesign with ``relax fixedpoint``."""
-    # Also the cpu_affinity parameter: the loop on the last CPU, the designer on the first.
     loop = start_loop(
         'paper_fixedpoint',
         plant={'model': 'paper_example', 'mode': 'lockstep', 'seed': 7,
@@ -307,18 +322,8 @@ def fixedpoint_run(start_loop):
     run = {'loop': loop}
     loop.wait_for(lambda: designer_samples(observer) >= PAPER_STEPS, 60.0,
                   '%d pairs recorded by the designer' % PAPER_STEPS)
-    run['controller_before'] = loop.diagnostics('dc_controller')
-    run['success'], run['body'] = observer.redesign(timeout_s=120.0)
-    version_before = controller_gain(run['controller_before'])[0]
-    if run['success']:
-        loop.wait_for(lambda: controller_gain(observer.diagnostics('dc_controller'))[0]
-                      > version_before, 10.0, 'the controller to report the new gain')
-        run['controller_after'] = observer.diagnostics('dc_controller')
+    redesign_and_await_gain(loop, run, timeout_s=120.0)
     return run
-
-
-LOOP_CPUS = [os.cpu_count() - 1]
-DESIGNER_CPUS = [0]
 
 
 def thread_affinities(pid):

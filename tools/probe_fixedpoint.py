@@ -36,9 +36,8 @@ def run_trials(penalty, formulation, trials):
     stable, no_design, costs, scopes, rounds = 0, 0, [], [], []
     for trial in trials:
         X, U = experiment.sample_grid(model, 0, trial)
-        seed = int(np.random.SeedSequence([0, int(trial), 2]).generate_state(1)[0])
         result = design_from_data(X, U, model, experiment.project_config(
-            'fixedpoint', formulation, gamma, seed))
+            'fixedpoint', formulation, gamma, experiment.design_seed(0, trial)))
         rounds.append(len(result.extras.get('fixedpoint', {}).get('rounds', [])))
         if not result.has_gain:
             no_design += 1

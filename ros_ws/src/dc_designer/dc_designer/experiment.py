@@ -303,9 +303,14 @@ def design_gain(model, X, U, protocol, formulation, gamma=0.0, use_hull=True, tr
     if protocol.published:
         return published_design(model, X, U, formulation, gamma, protocol.departures,
                                 use_hull)
-    seed = int(np.random.SeedSequence([int(protocol.seed), int(trial), _DESIGN_STREAM])
+    return project_design(model, X, U, protocol.mode, formulation, gamma,
+                          design_seed(protocol.seed, trial))
+
+
+def design_seed(seed, trial):
+    """Return the integer seed of trial ``trial``'s design: ``SeedSequence([seed, trial, 2])``."""
+    return int(np.random.SeedSequence([int(seed), int(trial), _DESIGN_STREAM])
                .generate_state(1)[0])
-    return project_design(model, X, U, protocol.mode, formulation, gamma, seed)
 
 
 def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0):

@@ -314,11 +314,9 @@ def _closed_loop_data(model, K, config, index, stream):
 
 def _no_gain(result, status, reason, started):
     """Return ``result`` without a gain, with ``status`` and ``reason``."""
+    from dc_designer.relax import _without_gain
+
     result.status = status
-    result.K = None
-    result.certified = False
-    result.full_hull_certified = False
-    result.certified_scope = 'none'
     result.reason = reason
     result.timings['total_s'] = time.perf_counter() - started
-    return result
+    return _without_gain(result)

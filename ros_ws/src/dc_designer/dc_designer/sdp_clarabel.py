@@ -382,6 +382,14 @@ def _add_dc_blocks(spec, layout, problem, q):
     q[layout.columns('Z3')] = gamma * np.einsum('ij,ijk->k', stats.Sigma, E_x)
 
 
+def _unit_max_norm(q):
+    """Return ``(q / max|q|, 1 / max|q|)``, or ``(q, 1)`` for a zero ``q``."""
+    largest = float(np.max(np.abs(q))) if np.size(q) else 0.0
+    if largest == 0.0:
+        return q, 1.0
+    return q / largest, 1.0 / largest
+
+
 def _settings(solver_options, assembly='literal'):
     """
     Return Clarabel settings for one solve.
@@ -464,9 +472,8 @@ def _solve_once(spec, solver_options):
     conic = build_conic(spec)
     settings = _settings(solver_options, spec.assembly)
     q_solver, cost_scale = conic['q'], 1.0
-    if spec.assembly == 'reduced' and np.max(np.abs(q_solver)) > 0:
-        cost_scale = 1.0 / float(np.max(np.abs(q_solver)))
-        q_solver = q_solver * cost_scale
+    if spec.assembly == 'reduced':
+        q_solver, cost_scale = _unit_max_norm(q_solver)
     setup_time = time.perf_counter() - start
     start = time.perf_counter()
     try:
@@ -531,23 +538,22 @@ def solve_fixed_gain_lyapunov(K, A, B, V, W, Q, R, solver_options=None):
     E = symmetric_basis(n_x)
     n_sym = E.shape[-1]
     A_cl = A + B @ K
-    # G[i, :, :, k] = E_k - A_cl,i E_k A_cl,i'
-    G = E[None] - np.einsum('mab,bck,mdc->madk', A_cl, E, A_cl)
-    C = -(B @ V @ np.transpose(B, (0, 2, 1)) + W)
-    size_svec = n_x * (n_x + 1) // 2
-    rows, cols, scale = svec_indices(n_x)
-    vertex_A = -(G[:, rows, cols, :] * scale[None, :, None]).reshape(m * size_svec, n_sym)
-    vertex_b = (C[:, rows, cols] * scale[None, :]).reshape(m * size_svec)
-    psd_A = -(E[rows, cols, :] * scale[:, None])
-    A_conic = sp.csc_matrix(np.vstack([psd_A, vertex_A]))
-    b_conic = np.concatenate([np.zeros(size_svec), vertex_b])
-    cones = [clarabel.PSDTriangleConeT(n_x)] * (m + 1)
-    q = np.einsum('ij,ijk->k', Q + K.T @ R @ K, E)
-    scale_q = 1.0 / float(np.max(np.abs(q))) if np.max(np.abs(q)) > 0 else 1.0
+    problem = _ConicProblem(n_sym)
+    psd = _Lmi(1, n_x, n_sym)
+    psd.put(0, 0, E, 0)
+    problem.add_lmi(psd)
+    # Sigma - A_cl Sigma A_cl' - B V B' - W: the coefficient of entry k is
+    # E_k - A_cl,i E_k A_cl,i' (symmetric), the constant -(B V B' + W).
+    vertex = _Lmi(m, n_x, n_sym)
+    vertex.put(0, 0, E[None] - np.einsum('mab,bck,mdc->madk', A_cl, E, A_cl), 0)
+    vertex.put_constant(0, 0, -(B @ V @ np.transpose(B, (0, 2, 1)) + W))
+    problem.add_lmi(vertex)
+    A_conic, b_conic = problem.matrices()
+    q, _ = _unit_max_norm(np.einsum('ij,ijk->k', Q + K.T @ R @ K, E))
     settings = _settings(solver_options, 'reduced')
     try:
-        solver = clarabel.DefaultSolver(sp.csc_matrix((n_sym, n_sym)), q * scale_q, A_conic,
-                                        b_conic, cones, settings)
+        solver = clarabel.DefaultSolver(sp.csc_matrix((n_sym, n_sym)), q, A_conic, b_conic,
+                                        problem.cones, settings)
         result = solver.solve()
     except BaseException as error:  # noqa: B036 - Clarabel's Rust panics are BaseException
         if isinstance(error, (KeyboardInterrupt, SystemExit)):

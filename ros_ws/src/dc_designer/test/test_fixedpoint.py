@@ -6,18 +6,7 @@ from dc_plant.models import make_model
 from dc_plant.simulation import simulate_closed_loop
 import numpy as np
 import pytest
-
-
-def small_region_data(seed=9, scale=0.096, n=500):
-    """Return data near the origin where the strict SDPs of the paper example are feasible."""
-    rng = np.random.default_rng(seed)
-    return rng.normal(size=(n, 2)) * scale, rng.normal(size=(n, 1)) * scale
-
-
-def paper_protocol_data(seed=0, n=500):
-    """Return the paper's grid, for which the strict SDPs are infeasible."""
-    rng = np.random.default_rng(seed)
-    return rng.normal(size=(n, 2)) * np.sqrt(0.5), rng.normal(size=(n, 1)) * np.sqrt(0.5)
+from relaxation_data import paper_protocol_data, small_region_data
 
 
 @pytest.fixture(scope='module')
@@ -99,9 +88,8 @@ def test_a_refused_first_round_redesigns_from_the_closed_loop_of_the_gain_in_for
     from dc_designer import experiment
     model = make_model('paper_example')
     X, U = experiment.sample_grid(model, 0, 60)
-    seed = int(np.random.SeedSequence([0, 60, 2]).generate_state(1)[0])
-    result = design_from_data(X, U, model, experiment.project_config('fixedpoint', 'dc',
-                                                                     10.0, seed))
+    result = design_from_data(X, U, model, experiment.project_config(
+        'fixedpoint', 'dc', 10.0, experiment.design_seed(0, 60)))
     rounds = result.extras['fixedpoint']['rounds']
     assert not rounds[0]['accepted'] and 'fresh_data' in rounds[0]
     assert result.has_gain

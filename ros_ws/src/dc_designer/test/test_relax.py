@@ -6,20 +6,9 @@ from dc_designer.relax import campi_garatti_epsilon, decision_variable_count
 from dc_plant.models import make_model
 import numpy as np
 import pytest
+from relaxation_data import paper_protocol_data, small_region_data
 from scipy.special import comb
 from scipy.stats import binom
-
-
-def small_region_data(seed=9, scale=0.096, n=500):
-    """Return data near the origin where the strict SDPs of the paper example are feasible."""
-    rng = np.random.default_rng(seed)
-    return rng.normal(size=(n, 2)) * scale, rng.normal(size=(n, 1)) * scale
-
-
-def paper_protocol_data(seed=0, n=500):
-    """Return the paper's grid, for which the strict SDPs are infeasible."""
-    rng = np.random.default_rng(seed)
-    return rng.normal(size=(n, 2)) * np.sqrt(0.5), rng.normal(size=(n, 1)) * np.sqrt(0.5)
 
 
 @pytest.mark.parametrize('relax', ['soft', 'scenario', 'trim'])

@@ -13,9 +13,11 @@ Also the ``cpu_affinity`` parameter (:func:`declare_affinity_parameter`). Used b
 
 import threading
 
-from rcl_interfaces.msg import ParameterDescriptor
+from dc_plant.affinity import PARAMETER as AFFINITY_PARAMETER, parse_cpu_set, pin_process
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.parameter import Parameter
 
 EXECUTORS = ('single', 'events')
 EXECUTOR_PARAMETER = 'executor'
@@ -69,20 +71,16 @@ def declare_affinity_parameter(node):
         With status 2 after logging the parameter and what was expected.
 
     """
-    from dc_plant.affinity import parse_cpu_set, pin_process, PARAMETER
-    from rcl_interfaces.msg import ParameterType
-    from rclpy.parameter import Parameter
-
     descriptor = ParameterDescriptor(
         type=ParameterType.PARAMETER_INTEGER_ARRAY, read_only=True,
         description='CPUs to pin every thread of this process to, e.g. [1]; empty: leave '
                     'the affinity alone')
     try:
-        parameter = node.declare_parameter(PARAMETER, Parameter.Type.INTEGER_ARRAY,
+        parameter = node.declare_parameter(AFFINITY_PARAMETER, Parameter.Type.INTEGER_ARRAY,
                                            descriptor)
     except (InvalidParameterTypeException, InvalidParameterValueException) as error:
         node.get_logger().error('invalid parameter %s: expected an integer array of CPU '
-                                'indices (%s)' % (PARAMETER, error))
+                                'indices (%s)' % (AFFINITY_PARAMETER, error))
         raise SystemExit(2) from None
     try:
         cpus = parse_cpu_set(None if parameter.value is None else list(parameter.value))
