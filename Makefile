@@ -14,7 +14,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # Each run gets a ROS domain of its own (the tests and the demo pick theirs per process).
 ACTIVATE := source $(VENV)/bin/activate && source ros_ws/install/setup.bash
 
-.PHONY: demo test soak build venv lint lock clean
+.PHONY: demo test soak build venv lock clean
 
 demo: $(BUILD_STAMP)
 	$(ACTIVATE) && python tools/run_demo.py $(DEMO_ARGS)
@@ -29,7 +29,7 @@ test: $(BUILD_STAMP)
 # On demand, not part of make test: lockstep at full speed for 2 minutes, a redesign every
 # 10 s; prints resident memory over time, pairs lost and exceptions (out/soak.json).
 soak: $(BUILD_STAMP)
-	$(ACTIVATE) && python tests/soak.py $(SOAK_ARGS)
+	$(ACTIVATE) && ros_ws/install/dc_designer/lib/dc_designer/soak $(SOAK_ARGS)
 
 venv: $(VENV_STAMP)
 

@@ -3,22 +3,25 @@ Fixtures of the system tests: the loop's nodes as real processes over real DDS.
 
 The environment is confined before any test initialises rclpy: discovery on this machine only
 and a ROS domain id held by this test process. Every loop a test starts gets a fresh domain in
-which no other node runs (:func:`dc_designer.live_demo.observe_quiet_domain`), its node logs
-go to a temporary directory, and the logs of every loop of the failing test's scope are
-attached to the failure report. Every wait is bounded.
+which no other node runs (:func:`dc_designer.harness.observer.observe_quiet_domain`), its
+nodes start in the loop's one start-up order (:func:`dc_designer.harness.processes.start_loop`),
+its node logs go to a temporary directory, and the logs of every loop of the failing test's
+scope are attached to the failure report. Every wait is bounded.
 """
 
 import os
 import signal
 import time
 
-from dc_designer.live_demo import observe_quiet_domain, PEER_SETTLE_S
-from dc_designer.loop_runner import find_install_root, start_node, stop_all
-from dc_plant.ros_env import allocate_domain_id
+from dc_common.contract import CONTROLLER_NODE, PLANT_NODE
+from dc_common.ros_env import isolate_this_process
+from dc_designer.harness.observer import observe_quiet_domain
+from dc_designer.harness.processes import (find_install_root, LoopStartError, start_node,
+                                           stop_all)
+from dc_designer.harness.processes import start_loop as start_processes
 import pytest
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(allocate_domain_id())
+isolate_this_process()
 
 STARTUP_TIMEOUT_S = 60.0
 LOG_TAIL_CHARS = 6000
@@ -67,7 +70,7 @@ class LiveLoop:
         self.designer_last = designer_last
 
     def start(self):
-        """Start the observer, designer and controller, then the plant once both spin."""
+        """Start the observer (and the probe), then the nodes in the loop's start-up order."""
         _LOOPS.append(self)
         dt = float(self.params['plant'].get('dt', 0.1))
         # A fresh domain (held by this process) in which no other node is running.
@@ -77,38 +80,25 @@ class LiveLoop:
         self.domain_id = int(self.env['ROS_DOMAIN_ID'])
         if self._make_probe is not None:
             self.probe = self._make_probe(self.domain_id, dt)
+        observer = self.observer
         if self.designer_last:
-            return self._start_designer_last()
-        for role in ('designer', 'controller'):
-            self.processes.append(start_node(role, self.params[role], self.env, self.log_dir,
-                                             self.install_root))
-        # The plant waits for the designer's /dc/state subscription only; start it once the
-        # designer spins and subscribes /dc/input too (see LoopObserver.peers_ready).
-        self.wait_for(self.observer.peers_ready, STARTUP_TIMEOUT_S,
-                      'designer and controller to come up')
-        time.sleep(PEER_SETTLE_S)
-        self.processes.append(start_node('plant', self.params['plant'], self.env,
-                                         self.log_dir, self.install_root))
-        return self
-
-    def _start_designer_last(self):
-        self.processes.append(start_node('controller', self.params['controller'], self.env,
-                                         self.log_dir, self.install_root))
-        self.wait_for(lambda: self.observer.diagnostics_count('dc_controller'),
-                      STARTUP_TIMEOUT_S, 'the controller to come up')
-        self.processes.append(start_node('plant', self.params['plant'], self.env,
-                                         self.log_dir, self.install_root))
-        self.wait_for(lambda: self.observer.diagnostics_count('dc_plant'), STARTUP_TIMEOUT_S,
-                      'the plant to come up')
-        if self.probe is not None:
-            self.wait_for(self.probe.ready, STARTUP_TIMEOUT_S, 'the probe to be ready')
-        time.sleep(PEER_SETTLE_S)
-        self.processes.append(start_node('designer', self.params['designer'], self.env,
-                                         self.log_dir, self.install_root))
+            ready = (lambda: observer.diagnostics_count(CONTROLLER_NODE)
+                     and observer.diagnostics_count(PLANT_NODE))
+        else:
+            ready = observer.peers_ready
+        started = {}
+        try:
+            start_processes(self.params, self.env, self.log_dir, self.install_root, ready,
+                            timeout_s=STARTUP_TIMEOUT_S, started=started,
+                            designer_last=self.probe.ready if self.designer_last else None)
+        except LoopStartError as error:
+            pytest.fail(str(error))
+        finally:
+            self.processes = list(started.values())
         return self
 
     def process(self, role):
-        """Return the :class:`~dc_designer.loop_runner.NodeProcess` of ``role``."""
+        """Return the :class:`~dc_designer.harness.processes.NodeProcess` of ``role``."""
         return next(p for p in self.processes if p.role == role)
 
     def kill(self, role, timeout_s=10.0):

@@ -1,7 +1,7 @@
 """
-System test of the live loop (DESIGN.md section 3): three node processes over real DDS.
+System test of the live loop (docs/interfaces.md): three node processes over real DDS.
 
-Two loops, each in a ROS domain of its own, each with plant, controller and designer as
+Four loops, each in a ROS domain of its own, each with plant, controller and designer as
 separate processes started from the colcon install, and an observer node in the test
 process that records ``/dc/state``, ``/dc/input`` and ``/diagnostics`` and calls
 ``/dc_designer/redesign``:
@@ -15,6 +15,8 @@ process that records ``/dc/state``, ``/dc/input`` and ``/diagnostics`` and calls
 * ``TestFixedPointRedesign``: the same loop with ``relax: fixedpoint``: the designer
   iterates design and data region on the model in its solver process and publishes a gain
   certified on its own closed-loop samples, with that scope in the answer.
+* ``TestShippedConfiguration``: the parameters the launch file loads, as installed: the
+  first redesign after the demo's first block publishes a gain, and the controller takes it.
 
 Statistics: with ``n`` pairs ``(x_k, u_k)`` and ``r_k = u_k - K x_k = v_k ~ N(0, V)``
 independent of ``x_k``, the residual mean has standard error ``sqrt(V / n)``, the sample
@@ -28,7 +30,10 @@ import math
 import os
 import time
 
-from dc_designer.loop_runner import descendants, read_environ
+from dc_designer.harness.live_demo import RUN_LOCAL, shipped_parameters
+from dc_designer.harness.processes import descendants, find_install_root, read_environ
+from dc_plant.model.models import make_model
+from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 import pytest
 
@@ -45,7 +50,8 @@ K_START = [-0.4, -0.5]  # A + B K_START has spectral radius ~0.94
 LINEAR_GAMMA = 0.1
 # Steps per run. The loop runs at full speed (1-2.5 kHz) while the redesign is called after
 # REDESIGN_AFTER_STEPS pairs and answered seconds later, so the run must be long enough for
-# MIN_PAIRS_AFTER_SWITCH pairs after the switch (with 6000 steps, once only 1064 were left).
+# MIN_PAIRS_AFTER_SWITCH pairs after the switch even when the answer is slow (6000 steps
+# are not).
 MAX_STEPS = {'single': 15000, 'events': 15000}
 # Far above any answer time: every step waits for the input answering its state.
 LOCKSTEP_TIMEOUT_S = 10.0
@@ -367,8 +373,6 @@ class TestFixedPointRedesign:
     def test_the_gain_stabilises_the_plant_model(self, fixedpoint_run):
         # Independent of the designer: the linearisation at the origin is Schur under K,
         # and 200 closed loops of the paper example from x0 = 0 stay bounded.
-        from dc_plant.models import make_model
-        from dc_plant.simulation import simulate_closed_loop
         K = np.array(fixedpoint_run['body']['K'], dtype=float)
         model = make_model('paper_example')
         A, B = model.jacobians(np.zeros((1, 2)), np.zeros((1, 1)))
@@ -385,3 +389,44 @@ class TestFixedPointRedesign:
 
     def test_processes_confined_to_localhost(self, fixedpoint_run):
         assert_confined(fixedpoint_run['loop'])
+
+
+# -- the shipped launch parameters ------------------------------------------------------------
+
+SHIPPED_FIRST_BLOCK = 500  # the live demo's first block (--steps-per-iteration)
+
+
+@pytest.fixture(scope='class')
+def shipped_run(start_loop):
+    """Run the loop with the installed launch parameters; redesign after the first block."""
+    params = shipped_parameters(find_install_root())
+    for role, values in RUN_LOCAL.items():
+        params[role].update(values)
+    params['designer'].pop('output_dir')  # the loop's own temporary directory
+    loop = start_loop('shipped', **params)
+    observer = loop.observer
+    run = {'loop': loop, 'params': params}
+    loop.wait_for(lambda: designer_samples(observer) >= SHIPPED_FIRST_BLOCK, 60.0,
+                  '%d pairs recorded by the designer' % SHIPPED_FIRST_BLOCK)
+    redesign_and_await_gain(loop, run, timeout_s=120.0)
+    return run
+
+
+class TestShippedConfiguration:
+    """What ``ros2 launch dc_designer live_loop.launch.py`` runs publishes a gain at once."""
+
+    def test_first_redesign_publishes_a_gain(self, shipped_run):
+        body = shipped_run['body']
+        assert shipped_run['success'] is True, body
+        assert body['status'] == 'optimal' and body['published'] is True, body
+        assert body['relaxation'] == shipped_run['params']['designer']['relax'], body
+
+    def test_controller_applies_the_published_step(self, shipped_run):
+        before_version, _ = controller_gain(shipped_run['controller_before'])
+        version, gain = controller_gain(shipped_run['controller_after'])
+        assert version == before_version + 1
+        np.testing.assert_allclose(gain, np.reshape(shipped_run['body']['K_published'],
+                                                    gain.shape), rtol=1e-12)
+
+    def test_processes_confined_to_localhost(self, shipped_run):
+        assert_confined(shipped_run['loop'])

@@ -1,4 +1,5 @@
-"""Rewrite multi-line docstrings to the ament pep257 convention (summary on line 2).
+"""
+Rewrite multi-line docstrings to the ament pep257 convention (summary on line 2).
 
 Usage: ``python tools/ament_docstrings.py FILE...``; edits the files in place. It fixes
 D213 (summary on the second line) and D413 (blank line after the last section).

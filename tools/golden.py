@@ -13,7 +13,8 @@ after a restructuring. Timings are dropped before the comparison (every key endi
 ``_s`` or ``_ms``, the ``timings`` objects, ``workers``); everything else must be equal. The
 check reports per case whether the outputs are identical to the last digit and otherwise
 the largest relative difference of a number, and exits 1 when a case differs in anything
-but numbers within ``--rtol`` (default 0: identical).
+but numbers within ``--rtol`` (default 0: identical). Keys that only the new output has are
+listed as extensions (outputs may grow; a key must never disappear or change its meaning).
 
 The data files are made by ``--make-data`` (deterministic; they are committed).
 """
@@ -71,7 +72,8 @@ def make_data():
              X=rng.normal(size=(500, 2)) * 0.096, U=rng.normal(size=(500, 1)) * 0.096)
     rng = np.random.default_rng(0)
     np.savez(os.path.join(DATA, 'paper_grid.npz'),
-             X=rng.normal(size=(500, 2)) * np.sqrt(0.5), U=rng.normal(size=(500, 1)) * np.sqrt(0.5))
+             X=rng.normal(size=(500, 2)) * np.sqrt(0.5),
+             U=rng.normal(size=(500, 1)) * np.sqrt(0.5))
     # A closed loop of the paper example under K = [0, -1] (2000 steps), with X_next.
     rng = np.random.default_rng(5)
     A = np.array([[0.98, 0.1], [0.0, 0.95]])
@@ -92,37 +94,47 @@ def make_data():
 def strip_timings(value):
     """Return ``value`` without timing keys (``*_s``, ``*_ms``, ``timings``, ``workers``)."""
     if isinstance(value, dict):
+        timing = ('timings', 'workers')
         return {key: strip_timings(item) for key, item in value.items()
-                if not (key.endswith('_s') or key.endswith('_ms') or key in ('timings',
-                                                                              'workers'))}
+                if not (key.endswith('_s') or key.endswith('_ms') or key in timing)}
     if isinstance(value, list):
         return [strip_timings(item) for item in value]
     return value
 
 
-def compare(old, new, path='', out=None):
-    """Return ``(structural differences, largest relative difference of a number)``."""
+def compare(old, new, path='', out=None, added=None):
+    """
+    Return ``(differences, largest relative difference of a number, keys added)``.
+
+    A key only in ``new`` is an extension (the outputs may grow, never lose or rename a
+    key): it is listed in ``added``, not counted as a difference.
+    """
     out = [] if out is None else out
+    added = [] if added is None else added
     worst = 0.0
     if isinstance(old, dict) and isinstance(new, dict):
         for key in sorted(set(old) | set(new)):
-            if key not in old or key not in new:
-                out.append('%s.%s: only in %s' % (path, key, 'new' if key in new else 'old'))
+            if key not in new:
+                out.append('%s.%s: missing' % (path, key))
                 continue
-            worst = max(worst, compare(old[key], new[key], '%s.%s' % (path, key), out)[1])
+            if key not in old:
+                added.append('%s.%s' % (path, key))
+                continue
+            worst = max(worst, compare(old[key], new[key], '%s.%s' % (path, key), out,
+                                       added)[1])
     elif isinstance(old, list) and isinstance(new, list):
         if len(old) != len(new):
             out.append('%s: length %d != %d' % (path, len(old), len(new)))
         else:
             for index, (a, b) in enumerate(zip(old, new)):
-                worst = max(worst, compare(a, b, '%s[%d]' % (path, index), out)[1])
+                worst = max(worst, compare(a, b, '%s[%d]' % (path, index), out, added)[1])
     elif (isinstance(old, (int, float)) and isinstance(new, (int, float))
           and not isinstance(old, bool) and not isinstance(new, bool)):
         if old != new:
             worst = abs(old - new) / max(abs(old), abs(new), 1e-300)
     elif old != new:
         out.append('%s: %r != %r' % (path, old, new))
-    return out, worst
+    return out, worst, added
 
 
 def run_design(name):
@@ -185,12 +197,15 @@ def main(argv=None):
             continue
         with open(path) as handle:
             golden = json.load(handle)
-        problems, worst = compare(strip_timings(golden), strip_timings(output))
+        problems, worst, added = compare(strip_timings(golden), strip_timings(output))
         if problems or worst > args.rtol:
             failed += 1
         outcome = ('identical' if not problems and worst == 0 else
                    'numbers differ' if not problems else
                    'DIFFERS: ' + '; '.join(problems[:3]))
+        if added:
+            outcome += ' (new keys: %s)' % ', '.join(sorted({key.split('.')[-1].split('[')[0]
+                                                            for key in added}))
         print('| %s | %s | %.3g | %.1f |' % (file_name, outcome, worst, seconds), flush=True)
     return 1 if failed else 0
 

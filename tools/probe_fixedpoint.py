@@ -5,21 +5,20 @@ For each slack penalty given, runs the first ``--trials`` trials of ``reproduce 
 fixedpoint`` (the same grids, design seeds and evaluation noise, one formulation) in
 ``--workers`` processes and prints a row: stable trials, trials without a design, median
 cost of the stable ones, the certified scopes' sizes, the rounds run, and the time. The
-measurement behind the constants of ``dc_designer.fixedpoint``; the 1000-trial figures
-come from ``reproduce``.
+measurement behind the constants of ``dc_designer.core.relaxations.fixedpoint`` (the
+penalty is the design's ``soft_penalty``); the 1000-trial figures come from ``reproduce``.
 
 Usage: ``python tools/probe_fixedpoint.py --trials 60 --penalties 100,1000,10000,100000``
 """
 
 import argparse
-import concurrent.futures
-import multiprocessing
+import dataclasses
 import time
 
-from dc_designer import experiment
-from dc_designer import fixedpoint
-from dc_designer.design import design_from_data
-from dc_plant.models import make_model
+from dc_designer.core.design import design_from_data
+from dc_designer.experiments import protocol
+from dc_designer.experiments.parallel import run_tasks
+from dc_plant.model.models import make_model
 import numpy as np
 
 
@@ -30,22 +29,25 @@ def run_trials(penalty, formulation, trials):
     The design is ``reproduce``'s (same grid, same design seed, same evaluation noise);
     ``scopes`` are the certified scopes' point counts, ``rounds`` the rounds run.
     """
-    fixedpoint.FIXEDPOINT_SOFT_PENALTY = float(penalty)
     model = make_model('paper_example')
     gamma = 10.0 if formulation == 'dc' else 0.0
     stable, no_design, costs, scopes, rounds = 0, 0, [], [], []
     for trial in trials:
-        X, U = experiment.sample_grid(model, 0, trial)
-        result = design_from_data(X, U, model, experiment.project_config(
-            'fixedpoint', formulation, gamma, experiment.design_seed(0, trial)))
-        rounds.append(len(result.extras.get('fixedpoint', {}).get('rounds', [])))
+        X, U = protocol.sample_grid(model, 0, trial)
+        config = dataclasses.replace(protocol.project_config(
+            'fixedpoint', formulation, gamma, protocol.design_seed(0, trial)),
+            soft_penalty=float(penalty))
+        result = design_from_data(X, U, model, config)
+        # No fixedpoint report when the strict design already had a gain: no rounds ran.
+        fixedpoint = getattr(result.relaxation_report, 'fixedpoint', None) or {}
+        rounds.append(len(fixedpoint.get('rounds', [])))
         if not result.has_gain:
             no_design += 1
             continue
-        scopes.append(int(result.extras.get('scope_point_count', 0)))
-        run = experiment.simulate_gains(model, np.asarray(result.K)[None],
-                                        experiment.trial_rng(0, trial, 1))
-        verdict, strictly = experiment.closed_loop_verdicts(run)
+        scopes.append(result.scope.points)
+        run = protocol.simulate_gains(model, np.asarray(result.K)[None],
+                                      protocol.trial_rng(0, trial, 1))
+        verdict, strictly = protocol.closed_loop_verdicts(run)
         stable += int(verdict[0])
         if strictly[0]:
             costs.append(float(run.cost[0]))
@@ -62,13 +64,11 @@ def main():
     args = parser.parse_args()
     print('penalty  stable  no design  median cost  scope points (median, min-max)  '
           'rounds (median, max)  time')
-    context = multiprocessing.get_context('spawn')
     for penalty in [float(text) for text in args.penalties.split(',')]:
         started = time.perf_counter()
         chunks = [range(start, args.trials, args.workers) for start in range(args.workers)]
-        with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=context) as pool:
-            parts = list(pool.map(run_trials, [penalty] * len(chunks),
-                                  [args.formulation] * len(chunks), chunks))
+        parts = run_tasks(run_trials, [(penalty, args.formulation, chunk) for chunk in chunks],
+                          workers=args.workers)
         stable = sum(part[0] for part in parts)
         no_design = sum(part[1] for part in parts)
         costs = [cost for part in parts for cost in part[2]]

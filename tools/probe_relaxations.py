@@ -2,11 +2,11 @@
 Probe the paper's protocol: strict feasibility and what each relaxation yields.
 
 For ``--seeds`` draws of the paper's grid (500 points, Sigma_data = .5 I, M_data = .5) it
-designs robust and DC (gamma 10) gains strictly and with each relaxation, then simulates
-every gain on the true plant (``--trials`` closed loops of 500 steps from x0 = 0 with W and
-V noise) and prints, per mode and formulation: designs returned, mean stable fraction of
-the closed loops, median cost over the stable ones, mean discarded points. A preliminary
-probe, not the 1000-trial experiment of the relaxation issue.
+designs robust and DC (gamma 10) gains strictly and with each registered relaxation, then
+simulates every gain on the true plant (``--trials`` closed loops of 500 steps from x0 = 0
+with W and V noise) and prints, per mode and formulation: designs returned, mean stable
+fraction of the closed loops, median cost over the stable ones, mean discarded points. A
+quick probe; the 1000-trial figures come from ``reproduce``.
 
 Usage: ``python tools/probe_relaxations.py --seeds 10 --trials 200``
 """
@@ -14,9 +14,11 @@ Usage: ``python tools/probe_relaxations.py --seeds 10 --trials 200``
 import argparse
 import time
 
-from dc_designer.design import design_from_data, DesignConfig
-from dc_plant.models import make_model
-from dc_plant.simulation import simulate_closed_loop
+from dc_designer.core.config import DesignConfig
+from dc_designer.core.design import design_from_data
+from dc_designer.core.relaxations import relaxation_names
+from dc_plant.model.models import make_model
+from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 
 
@@ -33,7 +35,7 @@ def main():
         rng = np.random.default_rng(seed)
         X = rng.normal(size=(500, 2)) * np.sqrt(0.5)
         U = rng.normal(size=(500, 1)) * np.sqrt(0.5)
-        for relax in ('none', 'soft', 'scenario', 'trim'):
+        for relax in relaxation_names():
             for formulation in ('robust', 'dc'):
                 result = design_from_data(X, U, model, DesignConfig(
                     formulation=formulation, gamma=10.0, relax=relax))
@@ -47,8 +49,8 @@ def main():
                     row['stable'].append(run.stable.mean())
                     row['cost'].extend(run.cost[run.stable].tolist())
                     row['discarded'].append(result.discarded)
-        print('seed %d/%d done (%.0f s)' % (seed + 1, args.seeds,
-                                           time.perf_counter() - started), flush=True)
+        print('seed %d/%d done (%.0f s)'
+              % (seed + 1, args.seeds, time.perf_counter() - started), flush=True)
     print('| relax | formulation | designs | stable closed loops | median cost | '
           'discarded |')
     print('|---|---|---|---|---|---|')

@@ -16,7 +16,7 @@ LIVE_DEMO = os.path.join(ROOT, 'ros_ws', 'install', 'dc_designer', 'lib', 'dc_de
 
 
 def main():
-    """Exec the live demo (does not return), or exit 2 if it is not installed."""
+    """Exec the live demo (does not return); exit 1 if it is not installed or not sourced."""
     if not os.path.isfile(LIVE_DEMO):
         sys.exit('run_demo: %s is not installed; run `make build` first' % LIVE_DEMO)
     if 'dc_designer' not in os.environ.get('AMENT_PREFIX_PATH', ''):

@@ -1,5 +1,5 @@
 """
-Compute the yardstick of DESIGN.md section 4 for the paper's example and print it.
+Compute the yardstick (docs/numerics.md) for the paper's example and print it.
 
 Usage: ``python tools/yardstick.py [--json FILE]`` (about a minute on 2 cores).
 """
@@ -8,8 +8,8 @@ import argparse
 import json
 import sys
 
-from dc_designer.yardstick import find_yardstick
-from dc_plant.models import make_model
+from dc_designer.experiments.yardstick import find_yardstick
+from dc_plant.model.models import make_model
 
 
 def main():

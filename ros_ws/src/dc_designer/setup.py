@@ -28,12 +28,13 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-            'designer = dc_designer.designer_node:main',
-            'design = dc_designer.design_cli:main',
-            'live_demo = dc_designer.live_demo:main',
-            'reproduce = dc_designer.reproduce:main',
-            'bench = dc_designer.bench:main',
-            'iterate = dc_designer.iterate:main',
+            'designer = dc_designer.node.designer_node:main',
+            'design = dc_designer.experiments.design_cli:main',
+            'reproduce = dc_designer.experiments.reproduce:main',
+            'iterate = dc_designer.experiments.iterate:main',
+            'live_demo = dc_designer.harness.live_demo:main',
+            'bench = dc_designer.harness.bench:main',
+            'soak = dc_designer.harness.soak:main',
         ],
     },
 )

@@ -1,7 +1,7 @@
 """
 ROS 2 node ``dc_controller``: answers each ``/dc/state`` with ``u = K x + v`` on ``/dc/input``.
 
-Interface (DESIGN.md section 3):
+Interface (docs/interfaces.md):
 
 - subscribes ``/dc/state`` (``sensor_msgs/JointState``, reliable, volatile, keep-last 1000);
 - publishes ``/dc/input`` (same type and QoS): ``name = ['u1', ..]``, ``effort = u``,
@@ -10,50 +10,35 @@ Interface (DESIGN.md section 3):
 - publishes ``/diagnostics`` at ~1 Hz (keys ``gain_version``, ``gain``, ``refused_gains``,
   ``refused_states``, ``gain_source``, ``last_refusal``, ``inputs_published``).
 
-Parameters (matrices flat row-major):
-
-- ``n_x`` (int, 2), ``n_u`` (int, 1): sizes every gain and state is checked against;
-  read-only after start-up;
-- ``K`` (double array, zeros of length ``n_u*n_x``): the gain in force; settable at run time
-  (validated, refused with a reason, the old gain stays); a gain accepted from ``/dc/gain``
-  is written back here so that reading ``K`` shows the gain in force;
-- ``V`` (double array, ``[0.05]``): exploration covariance, ``n_u`` diagonal or ``n_u*n_u``
-  values, PSD; settable;
-- ``seed`` (int, 0): seed of the noise generator; read-only;
-- ``gain_bound`` (double, 1e3): largest admissible ``|K_ij|``; settable (refused if the gain
-  in force exceeds the new bound);
-- ``state_bound`` (double, 1e6): largest credible ``|x_i|``; a state beyond it (or NaN/Inf,
-  or of the wrong length) gets no input and is counted as ``refused_states``; settable;
-- ``executor`` (string, ``'single'``): the rclpy executor, ``'single'`` or ``'events'``
-  (:mod:`dc_plant.executor`); read-only.
+Parameters: :mod:`dc_controller.config` (and the common ``executor`` and ``cpu_affinity``,
+:mod:`dc_common.runtime`). ``K`` (the gain in force), ``V``, ``gain_bound`` and
+``state_bound`` may change at run time; a set is validated as a whole and applied only if all
+of it passes (the old values stay). A gain accepted from ``/dc/gain`` is written back to
+``K``, so reading ``K`` shows the gain in force.
 
 All the logic is in :mod:`dc_controller.gain`; this file converts messages and parameters.
 """
 
 import json
-import sys
 import threading
 
-from dc_controller.gain import (check_bound, check_state, control_input, ExplorationNoise,
-                                GainError, GainState, parse_covariance, StateError)
-from dc_plant.contract import GAIN_QOS, LOOP_QOS
-from dc_plant.executor import run_node
+from dc_common.contract import (CONTROLLER_NODE, DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S,
+                                DIAGNOSTICS_TOPIC, entry_names, GAIN_QOS, GAIN_TOPIC,
+                                INPUT_NAME_PREFIX, INPUT_TOPIC, LOOP_QOS, STATE_TOPIC)
+from dc_common.gain_wire import message_fields
+from dc_common.node_parameters import accepted, changes as parameter_changes, refused
+from dc_common.parameters import ParameterError
+from dc_common.runtime import declare_parameters, run_node
+from dc_controller.config import (check_runtime, controller_config, CONTROLLER_PARAMETERS,
+                                  RUNTIME_PARAMETERS)
+from dc_controller.gain import (check_state, control_input, ExplorationNoise, GainState,
+                                StateError)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-
-NODE_NAME = 'dc_controller'
-DIAGNOSTICS_PERIOD_S = 1.0
-READ_ONLY = ('n_x', 'n_u', 'seed')
-
-
-class StartupError(ValueError):
-    """A parameter is refused at start-up; the message names it and what was expected."""
 
 
 class ControllerNode(Node):
@@ -67,19 +52,28 @@ class ControllerNode(Node):
 
     Raises
     ------
-    SystemExit
-        With code 2 after logging which parameter is bad and what was expected.
+    dc_common.parameters.ParameterError
+        A parameter is invalid at start-up (the node is destroyed first).
 
     """
 
+    NODE_NAME = CONTROLLER_NODE
+
     def __init__(self, **node_kwargs):
-        super().__init__(NODE_NAME, **node_kwargs)
+        super().__init__(CONTROLLER_NODE, **node_kwargs)
         try:
-            self._declare_parameters()
-        except StartupError as error:
-            self.get_logger().error('bad parameter at start-up: %s' % error)
+            config, self.executor_kind, self.cpus = declare_parameters(
+                self, CONTROLLER_PARAMETERS, controller_config)
+        except ParameterError:
             self.destroy_node()
-            raise SystemExit(2) from None
+            raise
+        self.n_x, self.n_u = config.n_x, config.n_u
+        self.gain_state = GainState(config.K, self.n_x, self.n_u, config.gain_bound)
+        self.noise = ExplorationNoise(config.V, self.n_u, config.seed)
+        self.state_bound = config.state_bound
+        # Reading K shows the gain in force, the zero gain of an empty K too.
+        self.set_parameters([Parameter('K', Parameter.Type.DOUBLE_ARRAY,
+                                       self.gain_state.gain.reshape(-1).tolist())])
         # Serialises gain changes (topic + write-back to K, or a parameter set); re-entrant
         # because writing K back runs this node's own parameter callback.
         self._apply_lock = threading.RLock()
@@ -87,13 +81,14 @@ class ControllerNode(Node):
         self._refused_states = 0
         self._inputs_published = 0
         self._reported_refusals = (0, 0)
-        self._input_names = ['u%d' % (i + 1) for i in range(self.n_u)]
+        self._input_names = entry_names(INPUT_NAME_PREFIX, self.n_u)
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._input_pub = self.create_publisher(JointState, '/dc/input', LOOP_QOS)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, '/dc/state', self._on_state, LOOP_QOS)
-        self.create_subscription(Float64MultiArray, '/dc/gain', self._on_gain, GAIN_QOS)
+        self._input_pub = self.create_publisher(JointState, INPUT_TOPIC, LOOP_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
+                                                      DIAGNOSTICS_DEPTH)
+        self.create_subscription(JointState, STATE_TOPIC, self._on_state, LOOP_QOS)
+        self.create_subscription(Float64MultiArray, GAIN_TOPIC, self._on_gain, GAIN_QOS)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self.get_logger().info(
             'controller ready: n_x=%d n_u=%d K=%s V=%s seed=%d gain_bound=%g state_bound=%g'
@@ -103,88 +98,38 @@ class ControllerNode(Node):
 
     # -- parameters ---------------------------------------------------------------------
 
-    def _declare(self, name, default, kind, description, read_only=False):
-        """Declare one typed parameter and return its value (StartupError on wrong type)."""
-        descriptor = ParameterDescriptor(description=description, read_only=read_only)
-        try:
-            return self.declare_parameter(name, default, descriptor).value
-        except (InvalidParameterTypeException, InvalidParameterValueException) as error:
-            raise StartupError('%s: expected %s (%s)' % (name, kind, error)) from None
-
-    def _declare_parameters(self):
-        """Declare and validate every parameter; build the gain state and the noise."""
-        self.n_x = self._declare('n_x', 2, 'an integer >= 1',
-                                 'state dimension the gain and states are checked against',
-                                 read_only=True)
-        self.n_u = self._declare('n_u', 1, 'an integer >= 1',
-                                 'input dimension the gain is checked against', read_only=True)
-        for name, size in (('n_x', self.n_x), ('n_u', self.n_u)):
-            if size < 1:
-                raise StartupError('%s: expected an integer >= 1 but found %d' % (name, size))
-        gain = self._declare('K', [0.0] * (self.n_u * self.n_x),
-                             'a double array of n_u*n_x = %d values' % (self.n_u * self.n_x),
-                             'gain in force, flat row-major (n_u, n_x)')
-        covariance = self._declare('V', [0.05], 'a double array of n_u or n_u*n_u values',
-                                   'exploration covariance: n_u diagonal or n_u*n_u values')
-        seed = self._declare('seed', 0, 'an integer', 'seed of the exploration noise',
-                             read_only=True)
-        gain_bound = self._declare('gain_bound', 1e3, 'a positive double',
-                                   'largest admissible |K_ij|')
-        state_bound = self._declare('state_bound', 1e6, 'a positive double',
-                                    'largest credible |x_i|; larger states get no input')
-        # Check every value and report all that are bad, not just the first.
-        problems = []
-        try:
-            self.gain_state = GainState(gain, self.n_x, self.n_u, gain_bound)
-        except GainError as error:
-            problems.append('K: %s' % error)
-        except ValueError as error:
-            problems.append(str(error))
-        try:
-            self.noise = ExplorationNoise(covariance, self.n_u, seed)
-        except ValueError as error:
-            problems.append(str(error))
-        try:
-            self.state_bound = check_bound('state_bound', state_bound)
-        except ValueError as error:
-            problems.append(str(error))
-        if problems:
-            raise StartupError('; '.join(problems))
-
     def _on_set_parameters(self, parameters):
         """Validate a run-time parameter set as a whole; apply it only if all of it passes."""
-        changes = {parameter.name: parameter.value for parameter in parameters}
+        changes = {name: value for name, value in parameter_changes(parameters).items()
+                   if name in RUNTIME_PARAMETERS}
         with self._apply_lock:
             if self._syncing_parameter and set(changes) == {'K'} and np.array_equal(
                     np.reshape(changes['K'], -1), self.gain_state.gain.reshape(-1)):
                 # Our own write-back of a gain accepted from /dc/gain: already in force.
-                return SetParametersResult(successful=True)
-            frozen = sorted(set(changes) & set(READ_ONLY))
+                return accepted()
             try:
-                if frozen:
-                    raise ValueError('%s: read-only after start-up' % ', '.join(frozen))
-                gain_bound = (check_bound('gain_bound', changes['gain_bound'])
-                              if 'gain_bound' in changes else None)
-                state_bound = (check_bound('state_bound', changes['state_bound'])
-                               if 'state_bound' in changes else None)
-                covariance = (parse_covariance(changes['V'], self.n_u)
-                              if 'V' in changes else None)
-                if 'K' in changes:
-                    accepted, reason = self.gain_state.offer(changes['K'], 'parameter',
-                                                             gain_bound)
-                    if not accepted:
+                checked = {name: check_runtime(name, value, self.n_u)
+                           for name, value in changes.items()}
+                gain_bound = checked.get('gain_bound')
+                if 'K' in checked:
+                    taken, reason = self.gain_state.offer(checked['K'], 'parameter', gain_bound)
+                    if not taken:
                         # offer() has counted this refusal already.
-                        return self._refuse_parameters('K: %s' % reason, count_gain=False)
+                        return self._refuse_parameters(ParameterError('K', reason),
+                                                       count_gain=False)
                     self._log_accepted()
                 elif gain_bound is not None:
-                    self.gain_state.set_gain_bound(gain_bound)
-            except ValueError as error:
-                return self._refuse_parameters(str(error), count_gain='K' in changes)
-            if covariance is not None:
-                self.noise.set_covariance(covariance)
-            if state_bound is not None:
-                self.state_bound = state_bound
-        return SetParametersResult(successful=True)
+                    try:
+                        self.gain_state.set_gain_bound(gain_bound)
+                    except ValueError as error:
+                        raise ParameterError.wrap('gain_bound', error) from None
+            except ParameterError as error:
+                return self._refuse_parameters(error, count_gain='K' in changes)
+            if 'V' in checked:
+                self.noise.set_covariance(checked['V'])
+            if 'state_bound' in checked:
+                self.state_bound = checked['state_bound']
+        return accepted()
 
     def _refuse_parameters(self, reason, count_gain):
         """
@@ -196,7 +141,7 @@ class ControllerNode(Node):
         if count_gain:
             self.gain_state.refuse('K not applied: %s' % reason)
         self.get_logger().warn('refused parameter set: %s' % reason)
-        return SetParametersResult(successful=False, reason=reason)
+        return refused(reason)
 
     def _log_accepted(self):
         """Log the gain now in force."""
@@ -208,11 +153,10 @@ class ControllerNode(Node):
 
     def _on_gain(self, msg):
         """Offer a gain from ``/dc/gain``; if accepted, write it back to parameter ``K``."""
-        dims = [(dim.label, dim.size, dim.stride) for dim in msg.layout.dim]
+        data, dims, data_offset = message_fields(msg)
         with self._apply_lock:
-            accepted, reason = self.gain_state.offer_multiarray(
-                list(msg.data), dims, msg.layout.data_offset, 'topic')
-            if not accepted:
+            taken, reason = self.gain_state.offer_multiarray(data, dims, data_offset, 'topic')
+            if not taken:
                 self.get_logger().warn('refused gain from /dc/gain: %s' % reason)
                 return
             self._log_accepted()
@@ -254,7 +198,7 @@ class ControllerNode(Node):
         new_gains = refusals[0] - self._reported_refusals[0]
         new_states = refusals[1] - self._reported_refusals[1]
         self._reported_refusals = refusals
-        status = DiagnosticStatus(name=self.get_name(), hardware_id=self.get_name())
+        status = DiagnosticStatus(name=self.get_name(), hardware_id=CONTROLLER_NODE)
         status.message = 'gain version %d from %s' % (record.version, record.source)
         status.level = DiagnosticStatus.OK
         if new_gains or new_states:
@@ -287,9 +231,9 @@ class ControllerNode(Node):
 
 
 def main(args=None):
-    """Run the controller node until shutdown; exit code 2 on a bad parameter."""
+    """Run the controller node until SIGINT/SIGTERM (exit status 2 on a bad parameter)."""
     run_node(ControllerNode, args)
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    main()

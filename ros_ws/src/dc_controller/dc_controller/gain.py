@@ -5,31 +5,20 @@ Pure module (numpy only, no rclpy): the controller node converts messages and pa
 plain Python / numpy values once and calls these functions, so every rule below is
 unit-tested without spinning.
 
-Conventions
------------
-``K`` has shape ``(n_u, n_x)``; flat forms are row-major. On ``/dc/gain`` (a
-``std_msgs/Float64MultiArray``) the layout is the one of the interface contract::
-
-    layout.dim = [('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]   # (label, size, stride)
-    layout.data_offset = 0,  len(data) == n_u*n_x
-
-:func:`gain_to_multiarray_fields` writes exactly that layout (the designer uses it to
-publish) and :func:`gain_from_multiarray` reads it back, refusing anything else.
-
+``K`` has shape ``(n_u, n_x)``; flat forms are row-major. Its message layout on
+``/dc/gain`` is :mod:`dc_common.gain_wire`; :func:`gain_from_multiarray` reads a message's
+fields with it and then applies the controller's own rules (finite, within ``gain_bound``).
 """
 
 from collections import namedtuple
 import math
 import threading
 
-from dc_plant.validation import check_psd
+from dc_common.gain_wire import gain_from_fields, GainError
+from dc_common.validation import check_bound, check_psd, psd_factor
 import numpy as np
 
 SOURCES = ('initial', 'parameter', 'topic')
-
-
-class GainError(ValueError):
-    """A gain (or its message layout) is refused; the message says what is wrong."""
 
 
 class StateError(ValueError):
@@ -41,22 +30,6 @@ def _check_size(name, value):
     if isinstance(value, bool) or int(value) != value or value < 1:
         raise ValueError('%s: expected an integer >= 1 but found %r' % (name, value))
     return int(value)
-
-
-def check_bound(name, value):
-    """
-    Return ``value`` as a float that is finite and > 0, else raise ``ValueError``.
-
-    Used for ``gain_bound`` and ``state_bound``.
-    """
-    try:
-        bound = float(value)
-    except (TypeError, ValueError):
-        raise ValueError('%s: expected a positive finite number but found %r'
-                         % (name, value)) from None
-    if not math.isfinite(bound) or bound <= 0.0:
-        raise ValueError('%s: expected a positive finite number but found %r' % (name, value))
-    return bound
 
 
 def validate_gain(K, n_x, n_u, gain_bound=math.inf):
@@ -119,94 +92,19 @@ def gain_from_multiarray(data, dims, data_offset, n_x, n_u, gain_bound=math.inf)
     """
     Turn the content of a ``Float64MultiArray`` into a gain ``(n_u, n_x)``, or refuse it.
 
-    Parameters
-    ----------
-    data : sequence of float
-        ``msg.data``.
-    dims : sequence of (str, int, int)
-        ``(label, size, stride)`` of each ``msg.layout.dim``.
-    data_offset : int
-        ``msg.layout.data_offset``.
-    n_x, n_u : int
-        Sizes of the controller the gain must fit.
-    gain_bound : float
-        Largest admissible ``|K_ij|`` (see :func:`validate_gain`).
-
-    Returns
-    -------
-    numpy.ndarray
-        Read-only ``(n_u, n_x)`` gain.
+    The layout is checked by :func:`dc_common.gain_wire.gain_from_fields` (each check with
+    its own message), then the entries by :func:`validate_gain`.
 
     Raises
     ------
     GainError
-        The checks run in this order, each with its own message: number of dimensions,
-        labels, ``data_offset``, strides consistent with the sizes, layout agreeing with
-        ``len(data)``, sizes agreeing with ``(n_u, n_x)``, finite entries, ``gain_bound``.
+        A wrong layout, a non-finite entry or ``|K_ij| > gain_bound``.
 
     """
     n_x = _check_size('n_x', n_x)
     n_u = _check_size('n_u', n_u)
-    expected = [('rows', n_u, n_u * n_x), ('cols', n_x, n_x)]
-    dims = [tuple(dim) for dim in dims]
-    if any(len(dim) != 3 for dim in dims):
-        raise GainError('gain layout: expected (label, size, stride) per dimension but found %s'
-                        % dims)
-    if len(dims) != 2:
-        raise GainError('gain layout: expected 2 dimensions %s = %s but found %d: %s'
-                        % ("[('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]", expected,
-                           len(dims), dims))
-    (rows_label, rows, rows_stride), (cols_label, cols, cols_stride) = dims
-    if (rows_label, cols_label) != ('rows', 'cols'):
-        raise GainError("gain layout: expected labels ('rows', 'cols') but found (%r, %r)"
-                        % (rows_label, cols_label))
-    if data_offset != 0:
-        raise GainError('gain layout: expected data_offset 0 but found %d' % data_offset)
-    if cols_stride != cols or rows_stride != rows * cols:
-        raise GainError(
-            'gain layout: strides disagree with sizes: expected (rows stride, cols stride) '
-            '= (rows*cols, cols) = (%d, %d) but found (%d, %d)'
-            % (rows * cols, cols, rows_stride, cols_stride))
-    if rows_stride != len(data):
-        raise GainError('gain layout: layout describes %d x %d = %d values but data has %d'
-                        % (rows, cols, rows * cols, len(data)))
-    if (rows, cols) != (n_u, n_x):
-        raise GainError('gain size: expected (rows, cols) = (n_u, n_x) = (%d, %d) but found '
-                        '(%d, %d)' % (n_u, n_x, rows, cols))
-    return validate_gain(np.asarray(data, dtype=float).reshape(n_u, n_x), n_x, n_u,
+    return validate_gain(gain_from_fields(data, dims, data_offset, n_x, n_u), n_x, n_u,
                          gain_bound)
-
-
-def gain_to_multiarray_fields(K):
-    """
-    Return ``(data, dims, data_offset)`` for publishing ``K`` on ``/dc/gain``.
-
-    The designer reuses this to fill a ``std_msgs/Float64MultiArray``: ``msg.data = data``,
-    one ``MultiArrayDimension(label=l, size=s, stride=t)`` per ``(l, s, t)`` in ``dims``, and
-    ``msg.layout.data_offset = data_offset``. :func:`gain_from_multiarray` inverts it.
-
-    Parameters
-    ----------
-    K : array_like
-        Gain of shape ``(n_u, n_x)``.
-
-    Returns
-    -------
-    data : list of float
-        Row-major entries.
-    dims : list of (str, int, int)
-        ``[('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]``.
-    data_offset : int
-        Always 0.
-
-    """
-    array = np.array(K, dtype=float)
-    if array.ndim != 2:
-        raise GainError('gain: expected a 2-D (n_u, n_x) array but found %d dimensions'
-                        % array.ndim)
-    n_u, n_x = array.shape
-    dims = [('rows', int(n_u), int(n_u * n_x)), ('cols', int(n_x), int(n_x))]
-    return [float(value) for value in array.reshape(-1)], dims, 0
 
 
 GainRecord = namedtuple('GainRecord', ['gain', 'version', 'source'])
@@ -468,9 +366,8 @@ class ExplorationNoise:
     def set_covariance(self, V):
         """Replace ``V`` (the generator's stream continues)."""
         covariance = parse_covariance(V, self.n_u)
-        values, vectors = np.linalg.eigh(covariance)
         self.covariance = covariance
-        self._factor = vectors * np.sqrt(np.clip(values, 0.0, None))
+        self._factor = psd_factor(covariance)
 
     def sample(self, count=None):
         """Return one draw ``(n_u,)``, or ``count`` draws ``(count, n_u)``."""

@@ -1,14 +1,24 @@
 """
-Confine DDS to this machine and give this test process a ROS domain of its own.
+Test set-up: DDS stays on this machine and this test process has a ROS domain of its own.
 
-This runs before any test module imports rclpy, so every context the tests create is
-localhost-only and cannot see (or disturb) nodes of other runs on the machine.
+Done at import, before any test initialises rclpy; node tests use a private context each.
 """
 
-import os
+from dc_common.ros_env import isolate_this_process
+from dc_common.runtime import private_context
+import pytest
 
-from dc_plant.ros_env import allocate_domain_id
+DOMAIN_ID = isolate_this_process()
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-# Our own domain id, held (lock file) for the life of this process.
-os.environ['ROS_DOMAIN_ID'] = str(allocate_domain_id())
+
+@pytest.fixture
+def domain_id():
+    """Return the ROS domain id of this test process."""
+    return DOMAIN_ID
+
+
+@pytest.fixture
+def ros_context():
+    """Yield a private, initialised rclpy context on this process's domain."""
+    with private_context(DOMAIN_ID) as context:
+        yield context

@@ -11,9 +11,12 @@ import subprocess
 import sys
 import time
 
+from dc_common.contract import (CONTROLLER_DIAGNOSTICS, GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC,
+                                LOOP_QOS, STATE_TOPIC)
+from dc_common.gain_wire import gain_to_fields
+from dc_common.parameters import ParameterError
 from dc_controller.controller_node import ControllerNode
-from dc_controller.gain import ExplorationNoise, gain_to_multiarray_fields
-from dc_plant.contract import GAIN_QOS, LOOP_QOS
+from dc_controller.gain import ExplorationNoise
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
@@ -52,26 +55,17 @@ def state_message(x, sec, nanosec=0):
     return msg
 
 
-@pytest.fixture
-def context():
-    """Yield a private rclpy context on this process's own domain id."""
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx, domain_id=int(os.environ['ROS_DOMAIN_ID']))
-    yield ctx
-    ctx.try_shutdown()
-
-
 class Loop:
     """A controller node and a probe node (plant/designer stand-in) on one executor."""
 
     def __init__(self, context, overrides=(), controller=True):
         self.context = context
         self.probe = rclpy.create_node('dc_controller_probe', context=context)
-        self.state_pub = self.probe.create_publisher(JointState, '/dc/state', LOOP_QOS)
-        self.gain_pub = self.probe.create_publisher(Float64MultiArray, '/dc/gain', GAIN_QOS)
+        self.state_pub = self.probe.create_publisher(JointState, STATE_TOPIC, LOOP_QOS)
+        self.gain_pub = self.probe.create_publisher(Float64MultiArray, GAIN_TOPIC, GAIN_QOS)
         self.inputs = []
         self.diagnostics = []
-        self.probe.create_subscription(JointState, '/dc/input', self.inputs.append, LOOP_QOS)
+        self.probe.create_subscription(JointState, INPUT_TOPIC, self.inputs.append, LOOP_QOS)
         self.probe.create_subscription(DiagnosticArray, '/diagnostics',
                                        self.diagnostics.append, 10)
         self.executor = SingleThreadedExecutor(context=context)
@@ -86,7 +80,7 @@ class Loop:
         self.executor.add_node(self.node)
         assert self.spin_until(lambda: self.state_pub.get_subscription_count() > 0 and
                                self.gain_pub.get_subscription_count() > 0 and
-                               self.probe.count_publishers('/dc/input') > 0 and
+                               self.probe.count_publishers(INPUT_TOPIC) > 0 and
                                self.node._input_pub.get_subscription_count() > 0)
 
     def spin_until(self, predicate, timeout=DEADLINE_S):
@@ -123,12 +117,12 @@ class Loop:
 
 
 @pytest.fixture
-def make_loop(context):
+def make_loop(ros_context):
     """Return a factory of :class:`Loop` objects, closed after the test."""
     loops = []
 
     def factory(overrides=(), controller=True):
-        loop = Loop(context, overrides, controller)
+        loop = Loop(ros_context, overrides, controller)
         loops.append(loop)
         return loop
 
@@ -170,14 +164,14 @@ def test_gain_from_topic_is_applied_once_and_shown_in_K(make_loop):
     node = loop.node
     assert (node.gain_state.version, node.gain_state.source) == (0, 'initial')
     np.testing.assert_array_equal(loop.answer([1.0, 3.0], sec=1).effort, [0.0])
-    data, dims, offset = gain_to_multiarray_fields([[2.0, -1.0]])
+    data, dims, offset = gain_to_fields([[2.0, -1.0]])
     loop.send_gain(data, dims, offset)
     loop.spin_for(0.2)
     # One version per gain, even though accepting it also writes parameter K.
     assert (node.gain_state.version, node.gain_state.source) == (1, 'topic')
     assert list(node.get_parameter('K').value) == [2.0, -1.0]
     np.testing.assert_array_equal(loop.answer([1.0, 3.0], sec=2).effort, [-1.0])
-    data, dims, offset = gain_to_multiarray_fields([[0.25, 0.5]])
+    data, dims, offset = gain_to_fields([[0.25, 0.5]])
     loop.send_gain(data, dims, offset)
     assert node.gain_state.version == 2
     np.testing.assert_array_equal(loop.answer([4.0, 2.0], sec=3).effort, [2.0])
@@ -186,7 +180,7 @@ def test_gain_from_topic_is_applied_once_and_shown_in_K(make_loop):
 
 def test_latched_gain_reaches_a_controller_started_later(make_loop):
     loop = make_loop(controller=False)
-    data, dims, offset = gain_to_multiarray_fields([[1.0, 1.0]])
+    data, dims, offset = gain_to_fields([[1.0, 1.0]])
     loop.gain_pub.publish(gain_message(data, dims, offset))
     loop.start_controller([array_param('V', [0.0])])
     assert loop.spin_until(lambda: loop.node.gain_state.version == 1)
@@ -232,7 +226,7 @@ def test_parameter_sets_through_the_service(make_loop):
                            ([1.0, -5e3], 'exceeds gain_bound 1000')]:
         (result,) = set_remote(array_param('K', values))
         assert not result.successful
-        assert result.reason.startswith('K: gain: ') and reason in result.reason
+        assert result.reason.startswith('invalid parameter K: gain: ') and reason in result.reason
     assert (node.gain_state.version, node.gain_state.refused_count) == (0, 3)
     assert list(node.get_parameter('K').value) == [1.0, 0.0]
     np.testing.assert_array_equal(loop.answer([3.0, 5.0], sec=1).effort, [3.0])
@@ -250,7 +244,9 @@ def test_parameter_sets_through_the_service(make_loop):
     (result,) = set_remote(Parameter('gain_bound', Parameter.Type.DOUBLE, 1.0))
     assert not result.successful and 'gain in force has max |K_ij| = 2' in result.reason
     (result,) = set_remote(Parameter('gain_bound', Parameter.Type.DOUBLE, -1.0))
-    assert not result.successful and 'positive finite' in result.reason
+    assert not result.successful and 'gain_bound out of range' in result.reason
+    (result,) = set_remote(Parameter('gain_bound', Parameter.Type.DOUBLE, 0.0))
+    assert not result.successful and 'gain_bound: expected a positive finite' in result.reason
     assert node.gain_state.gain_bound == 1e3
     (result,) = set_remote(array_param('V', [0.5]))
     assert result.successful
@@ -312,6 +308,7 @@ def test_diagnostics_report_the_gain_in_force(make_loop):
     assert values['refused_states'] == '1'
     assert values['inputs_published'] == '1'
     assert 'gain size' in values['last_refusal']
+    assert tuple(values) == CONTROLLER_DIAGNOSTICS
 
 
 @pytest.mark.parametrize('overrides, message', [
@@ -323,13 +320,28 @@ def test_diagnostics_report_the_gain_in_force(make_loop):
     ([Parameter('state_bound', Parameter.Type.DOUBLE, math.inf)], 'state_bound: expected'),
     ([Parameter('n_x', Parameter.Type.INTEGER, 0)], 'n_x: expected an integer >= 1'),
     ([Parameter('n_x', Parameter.Type.DOUBLE, 2.0)], 'n_x: expected an integer >= 1'),
-    ([Parameter('K', Parameter.Type.INTEGER_ARRAY, [1, 2])], 'K: expected a double array'),
+    ([Parameter('K', Parameter.Type.STRING, 'zero')], 'K: expected an array of numbers'),
 ])
-def test_bad_start_up_parameter_exits_with_code_2(context, overrides, message, capfd):
-    with pytest.raises(SystemExit) as info:
-        ControllerNode(context=context, parameter_overrides=overrides)
-    assert info.value.code == 2
-    assert message in capfd.readouterr().err
+def test_bad_start_up_parameter_is_refused_naming_it(ros_context, overrides, message):
+    with pytest.raises(ParameterError) as info:
+        ControllerNode(context=ros_context, parameter_overrides=overrides)
+    assert info.value.name == overrides[0].name
+    assert message in str(info.value)
+
+
+def test_an_integer_gain_is_accepted_and_an_empty_one_is_zero(ros_context):
+    node = ControllerNode(context=ros_context, parameter_overrides=[
+        Parameter('K', Parameter.Type.INTEGER_ARRAY, [1, 2])])
+    zero = ControllerNode(context=ros_context, parameter_overrides=[
+        Parameter('K', Parameter.Type.DOUBLE_ARRAY, [])])
+    try:
+        np.testing.assert_array_equal(node.gain_state.gain, [[1.0, 2.0]])
+        assert list(zero.get_parameter('K').value) == [0.0, 0.0]
+        assert zero.describe_parameter('n_x').read_only
+        assert zero.describe_parameter('gain_bound').floating_point_range[0].from_value == 0.0
+    finally:
+        node.destroy_node()
+        zero.destroy_node()
 
 
 def test_executable_exits_2_naming_the_parameter():
@@ -340,6 +352,6 @@ def test_executable_exits_2_naming_the_parameter():
         capture_output=True, text=True, timeout=60, env=dict(os.environ))
     assert run.returncode == 2
     output = run.stdout + run.stderr
-    assert 'K: gain: expected n_u*n_x = 2*2 = 4 row-major values but found 3' in output
-    assert 'V: expected n_u = 2 diagonal values or n_u*n_u = 4 row-major values' in output
+    assert ('invalid parameter K: gain: expected n_u*n_x = 2*2 = 4 row-major values but '
+            'found 3') in output
     assert 'Traceback' not in output

@@ -3,9 +3,10 @@
 import math
 import threading
 
-from dc_controller.gain import (check_bound, check_state, control_input, ExplorationNoise,
-                                gain_from_multiarray, gain_to_multiarray_fields, GainError,
-                                GainState, parse_covariance, StateError, validate_gain)
+from dc_common.gain_wire import gain_to_fields
+from dc_controller.gain import (check_state, control_input, ExplorationNoise,
+                                gain_from_multiarray, GainError, GainState, parse_covariance,
+                                StateError, validate_gain)
 import numpy as np
 import pytest
 
@@ -52,7 +53,7 @@ def test_gain_at_bound_is_accepted():
 
 def test_multiarray_round_trip_and_layout():
     gain = np.array([[1.0, -2.0, 3.0], [0.5, 0.25, -0.125]])
-    data, dims, offset = gain_to_multiarray_fields(gain)
+    data, dims, offset = gain_to_fields(gain)
     assert dims == [('rows', 2, 6), ('cols', 3, 3)]
     assert offset == 0
     assert data == [1.0, -2.0, 3.0, 0.5, 0.25, -0.125]
@@ -101,7 +102,7 @@ def test_gain_state_versions_sources_and_refusals():
     assert state.last_refusal == reason
     assert (state.version, state.refused_count) == (1, 1)
     np.testing.assert_array_equal(state.gain, [[1.0, 2.0]])
-    data, dims, offset = gain_to_multiarray_fields([[3.0, 4.0]])
+    data, dims, offset = gain_to_fields([[3.0, 4.0]])
     assert state.offer_multiarray(data, dims, offset) == (True, '')
     assert (state.version, state.source) == (2, 'topic')
     accepted, reason = state.offer_multiarray(data, [], offset)
@@ -187,13 +188,6 @@ def test_check_state_accepts_and_refuses():
         with pytest.raises(StateError) as info:
             check_state(x, 2, 10.0)
         assert message in str(info.value)
-
-
-def test_check_bound():
-    assert check_bound('gain_bound', 5) == 5.0
-    for bad in (0.0, -1.0, math.inf, math.nan, 'x'):
-        with pytest.raises(ValueError, match='gain_bound: expected a positive finite number'):
-            check_bound('gain_bound', bad)
 
 
 def test_parse_covariance_forms_and_refusals():

@@ -1,32 +1,34 @@
-# Parameters of the live loop (launch/live_loop.launch.py): the paper's example plant in
-# lockstep, a conservative initial gain, and the data-conforming designer (gamma = 10).
+# Parameters of the live loop: what `ros2 launch dc_designer live_loop.launch.py` starts and
+# what `make demo` runs and measures (the demo reads this file from the install). The paper's
+# example plant in lockstep from x0 = 0 under K0 = 0, restarted from x0 when it diverges; the
+# data-conforming designer (gamma = 10) with the soft relaxation and the acceptance test on
+# the newest 2000 pairs (docs/results/live_demo.md). Every parameter: docs/interfaces.md.
 # Matrices are flat row-major lists of doubles; write doubles with a decimal point.
 dc_plant:
   ros__parameters:
     model: paper_example
-    seed: 0
+    seed: 1
     dt: 0.1
     mode: lockstep
     rate_hz: 100.0
     input_timeout_s: 1.0
     divergence_bound: 100.0
-    on_divergence: halt
+    on_divergence: reset
     wait_for_designer: true
     W: [0.2, 0.0, 0.0, 0.1]
     # CPU pinning (every node takes it; read-only, integers): e.g. plant and controller
-    # cpu_affinity: [1] and the designer [0] keep the solver off the loop's CPU (README,
-    # Speed). Left unset here: the right CPUs depend on the machine.
+    # cpu_affinity: [1] and the designer [0] keep the solver off the loop's CPU
+    # (docs/results/speed.md). Left unset here: the right CPUs depend on the machine.
     # cpu_affinity: [1]
 
 dc_controller:
   ros__parameters:
     n_x: 2
     n_u: 1
-    # Damps x2 only: stable in 500 of 500 simulated 500-step trials of the paper example
-    # (dc_plant.simulation, seed 0), median cost 10.0; a redesign replaces it.
-    K: [0.0, -1.0]
+    # No feedback at the start: the first redesign's data are the open loop's.
+    K: [0.0, 0.0]
     V: [0.05]
-    seed: 1
+    seed: 2
     gain_bound: 1000.0
 
 dc_designer:
@@ -40,9 +42,15 @@ dc_designer:
     V: [0.05]
     W: [0.2, 0.0, 0.0, 0.1]
     variant: paper
-    relax: none
-    window: 0
-    min_samples: 50
+    # The paper example admits no strict gain ('none' answers infeasible): the soft
+    # relaxation designs one, and the acceptance test publishes only a step that does better
+    # than the gain in force in rollouts on the model.
+    relax: soft
+    accept: simulate
+    accept_rollouts: 64
+    accept_horizon: 1000
+    window: 2000
+    min_samples: 20
     # '' = $ROS_HOME/dc_designer (~/.ros/dc_designer): dataset.npz, design_NNNN.json,
     # latest.json; the data set is reloaded from there after a restart.
     output_dir: ''
@@ -51,10 +59,5 @@ dc_designer:
     # Recorded states and inputs beyond these magnitudes are refused and counted.
     state_bound: 1000000.0
     input_bound: 1000000.0
-    # 'simulate': publish a design only through the trust-region acceptance test on the
-    # model (dc_designer.acceptance): rollouts x horizon steps from the newest states.
-    accept: none
-    accept_rollouts: 64
-    accept_horizon: 1000
-    # rclpy executor of the recorder: 'single' or 'events'.
-    executor: single
+    # rclpy executor of the recorder: 'events' keeps up with a full-speed lockstep loop.
+    executor: events

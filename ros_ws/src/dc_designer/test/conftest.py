@@ -1,28 +1,24 @@
 """
-Keep the tests' DDS traffic on this machine and in a ROS domain of their own.
+Test set-up: DDS stays on this machine and this test process has a ROS domain of its own.
 
-The environment is set when pytest imports this file, before any test initialises rclpy.
+Done at import, before any test initialises rclpy; node tests use a private context each.
 """
 
-import os
-
-from dc_plant.ros_env import allocate_domain_id
+from dc_common.ros_env import isolate_this_process
+from dc_common.runtime import private_context
 import pytest
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-# The lock on the id is held until this test process exits; subprocesses inherit the id.
-os.environ['ROS_DOMAIN_ID'] = str(allocate_domain_id())
+DOMAIN_ID = isolate_this_process()
+
+
+@pytest.fixture
+def domain_id():
+    """Return the ROS domain id of this test process."""
+    return DOMAIN_ID
 
 
 @pytest.fixture
 def ros_context():
-    """Yield a private, initialised rclpy context; shut it down afterwards."""
-    import rclpy
-    from rclpy.context import Context
-
-    context = Context()
-    rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
-    try:
+    """Yield a private, initialised rclpy context on this process's domain."""
+    with private_context(DOMAIN_ID) as context:
         yield context
-    finally:
-        context.try_shutdown()

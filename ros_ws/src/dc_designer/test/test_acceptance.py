@@ -1,10 +1,10 @@
-"""Tests of the simulated trust-region acceptance test (``dc_designer.acceptance``)."""
+"""Tests of the simulated trust-region acceptance test (``dc_designer.core.acceptance``)."""
 
-from dc_designer.acceptance import (AcceptanceConfig, certify_step_on_data, check_gain,
-                                    fit_gain_in_force, rollout_costs)
-from dc_designer.design import DesignConfig
-from dc_plant.models import make_model
-from dc_plant.simulation import simulate_closed_loop
+from dc_designer.core.acceptance import (AcceptanceConfig, certify_step_on_data, check_gain,
+                                         fit_gain_in_force, rollout_costs)
+from dc_designer.core.design import DesignConfig
+from dc_plant.model.models import make_model
+from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 import pytest
 import scipy.linalg
@@ -42,25 +42,37 @@ def test_better_gain_is_accepted_whole():
     result = check_gain(model, K_POOR, K_lqr, states, SMALL, seed=1)
     assert result.accepted and result.alpha == 1.0, result.reason
     np.testing.assert_allclose(result.K, K_lqr)
-    assert result.candidates[0]['median_cost'] < result.incumbent_median_cost
-    assert result.candidates[0]['diverged'] == 0
-    assert 2 * result.candidates[0]['wins'] > SMALL.rollouts
+    assert result.candidates[0].median_cost < result.incumbent_median_cost
+    assert result.candidates[0].diverged == 0
+    assert 2 * result.candidates[0].wins > SMALL.rollouts
 
 
 def test_unstable_design_is_never_accepted_as_is():
     model = linear_model()
     states, _ = recorded_states(model, K_POOR)
-    result = check_gain(model, K_POOR, K_UNSTABLE, states,
+    config = AcceptanceConfig(rollouts=16, horizon=2000, starts=200)
+    result = check_gain(model, K_POOR, K_UNSTABLE, states, config, seed=2)
+    # The design and the two steps nearest it are unstable: every rollout diverges.
+    assert [c.alpha for c in result.candidates] == [1.0, 0.5, 0.25, 0.125]
+    assert [c.diverged for c in result.candidates[:3]] == [config.rollouts] * 3
+    assert [spectral_radius(model, K_POOR + a * (K_UNSTABLE - K_POOR)) > 1.0
+            for a in (1.0, 0.5, 0.25)] == [True] * 3
+    # The shortest step is stable but costs more than the gain in force: refused too.
+    assert result.candidates[3].diverged == 0
+    assert result.candidates[3].median_cost > result.incumbent_median_cost
+    assert not result.accepted and result.K is None and 'no step' in result.reason
+
+
+def test_a_short_step_is_taken_when_the_whole_one_costs_more():
+    model = linear_model()
+    states, _ = recorded_states(model, K_POOR)
+    K_far = K_POOR + 6.0 * (lqr_gain(model) - K_POOR)  # the LQR gain is half-way
+    result = check_gain(model, K_POOR, K_far, states,
                         AcceptanceConfig(rollouts=16, horizon=2000, starts=200), seed=2)
-    assert result.candidates[0]['alpha'] == 1.0
-    assert result.candidates[0]['diverged'] > 0
-    if result.accepted:
-        # Only a short step can pass, and it must be stable and better on the rollouts.
-        assert result.alpha < 1.0
-        assert spectral_radius(model, result.K) < 1.0
-        assert result.candidates[-1]['median_cost'] < result.incumbent_median_cost
-        expected = K_POOR + result.alpha * (K_UNSTABLE - K_POOR)
-        np.testing.assert_allclose(result.K, expected)
+    assert result.accepted and result.alpha == 0.5, result.reason
+    assert result.candidates[0].median_cost > result.incumbent_median_cost
+    np.testing.assert_allclose(result.K, K_POOR + 0.5 * (K_far - K_POOR))
+    assert result.candidates[-1].diverged == 0
 
 
 def test_a_worse_design_is_refused_and_the_gain_stays():
@@ -90,20 +102,27 @@ def test_common_random_numbers_and_reproducibility():
 
 
 def test_uncertified_steps_are_passed_over():
+    # The design of the test above: its rollouts take the step alpha = 1/2 (and would
+    # take the shorter ones), but here no step gets a certificate.
     model = linear_model()
     states, _ = recorded_states(model, K_POOR)
+    K_far = K_POOR + 6.0 * (lqr_gain(model) - K_POOR)
     seen = []
 
     def refuse(K):
         seen.append(np.array(K))
         return False, 'none'
 
-    # A design the rollouts refuse at alpha = 1 but may take at a shorter step.
-    result = check_gain(model, K_POOR, K_UNSTABLE, states,
+    result = check_gain(model, K_POOR, K_far, states,
                         AcceptanceConfig(rollouts=16, horizon=2000, starts=200), seed=2,
                         certify_step=refuse)
-    assert not result.accepted
-    assert all(c.get('certified_scope', 'none') == 'none' for c in result.candidates)
+    assert not result.accepted and result.K is None
+    asked = [c.alpha for c in result.candidates if c.certified_scope is not None]
+    assert asked == [0.5, 0.25, 0.125], 'every step that passed its rollouts was certified'
+    for alpha, K in zip(asked, seen):
+        np.testing.assert_allclose(K, K_POOR + alpha * (K_far - K_POOR))
+    assert all(c.certified_scope == 'none' for c in result.candidates[1:])
+    assert result.candidates[0].certified_scope is None, 'alpha = 1 is the design, certified'
 
 
 def test_certify_step_on_data_certifies_a_stabilising_gain():
@@ -165,12 +184,16 @@ def test_fewer_divergences_rule_only_matters_for_an_unstable_incumbent():
     lexicographic = check_gain(model, K_UNSTABLE, K_marginal, states, config, seed=4,
                                rule='fewer_divergences')
     first = lexicographic.candidates[0]
-    assert 0 < first['diverged'] < config.rollouts, 'test premise: some rollouts diverge'
+    assert 0 < first.diverged < config.rollouts, 'test premise: some rollouts diverge'
     assert not plain.accepted
     assert lexicographic.accepted and lexicographic.alpha == 1.0
     assert 'diverged' in lexicographic.reason
     # With a divergence-free incumbent the flag changes nothing.
+    outcomes = []
     for flag in ('improve', 'fewer_divergences'):
-        result = check_gain(model, K_POOR, K_UNSTABLE, states, config, seed=2,
-                            rule=flag)
-        assert result.K is None or result.candidates[-1]['diverged'] == 0
+        record = check_gain(model, K_POOR, K_UNSTABLE, states, config, seed=2,
+                            rule=flag).to_json_dict()
+        outcomes.append({key: value for key, value in record.items()
+                         if key not in ('elapsed_s', 'reason')})
+    assert outcomes[0]['incumbent_diverged'] == 0
+    assert outcomes[0] == outcomes[1]

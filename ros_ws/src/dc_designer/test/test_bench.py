@@ -7,8 +7,8 @@ No timing threshold is asserted here: the speed goals are in the benchmark's out
 
 import json
 
-from dc_designer import bench
-from dc_plant.models import make_model
+from dc_designer.harness import bench
+from dc_plant.model.models import make_model
 import numpy as np
 import pytest
 

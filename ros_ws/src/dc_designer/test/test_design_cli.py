@@ -6,7 +6,7 @@ import shutil
 import subprocess
 import sys
 
-from dc_designer.design_cli import main
+from dc_designer.experiments.design_cli import main
 import numpy as np
 import pytest
 
@@ -88,3 +88,12 @@ def test_installed_executable_round_trip(linear_data, paper_protocol_data):
     done = subprocess.run([sys.executable, exe, str(paper_protocol_data), '--json'],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and json.loads(done.stdout)['K'] is None
+
+
+@pytest.mark.parametrize('arguments', [['--gamma', 'abc'], ['--gamma', '-1'], ['--seed', '-2'],
+                                       ['--formulation', 'best'], []])
+def test_a_bad_command_line_exits_1_not_the_no_gain_status(paper_protocol_data, arguments):
+    data = [] if not arguments else [str(paper_protocol_data)]
+    with pytest.raises(SystemExit) as raised:
+        main(data + arguments)
+    assert raised.value.code == 1

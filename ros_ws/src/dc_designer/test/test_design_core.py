@@ -1,11 +1,11 @@
 """Design core against closed forms and independent algorithms (no rclpy)."""
 
-from dc_designer.certificate import certify, spectral_radii
-from dc_designer.design import (design_from_data, design_from_vertices, DesignConfig,
-                                hull_of_models, model_vertices)
-from dc_designer.moments import data_statistics, jeffreys_divergence
-from dc_designer.sdp import dc_regulariser_value
-from dc_plant.models import make_model
+from dc_designer.core.certificate import certify, spectral_radii
+from dc_designer.core.design import (design_from_data, design_from_vertices, DesignConfig,
+                                     hull_of_models, model_vertices)
+from dc_designer.core.moments import data_statistics, jeffreys_divergence
+from dc_designer.core.sdp.spec import dc_regulariser_value
+from dc_plant.model.models import make_model
 import numpy as np
 import pytest
 import scipy.linalg
@@ -190,7 +190,8 @@ def test_published_variant_uses_w_zero_and_division_by_n():
     assert config.resolved_normalisation == 'n'
     X, U = small_region_data()
     result = design_from_data(X, U, model, config)
-    assert result.status in ('optimal', 'infeasible', 'uncertified')
+    # Strictly feasible data: the design with W = 0 is optimal and certified on the hull.
+    assert result.status == 'optimal' and result.has_gain and result.full_hull_certified
     np.testing.assert_allclose(result.Gamma_data, np.hstack([X, U]).T @ np.hstack([X, U])
                                / X.shape[0])
 
@@ -242,3 +243,6 @@ def test_result_json_carries_provenance():
     assert payload['status'] == 'optimal' and payload['n_samples'] == 500
     assert payload['solver']['solver'] == 'CLARABEL' and payload['solver']['iterations'] > 0
     assert payload['certified_scope'].startswith('full hull')
+    # The scope object: the hull of every recorded point's model, all its vertices.
+    assert payload['scope'] == {'kind': 'full_hull', 'points': 500, 'of_points': 500,
+                                'vertices': payload['n_vertices']}

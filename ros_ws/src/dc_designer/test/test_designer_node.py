@@ -13,11 +13,16 @@ import sys
 import threading
 import time
 
-from dc_designer.dataio import load_dataset
-from dc_designer.designer_node import (DesignerNode, NodeSpinner, ParameterError,
-                                       solve_in_worker)
-from dc_plant.contract import GAIN_QOS, LOOP_QOS
-from dc_plant.models import make_model
+from dc_common.contract import (DESIGNER_DIAGNOSTICS, GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC,
+                                LOOP_QOS, REDESIGN_SERVICE, STATE_TOPIC)
+from dc_common.parameters import ParameterError
+from dc_common.runtime import ThreadSpinner
+from dc_designer.core.config import DesignConfig
+from dc_designer.harness.processes import children
+from dc_designer.node.designer_node import DesignerNode
+from dc_designer.node.worker import redesign, RedesignRequest
+from dc_designer.recording.datafiles import load_dataset
+from dc_plant.model.models import make_model
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
@@ -61,13 +66,13 @@ class Driver(Node):
 
     def __init__(self, context):
         super().__init__('dc_test_driver', context=context)
-        self.state_pub = self.create_publisher(JointState, '/dc/state', LOOP_QOS)
-        self.input_pub = self.create_publisher(JointState, '/dc/input', LOOP_QOS)
+        self.state_pub = self.create_publisher(JointState, STATE_TOPIC, LOOP_QOS)
+        self.input_pub = self.create_publisher(JointState, INPUT_TOPIC, LOOP_QOS)
         self.gains = []
         self.diagnostics = []
-        self.create_subscription(Float64MultiArray, '/dc/gain', self.gains.append, GAIN_QOS)
+        self.create_subscription(Float64MultiArray, GAIN_TOPIC, self.gains.append, GAIN_QOS)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 10)
-        self.client = self.create_client(Trigger, '/dc_designer/redesign')
+        self.client = self.create_client(Trigger, REDESIGN_SERVICE)
         self.k = 0
 
     @staticmethod
@@ -121,7 +126,7 @@ def make_designer(ros_context, tmp_path):
         overrides.setdefault('output_dir', str(output_dir or tmp_path / 'out'))
         parameters = [Parameter(name, value=value) for name, value in overrides.items()]
         node = DesignerNode(context=ros_context, parameter_overrides=parameters)
-        spinner = NodeSpinner([node, node.service_node]).start()
+        spinner = ThreadSpinner([node, node.service_node]).start()
         created.append((node, spinner))
         return node
 
@@ -143,7 +148,7 @@ def make_designer(ros_context, tmp_path):
 def driver(ros_context):
     """Return a spinning driver node."""
     node = Driver(ros_context)
-    spinner = NodeSpinner([node]).start()
+    spinner = ThreadSpinner([node]).start()
     yield node
     spinner.stop()
     node.destroy_node()
@@ -187,23 +192,23 @@ def test_bad_parameters_at_start_up_name_the_parameter(
     with pytest.raises(ParameterError) as caught:
         DesignerNode(context=ros_context, parameter_overrides=parameters)
     assert caught.value.name == name
-    assert 'parameter %s:' % name in str(caught.value)
+    assert str(caught.value).startswith('%s: ' % name)
 
 
 def test_main_exits_non_zero_naming_the_parameter(tmp_path):
-    command = [sys.executable, '-m', 'dc_designer.designer_node', '--ros-args',
+    command = [sys.executable, '-m', 'dc_designer.node.designer_node', '--ros-args',
                '-p', 'gamma:=-2.0', '-p', 'output_dir:=%s' % tmp_path]
     done = subprocess.run(command, capture_output=True, text=True, timeout=60,
                           env=dict(os.environ))
     assert done.returncode == 2, done.stderr
-    assert 'parameter gamma' in done.stderr
+    assert 'invalid parameter gamma: expected a finite number >= 0' in done.stderr
+    assert 'Traceback' not in done.stderr
 
 
 def test_records_pairs_and_reports_diagnostics(make_designer, driver):
     designer = make_designer()
     X, U = linear_data(40)
-    X = np.c_[X, np.zeros(40)][:, :2]
-    assert driver.feed(designer, X, U[:, :1]) == 40
+    assert driver.feed(designer, X, U) == 40
     # A late input: the state of the next step arrived first.
     driver.publish_state(driver.k, [0.0, 0.0])
     driver.publish_state(driver.k + 1, [0.0, 0.0])
@@ -227,8 +232,7 @@ def test_records_pairs_and_reports_diagnostics(make_designer, driver):
     assert values['unpaired'] == '1'
     assert values['dropped_late'] == '1'
     assert values['last_status'] == 'none'
-    for key in ('last_solve_ms', 'last_certified_scope', 'redesigns', 'published_gains'):
-        assert key in values
+    assert tuple(values) == DESIGNER_DIAGNOSTICS
     np.testing.assert_allclose(designer.recorder.snapshot().X, X)
 
 
@@ -312,35 +316,49 @@ def test_redesign_publishes_a_certified_gain_while_recording_goes_on(
     assert designer.published_gains == 1
 
 
-LINEAR_FIELDS = {'formulation': 'dc', 'gamma': 10.0, 'variant': 'paper', 'relax': 'none',
-                 'min_samples': 20, 'W': np.diag([0.01, 0.01])}
-ACCEPT_FIELDS = {'rollouts': 16, 'horizon': 300}
+LINEAR_CONFIG = DesignConfig(formulation='dc', gamma=10.0, min_samples=20,
+                             W=np.diag([0.01, 0.01]))
+ACCEPT = (16, 300)  # rollouts, horizon
+
+
+def worker_redesign(X, U, accept=ACCEPT, pairs_under_gain=None, seed=1):
+    """Run the solver process's redesign in this process."""
+    model = make_model('linear', A=A_LINEAR, B=B_LINEAR)
+    return redesign(RedesignRequest(X=X, U=U, model=model, config=LINEAR_CONFIG,
+                                    accept=accept, pairs_under_gain=pairs_under_gain,
+                                    seed=seed))
 
 
 def test_worker_acceptance_fits_the_gain_in_force_and_gates_the_gain():
+    # On this stable plant the data's own gain, K = 0, is nearly optimal: the DC design
+    # improves on it in the rollouts of one seed and not in those of another.
     X, U = linear_data(600, seed=5)
-    params = {'A': A_LINEAR, 'B': B_LINEAR}
-    out = solve_in_worker(X, U, 'linear', params, LINEAR_FIELDS, ACCEPT_FIELDS, None, 1)
-    accept = out['result']['accept']
-    assert out['result']['status'] == 'optimal'
-    # The data were recorded under K = 0: that is the gain in force the test compares with.
-    np.testing.assert_allclose(accept['K_incumbent'], [[0.0, 0.0]], atol=0.05)
-    assert accept['fitted_pairs'] == 500  # the newest AcceptanceConfig.starts pairs
-    np.testing.assert_allclose(accept['fit_residual_std'], [np.sqrt(0.05)], rtol=0.15)
-    assert out['has_gain'] == accept['accepted']
-    if accept['accepted']:
-        np.testing.assert_allclose(out['K'], out['result']['K_published'])
-        np.testing.assert_allclose(out['K'], accept['K'])
-    else:
-        assert out['K'] is None and out['result']['K_published'] is None
-        assert out['result']['reason'].startswith('refused by the acceptance test')
+    refused, taken = worker_redesign(X, U, seed=1), worker_redesign(X, U, seed=2)
+    for outcome in (refused, taken):
+        body = outcome.to_json_dict()
+        accept = body['accept']
+        assert body['status'] == 'optimal' and outcome.design.has_gain
+        # The data were recorded under K = 0: the gain in force the test compares with.
+        np.testing.assert_allclose(accept['K_incumbent'], [[0.0, 0.0]], atol=0.05)
+        assert accept['fitted_pairs'] == 500  # the newest AcceptanceConfig.starts pairs
+        np.testing.assert_allclose(accept['fit_residual_std'], [np.sqrt(0.05)], rtol=0.15)
+        assert outcome.has_gain == accept['accepted']
+    body = refused.to_json_dict()
+    assert not body['accept']['accepted'] and refused.K is None
+    assert body['K_published'] is None
+    assert body['reason'].startswith('refused by the acceptance test: no step')
+    body = taken.to_json_dict()
+    assert body['accept']['accepted'] and body['accept']['alpha'] == 1.0
+    np.testing.assert_allclose(taken.K, body['K_published'])
+    np.testing.assert_allclose(taken.K, body['accept']['K'])
     # Too few pairs since the last published gain: no estimate, so nothing is published.
-    out = solve_in_worker(X, U, 'linear', params, LINEAR_FIELDS, ACCEPT_FIELDS, 40, 1)
-    assert out['has_gain'] is False and out['K'] is None
-    assert 'only 20 pairs under the gain in force' in out['result']['accept']['reason']
+    few = worker_redesign(X, U, pairs_under_gain=40)
+    assert not few.has_gain and few.K is None
+    assert 'only 20 pairs under the gain in force' in few.to_json_dict()['accept']['reason']
     # Without an acceptance test the design's gain is returned as it is.
-    out = solve_in_worker(X, U, 'linear', params, LINEAR_FIELDS)
-    assert out['has_gain'] and 'accept' not in out['result']
+    plain = worker_redesign(X, U, accept=None)
+    assert plain.has_gain and 'accept' not in plain.to_json_dict()
+    np.testing.assert_array_equal(plain.K, plain.design.K)
 
 
 def test_redesign_through_the_acceptance_test_publishes_what_it_accepted(
@@ -356,14 +374,15 @@ def test_redesign_through_the_acceptance_test_publishes_what_it_accepted(
     body = json.loads(future.result().message)
     accept = body['accept']
     assert body['status'] == 'optimal', body
-    assert future.result().success is body['published'] is accept['accepted'], body
-    if accept['accepted']:
-        wait_until(lambda: len(driver.gains) == 1, 10, 'the gain on /dc/gain')
-        np.testing.assert_allclose(np.array(driver.gains[0].data).reshape(1, 2),
-                                   body['K_published'], rtol=1e-12)
-    else:
-        time.sleep(1.0)
-        assert driver.gains == [] and designer.published_gains == 0
+    # The redesign's seed is its count (1): the test takes the whole step on these data
+    # (the same outcome as the solver process's redesign run here on the same pairs).
+    offline = worker_redesign(X, U, seed=1).to_json_dict()['accept']
+    assert accept['accepted'] and accept['alpha'] == offline['alpha'] == 1.0, accept
+    assert future.result().success is True and body['published'] is True
+    wait_until(lambda: len(driver.gains) == 1, 10, 'the gain on /dc/gain')
+    np.testing.assert_allclose(np.array(driver.gains[0].data).reshape(1, 2),
+                               body['K_published'], rtol=1e-12)
+    assert designer.published_gains == 1
 
 
 def test_data_survive_a_restart(make_designer, driver, tmp_path):
@@ -392,7 +411,7 @@ def test_restart_with_another_model_refuses_the_old_data(make_designer, driver, 
     make_designer.stop(designer)
     overrides = linear_overrides(**{'linear.A': [0.5], 'linear.B': [1.0],
                                     'output_dir': str(tmp_path / 'out'), 'W': [0.01]})
-    with pytest.raises(ValueError, match='output_dir'):
+    with pytest.raises(ParameterError, match='output_dir: .* does not fit model linear'):
         DesignerNode(context=ros_context,
                      parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
 
@@ -400,19 +419,24 @@ def test_restart_with_another_model_refuses_the_old_data(make_designer, driver, 
 def test_run_time_parameters_are_validated(make_designer):
     designer = make_designer()
     result = designer.set_parameters([Parameter('gamma', value=-3.0)])[0]
-    assert not result.successful and 'gamma' in result.reason
+    assert not result.successful and 'gamma out of range' in result.reason
+    result = designer.set_parameters([Parameter('gamma', value='big')])[0]
+    assert not result.successful
+    assert result.reason == ('invalid parameter gamma: expected a finite number >= 0 but '
+                             "found 'big'")
     assert designer.get_parameter('gamma').value == 10.0
-    assert designer.settings.config_fields['gamma'] == 10.0
+    assert designer.settings.config.gamma == 10.0
     result = designer.set_parameters([Parameter('Q', value=[1.0, 0.0, 0.0])])[0]
-    assert not result.successful and 'parameter Q' in result.reason
+    assert not result.successful and result.reason.startswith('invalid parameter Q: ')
     assert designer.set_parameters([Parameter('gamma', value=2.5)])[0].successful
-    assert designer.settings.config_fields['gamma'] == 2.5
+    assert designer.settings.config.gamma == 2.5
     assert designer.set_parameters([Parameter('window', value=7)])[0].successful
     assert designer.recorder.window == 7
     result = designer.set_parameters([Parameter('model', value='linear')])[0]
-    assert not result.successful, 'the model is fixed at start-up'
-    result = designer.set_parameters([Parameter('state_bound', value=-1.0)])[0]
-    assert not result.successful and 'parameter state_bound' in result.reason
+    assert not result.successful and 'read-only parameter: model' in result.reason
+    result = designer.set_parameters([Parameter('state_bound', value=0.0)])[0]
+    assert not result.successful
+    assert result.reason.startswith('invalid parameter state_bound: expected a positive')
     assert designer.recorder.state_bound == 1e6
     assert designer.set_parameters([Parameter('input_bound', value=5.0)])[0].successful
     assert designer.recorder.input_bound == 5.0
@@ -441,15 +465,6 @@ def test_redesign_is_thread_safe_against_concurrent_callers(make_designer, drive
     assert sorted(body['iteration'] for body in results) == [1, 2, 3]
 
 
-def _children(pid):
-    """Return the pids of the child processes of ``pid`` (Linux /proc)."""
-    children = set()
-    for task in os.listdir('/proc/%d/task' % pid):
-        with open('/proc/%d/task/%s/children' % (pid, task)) as handle:
-            children.update(int(child) for child in handle.read().split())
-    return children
-
-
 def _alive(pid):
     try:
         with open('/proc/%d/stat' % pid) as handle:
@@ -460,7 +475,7 @@ def _alive(pid):
 
 def test_killed_designer_keeps_its_data_and_leaves_no_solver_behind(driver, tmp_path):
     out = tmp_path / 'out'
-    command = [sys.executable, '-m', 'dc_designer.designer_node', '--ros-args',
+    command = [sys.executable, '-m', 'dc_designer.node.designer_node', '--ros-args',
                '-p', 'output_dir:=%s' % out, '-p', 'persist_every:=10']
     log = open(tmp_path / 'first.log', 'w')
     process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
@@ -471,8 +486,8 @@ def test_killed_designer_keeps_its_data_and_leaves_no_solver_behind(driver, tmp_
                    'the designer matching /dc/input')
         wait_until(lambda: driver.state_pub.get_subscription_count() > 0, 30,
                    'the designer matching /dc/state')
-        wait_until(lambda: len(_children(process.pid)) > 0, 30, 'the solver process')
-        workers = _children(process.pid)
+        wait_until(lambda: len(children(process.pid)) > 0, 30, 'the solver process')
+        workers = children(process.pid)
         # The reader side may match a moment later; what is sent before can arrive late,
         # by retransmission, and be dropped as late. Give it time, and send more than needed.
         time.sleep(1.0)

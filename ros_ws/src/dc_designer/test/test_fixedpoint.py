@@ -1,12 +1,13 @@
 """The ``fixedpoint`` relaxation: design and data region iterated on the model."""
 
-from dc_designer.certificate import certify, spectral_radii
-from dc_designer.design import design_from_data, DesignConfig
-from dc_plant.models import make_model
-from dc_plant.simulation import simulate_closed_loop
+from datasets import paper_protocol_data, small_region_data
+from dc_designer.core.certificate import certify, spectral_radii
+from dc_designer.core.design import design_from_data, DesignConfig
+from dc_designer.experiments import protocol as experiment
+from dc_plant.model.models import make_model
+from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 import pytest
-from relaxation_data import paper_protocol_data, small_region_data
 
 
 @pytest.fixture(scope='module')
@@ -25,7 +26,8 @@ def test_strict_feasible_data_give_the_strict_gain():
     assert strict.has_gain and relaxed.has_gain
     np.testing.assert_array_equal(relaxed.K, strict.K)
     assert relaxed.full_hull_certified and relaxed.discarded == 0
-    assert relaxed.max_violation == 0.0 and 'fixedpoint' not in relaxed.extras
+    assert relaxed.max_violation == 0.0 and not relaxed.relaxation_report.ran
+    assert relaxed.to_json_dict()['details'] == {'strict_status': 'optimal'}
     assert relaxed.to_json_dict()['relaxation'] == 'fixedpoint'
 
 
@@ -44,11 +46,14 @@ def test_infeasible_data_give_a_scoped_gain_certified_on_its_own_closed_loop(pap
     assert payload['discarded'] == result.discarded
     # n_samples counts the recorded pairs; the scope's samples are the gain's own.
     assert result.n_samples == len(X) == 500
-    assert result.extras['closed_loop_samples'] == result.discarded + \
-        result.extras['scope_point_count']
+    assert result.scope.kind == 'closed_loop_samples'
+    assert result.scope.of_points == result.discarded + result.scope.points
+    assert payload['details']['closed_loop_samples'] == result.scope.of_points
+    assert payload['details']['scope_point_count'] == result.scope.points
+    assert payload['scope']['vertices'] == result.n_vertices
     # Re-derive the scope's models from its points and check the certificate independently:
     # the LMI with the returned Sigma and every closed-loop eigenvalue inside the unit disc.
-    points = result.extras['scope_vertex_points']
+    points = payload['details']['scope_vertex_points']
     A, B = model.jacobians(np.array(points['X']), np.array(points['U']))
     _, _, V, W = config.weights(model)
     assert certify(result.K, result.Sigma, A, B, V, W).certified
@@ -67,7 +72,7 @@ def test_reproducible_from_its_seed(paper_design):
     model, X, U, config, result = paper_design
     again = design_from_data(X, U, model, config)
     np.testing.assert_array_equal(again.K, result.K)
-    assert again.extras['fixedpoint']['seed'] == config.seed == 3
+    assert again.relaxation_report.fixedpoint['seed'] == config.seed == 3
 
 
 @pytest.mark.parametrize('fields, message', [({'seed': -1}, 'seed'),
@@ -85,12 +90,11 @@ def test_a_refused_first_round_redesigns_from_the_closed_loop_of_the_gain_in_for
     # refused in round 0 against the fitted gain in force (about 0); the next round designs
     # from fresh closed loops of that gain and the procedure still ends with a gain that is
     # stable on the true plant. Found in the 1000-trial run (it had no design before).
-    from dc_designer import experiment
     model = make_model('paper_example')
     X, U = experiment.sample_grid(model, 0, 60)
     result = design_from_data(X, U, model, experiment.project_config(
         'fixedpoint', 'dc', 10.0, experiment.design_seed(0, 60)))
-    rounds = result.extras['fixedpoint']['rounds']
+    rounds = result.relaxation_report.fixedpoint['rounds']
     assert not rounds[0]['accepted'] and 'fresh_data' in rounds[0]
     assert result.has_gain
     run = simulate_closed_loop(model, result.K, 500, np.random.default_rng(7),

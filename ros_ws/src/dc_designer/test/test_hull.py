@@ -1,6 +1,6 @@
 """Convex hull vertices against an independent LP membership test."""
 
-from dc_designer.hull import hull_vertex_indices, in_hull_lp
+from dc_designer.core.hull import hull_vertex_indices, in_hull_lp
 import numpy as np
 import pytest
 

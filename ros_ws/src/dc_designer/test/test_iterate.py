@@ -2,8 +2,10 @@
 
 import json
 
-from dc_designer.iterate import (IterateSettings, join_negative_lists, main, run_seed,
-                                 run_seeds, summarise)
+from dc_designer.core.redesign import MIN_FIT_PAIRS, SWITCH_MARGIN_PAIRS
+from dc_designer.experiments.arguments import join_negative_lists
+from dc_designer.experiments.iterate import (IterateSettings, LIST_OPTIONS, main, run_seed,
+                                             run_seeds, summarise)
 import numpy as np
 import pytest
 
@@ -174,7 +176,7 @@ def test_yardstick_defaults_for_the_paper_example(tmp_path):
 
 
 def test_negative_lists_and_bad_options(capsys):
-    assert join_negative_lists(['--k0', '-0.1,-1.0', '--seeds', '2']) == \
+    assert join_negative_lists(['--k0', '-0.1,-1.0', '--seeds', '2'], LIST_OPTIONS) == \
         ['--k0=-0.1,-1.0', '--seeds', '2']
     for argv, word in ((['--k0', '1,2,3'], '--k0'), (['--gamma', '-1'], '--gamma'),
                        (['--model', 'linear'], '--A'), (['--A', '1'], '--A'),
@@ -188,6 +190,8 @@ def test_negative_lists_and_bad_options(capsys):
 def test_acceptance_test_gates_every_applied_gain():
     # On the linear plant the strict DC designs exist; with --accept simulate each one is
     # applied only as the step the acceptance test took, and a refused one keeps the gain.
+    # As in the designer node, the gain in force the test starts from is the least-squares
+    # fit to the pairs recorded under it, not the gain iterate applied itself.
     settings = linear_settings(accept='simulate', accept_rollouts=16, accept_horizon=200,
                                seeds=2, redesigns=4)
     outcomes = run_seeds(settings)
@@ -200,9 +204,20 @@ def test_acceptance_test_gates_every_applied_gain():
             assert record['has_gain'], record
             accept = record['accept']
             assert record['applied'] == accept['accepted']
-            np.testing.assert_allclose(accept['K_incumbent'], K_before)
+            K_fitted = np.array(accept['K_incumbent'])
+            # The exploration noise (std 0.22) dominates u on this plant's small states, so
+            # the fit of 500 pairs is off by up to ~0.1 (test_redesign checks its error).
+            np.testing.assert_allclose(K_fitted, K_before, atol=0.2)
+            assert not np.array_equal(K_fitted, K_before), 'fitted, not copied'
+            # The fit takes the pairs recorded since the last applied gain, less the switch
+            # margin (all of them before the first), at most the newest 500.
+            recorded = (block + 1) * settings.steps
+            applied = [b for b in range(block) if outcome.designs[b]['applied']]
+            available = recorded if not applied else \
+                (recorded - (applied[-1] + 1) * settings.steps) - SWITCH_MARGIN_PAIRS
+            assert accept['fitted_pairs'] == min(available, 500) >= MIN_FIT_PAIRS
             if accept['accepted']:
-                step = K_before + accept['alpha'] * (np.array(accept['K_design']) - K_before)
+                step = K_fitted + accept['alpha'] * (np.array(accept['K_design']) - K_fitted)
                 np.testing.assert_allclose(K_after, step)
                 passed = accept['candidates'][-1]
                 assert passed['diverged'] == 0 and 2 * passed['wins'] > 16

@@ -1,17 +1,29 @@
 """
-Static checks of the launch file and the parameter file shipped in share/dc_designer.
+Checks of the launch file and the parameter file shipped in share/dc_designer.
 
 ``launch`` is not among the wheels here, so the launch file is read with ``ast``: it must
-name executables that the packages' ``setup.py`` entry points provide, and keep discovery on
-localhost. The parameter file is loaded the way ROS loads it (``--params-file`` through
-rcl's YAML parser) and every node is constructed from it: each parameter must be declared
-by its node and accepted.
+name executables that the packages' ``setup.py`` entry points provide, keep discovery on
+localhost, and its default parameter file (its own expression, evaluated with the real
+``ament_index_python``) must be the installed file that ``make demo`` runs. The parameter
+file is loaded the way ROS loads it (``--params-file`` through rcl's YAML parser) and every
+node is constructed from it: each parameter must be declared by its node and accepted.
 """
 
+import argparse
 import ast
 import os
 
+from ament_index_python.packages import get_package_share_directory
+from dc_common.parameters import ParameterError
+from dc_controller.controller_node import ControllerNode
+from dc_designer.harness.live_demo import (build_parser, demo_parameters, RUN_LOCAL,
+                                           shipped_parameters)
+from dc_designer.harness.processes import find_install_root
+from dc_designer.node.designer_node import DesignerNode
+from dc_plant.plant_node import PlantNode
 import pytest
+import rclpy
+from rclpy.context import Context
 import yaml
 
 PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -95,9 +107,54 @@ def test_launch_file_keeps_discovery_on_localhost_and_declares_params_file():
     assert [ast.literal_eval(call.args[0]) for call in arguments] == ['params_file']
     default = ast.unparse(keywords(arguments[0])['default_value'])
     assert default == 'default_params'
-    source = open(LAUNCH_FILE).read()
-    assert "get_package_share_directory('dc_designer'), 'config'" in source
-    assert "'live_loop.params.yaml'" in source
+
+
+def default_params_path():
+    """Evaluate the launch file's own ``default_params`` expression with the real functions."""
+    tree = ast.parse(open(LAUNCH_FILE).read(), LAUNCH_FILE)
+    (assignment,) = [node for node in ast.walk(tree) if isinstance(node, ast.Assign)
+                     and [ast.unparse(target) for target in node.targets] == ['default_params']]
+    expression = compile(ast.Expression(assignment.value), LAUNCH_FILE, 'eval')
+    return eval(expression, {'os': os,
+                             'get_package_share_directory': get_package_share_directory})
+
+
+def test_the_default_parameter_file_is_the_installed_one_the_demo_runs():
+    path = default_params_path()
+    demo_path = os.path.join(find_install_root(), 'dc_designer', 'share', 'dc_designer',
+                             'config', 'live_loop.params.yaml')
+    assert os.path.samefile(path, demo_path)
+    assert open(path).read() == open(PARAMS_FILE).read(), 'the install is the source'
+    launch_dir = os.path.join(get_package_share_directory('dc_designer'), 'launch')
+    assert open(os.path.join(launch_dir, 'live_loop.launch.py')).read() == \
+        open(LAUNCH_FILE).read()
+
+
+def test_the_demo_runs_the_shipped_parameters_unchanged():
+    # make demo (no options): every node parameter is the launch file's, but the designer's
+    # files, which go to the run's own directory.
+    args = build_parser().parse_args([])
+    shipped = shipped_parameters(find_install_root())
+    params = demo_parameters(args, shipped, '/tmp/run')
+    for role, values in params.items():
+        expected = dict(shipped[role], **RUN_LOCAL.get(role, {}))
+        if role == 'designer':
+            expected['output_dir'] = '/tmp/run'
+        assert values == expected, role
+    assert set(RUN_LOCAL) == {'designer'} and set(RUN_LOCAL['designer']) == {'persist_every'}
+    options = argparse.Namespace(**dict(vars(args), relax='trim', K0='-0.1,-1', seed=7))
+    changed = demo_parameters(options, shipped, '/tmp/run')
+    assert changed['designer']['relax'] == 'trim' and changed['controller']['K'] == [-0.1, -1]
+    assert (changed['plant']['seed'], changed['controller']['seed']) == (7, 8)
+
+
+def test_the_shipped_designer_can_publish_on_the_paper_example():
+    # relax 'none' answers infeasible on the paper example forever; the measured
+    # configuration is the soft relaxation behind the acceptance test.
+    designer = yaml.safe_load(open(PARAMS_FILE))['dc_designer']['ros__parameters']
+    assert designer['model'] == 'paper_example' and designer['formulation'] == 'dc'
+    assert designer['relax'] == 'soft' and designer['accept'] == 'simulate'
+    assert designer['window'] == 2000 and designer['gamma'] == 10.0
 
 
 def test_launch_file_imports_only_launch_packages():
@@ -111,11 +168,6 @@ def test_launch_file_imports_only_launch_packages():
     assert modules <= {'os', 'launch', 'launch_ros', 'ament_index_python'}, modules
 
 
-def test_setup_installs_launch_and_config():
-    source = open(os.path.join(PACKAGE_DIR, 'setup.py')).read()
-    assert "glob('launch/*.launch.py')" in source and "glob('config/*.yaml')" in source
-
-
 def test_params_file_has_one_section_per_node():
     data = yaml.safe_load(open(PARAMS_FILE))
     assert set(data) == set(NODES)
@@ -127,19 +179,12 @@ def test_params_file_has_one_section_per_node():
     assert data['dc_plant']['ros__parameters']['mode'] == 'lockstep'
 
 
-def _node_classes():
-    from dc_controller.controller_node import ControllerNode
-    from dc_designer.designer_node import DesignerNode
-    from dc_plant.plant_node import PlantNode
-    return {'dc_plant': PlantNode, 'dc_controller': ControllerNode,
-            'dc_designer': DesignerNode}
+NODE_CLASSES = {'dc_plant': PlantNode, 'dc_controller': ControllerNode,
+                'dc_designer': DesignerNode}
 
 
 @pytest.mark.parametrize('node_name', sorted(NODES))
 def test_every_parameter_is_declared_and_accepted(node_name, tmp_path, monkeypatch):
-    import rclpy
-    from rclpy.context import Context
-
     monkeypatch.setenv('ROS_HOME', str(tmp_path))  # the designer's default output_dir
     expected = yaml.safe_load(open(PARAMS_FILE))[node_name]['ros__parameters']
     context = Context()
@@ -148,8 +193,8 @@ def test_every_parameter_is_declared_and_accepted(node_name, tmp_path, monkeypat
     node = None
     try:
         try:
-            node = _node_classes()[node_name](context=context)
-        except SystemExit as error:
+            node = NODE_CLASSES[node_name](context=context)
+        except ParameterError as error:
             pytest.fail('%s refused the parameter file: %s' % (node_name, error))
         assert node.get_name() == node_name
         for name, value in expected.items():

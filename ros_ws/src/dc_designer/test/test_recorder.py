@@ -6,10 +6,13 @@ apply (judged by the applied input the next state carries, or, without it, by th
 after a later state), account for every message, and hand out consistent copies.
 """
 
+import os
+import stat
 import threading
 
-from dc_designer.dataio import DataFileError, load_dataset, save_dataset
-from dc_designer.recorder import PairRecorder
+from dc_designer.recording.datafiles import (DataFileError, load_dataset, save_dataset,
+                                             save_json)
+from dc_designer.recording.recorder import PairRecorder
 import numpy as np
 import pytest
 
@@ -496,3 +499,14 @@ def test_snapshots_are_consistent_while_recording():
         checked += 1
     writer.join(timeout=30)
     assert recorder.samples == 20000
+
+
+def test_saved_files_get_the_permissions_of_a_plain_open(tmp_path):
+    previous = os.umask(0o027)
+    try:
+        save_dataset(tmp_path / 'dataset.npz', np.zeros((3, 2)), np.zeros((3, 1)))
+        save_json(tmp_path / 'latest.json', {'status': 'optimal'})
+    finally:
+        os.umask(previous)
+    for name in ('dataset.npz', 'latest.json'):
+        assert stat.S_IMODE(os.stat(tmp_path / name).st_mode) == 0o640, name

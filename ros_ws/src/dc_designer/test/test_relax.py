@@ -1,12 +1,12 @@
 """Relaxations: strict data give the strict gain; infeasible data give a scoped answer."""
 
-from dc_designer.certificate import certify
-from dc_designer.design import design_from_data, DesignConfig
-from dc_designer.relax import campi_garatti_epsilon, decision_variable_count
-from dc_plant.models import make_model
+from datasets import paper_protocol_data, small_region_data
+from dc_designer.core.certificate import certify
+from dc_designer.core.design import design_from_data, DesignConfig
+from dc_designer.core.relaxations.scenario import campi_garatti_epsilon, decision_variable_count
+from dc_plant.model.models import make_model
 import numpy as np
 import pytest
-from relaxation_data import paper_protocol_data, small_region_data
 from scipy.special import comb
 from scipy.stats import binom
 
@@ -48,7 +48,8 @@ def test_soft_gain_is_certified_on_its_scope_with_its_own_lyapunov_matrix():
     check = certify(result.K, result.Sigma, A[result.vertex_indices],
                     B[result.vertex_indices], V, W)
     assert check.certified
-    assert result.extras['scope_point_count'] == X.shape[0] - result.discarded
+    assert result.scope.points == X.shape[0] - result.discarded
+    assert result.to_json_dict()['details']['scope_point_count'] == result.scope.points
 
 
 def test_campi_garatti_bound_matches_its_definition():

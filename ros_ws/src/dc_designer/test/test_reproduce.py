@@ -2,11 +2,11 @@
 
 import json
 
-from dc_designer import experiment
-from dc_designer.experiment import CONTROLLERS, DEPARTURES
-from dc_designer.reproduce import DEPARTURE_FLAGS, main
-from dc_plant.models import make_model
-from dc_plant.simulation import simulate_closed_loop
+from dc_designer.experiments import protocol as experiment
+from dc_designer.experiments.protocol import CONTROLLERS, DEPARTURES
+from dc_designer.experiments.reproduce import DEPARTURE_FLAGS, main
+from dc_plant.model.models import make_model
+from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 import pytest
 

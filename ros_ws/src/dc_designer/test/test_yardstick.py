@@ -1,8 +1,8 @@
 """The yardstick search: its definition and that the search finds what it claims."""
 
-from dc_designer.yardstick import find_yardstick, gain_cost
-from dc_plant.models import make_model
-from dc_plant.simulation import simulate_closed_loop
+from dc_designer.experiments.yardstick import find_yardstick, gain_cost
+from dc_plant.model.models import make_model
+from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 
 

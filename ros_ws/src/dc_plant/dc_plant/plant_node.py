@@ -2,7 +2,7 @@
 The plant node ``dc_plant``: publishes ``/dc/state``, applies ``/dc/input`` (thin adapter).
 
 All simulation logic is in :class:`dc_plant.stepper.PlantStepper`; this node declares the
-parameters (DESIGN.md section 3), the QoS and the message conversion, and drives the stepper:
+parameters (docs/interfaces.md), the QoS and the message conversion, and drives the stepper:
 
 - ``lockstep``: publish ``x_k``, step as soon as the ``u_k`` with the same stamp arrives
   (from within the input callback, for latency); after ``input_timeout_s`` without it, step
@@ -15,8 +15,8 @@ documented extension of the contract, **/dc/state effort = applied input of the 
 that produced this state**: the state of step ``k + 1`` carries in ``effort`` the input the
 plant applied on the step ``k -> k + 1`` -- the fresh ``u_k`` (the very doubles received), or
 the held input when the lockstep timeout or the realtime timer struck first (counted in
-``late_inputs`` as before). The state of step 0 and the first state after a reset (``~/reset``
-or a divergence reset) carry an empty ``effort``: no transition led to them. The designer
+``late_inputs``). The state of step 0 and the first state after a reset (``~/reset`` or a
+divergence reset) carry an empty ``effort``: no transition led to them. The designer
 uses it to pair ``x_k`` with ``u_k`` whatever order the two topics arrive in, without
 guessing whether ``u_k`` was in time.
 
@@ -28,8 +28,8 @@ and, since the graph lists a reader before it is matched to our endpoints, until
 controller, plus the designer with ``wait_for_designer``) and the ``/dc/input``
 subscription has a matched publisher. So no step goes unrecorded and ``x_0`` is not lost.
 
-The read-only parameter ``executor`` (``'single'``, default, or ``'events'``) picks the rclpy
-executor that spins the node (:mod:`dc_plant.executor`).
+Parameters: :mod:`dc_plant.config` (and the common ``executor`` and ``cpu_affinity``,
+:mod:`dc_common.runtime`); ``rate_hz`` and ``input_timeout_s`` may change at run time.
 
 ``~/reset`` (std_srvs/Trigger) restarts from ``x0``; the step counter goes on and skips one
 step number, so consecutive stamps always mean a real transition. A diverged state is never
@@ -38,49 +38,24 @@ published.
 
 import array
 
-from dc_plant.contract import LOOP_QOS
-from dc_plant.executor import run_node
-from dc_plant.stepper import (
-    PARAMETER_DEFAULTS, PARAMETER_DESCRIPTIONS, ParameterError, plant_config_from_parameters,
-    PlantStepper, REFUSALS, RUNTIME_PARAMETERS, validate_runtime_parameter)
+from dc_common.contract import (DESIGNER_NODE, DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S,
+                                DIAGNOSTICS_TOPIC, entry_names, INPUT_TOPIC, LOOP_QOS,
+                                PLANT_NODE, PLANT_RESET_SERVICE, STATE_NAME_PREFIX,
+                                STATE_TOPIC)
+from dc_common.node_parameters import accepted, changes, refused
+from dc_common.parameters import ParameterError
+from dc_common.runtime import declare_parameters, run_node
+from dc_plant.config import (check_runtime_parameter, plant_config, PLANT_PARAMETERS,
+                             RUNTIME_PARAMETERS)
+from dc_plant.stepper import PlantStepper, REFUSALS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-NODE_NAME = 'dc_plant'
-DESIGNER_NODE = 'dc_designer'
-STATE_TOPIC = '/dc/state'
-INPUT_TOPIC = '/dc/input'
-DIAGNOSTICS_TOPIC = '/diagnostics'
 PEER_CHECK_PERIOD_S = 0.05
-DIAGNOSTICS_PERIOD_S = 1.0
 REFUSAL_WARN_PERIOD_S = 5.0
-
-
-class StartupParameterError(SystemExit):
-    """
-    Invalid start-up parameter: exits the process with status 2 (after it was logged).
-
-    Attributes
-    ----------
-    parameter : str
-        Name of the invalid parameter.
-    message : str
-        What was expected and what was found.
-
-    """
-
-    def __init__(self, error):
-        super().__init__(2)
-        self.parameter = error.parameter
-        self.message = str(error)
-
-    def __str__(self):
-        """Return the message naming the parameter."""
-        return self.message
 
 
 def _flag(value):
@@ -98,37 +73,34 @@ class PlantNode(Node):
 
     Raises
     ------
-    StartupParameterError
-        A parameter is invalid (logged first, naming the parameter).
+    dc_common.parameters.ParameterError
+        A parameter is invalid (the node is destroyed first).
 
     """
 
+    NODE_NAME = PLANT_NODE
+
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
-        for name, default in PARAMETER_DEFAULTS.items():
-            # Dynamic typing so that e.g. an integer array for x0 reaches our own checks,
-            # which say what is expected, instead of an rclpy type error.
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=PARAMETER_DESCRIPTIONS[name], dynamic_typing=True))
-        values = {name: self.get_parameter(name).value for name in PARAMETER_DEFAULTS}
+        super().__init__(PLANT_NODE, **kwargs)
         try:
-            self.config = plant_config_from_parameters(values)
+            self.config, self.executor_kind, self.cpus = declare_parameters(
+                self, PLANT_PARAMETERS, plant_config)
             self.stepper = PlantStepper.from_config(self.config)
-        except ParameterError as error:
-            self.get_logger().error('invalid parameter %s' % error)
+        except ParameterError:
             self.destroy_node()
-            raise StartupParameterError(error) from None
+            raise
         self.lockstep = self.config.mode == 'lockstep'
         self.started = False
         self._reported_divergence = False
 
         self._state_msg = JointState()
-        self._state_msg.name = ['x%d' % (i + 1) for i in range(self.stepper.n_x)]
+        self._state_msg.name = entry_names(STATE_NAME_PREFIX, self.stepper.n_x)
         self._state_pub = self.create_publisher(JointState, STATE_TOPIC, LOOP_QOS)
         self._input_sub = self.create_subscription(JointState, INPUT_TOPIC, self._on_input,
                                                    LOOP_QOS)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
+                                                      DIAGNOSTICS_DEPTH)
+        self._reset_srv = self.create_service(Trigger, PLANT_RESET_SERVICE, self._on_reset)
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S,
                                                     self.publish_diagnostics)
         self._step_timer = None
@@ -278,21 +250,21 @@ class PlantNode(Node):
         return response
 
     def _on_set_parameters(self, parameters):
-        for parameter in parameters:
-            if parameter.name not in PARAMETER_DEFAULTS:
-                continue  # not ours (e.g. use_sim_time)
+        for name, value in changes(parameters).items():
+            if name not in RUNTIME_PARAMETERS:
+                continue  # not ours (use_sim_time), or read-only (refused by rclpy)
             try:
-                validate_runtime_parameter(parameter.name, parameter.value)
+                check_runtime_parameter(name, value)
             except ParameterError as error:
-                return SetParametersResult(successful=False, reason=str(error))
-        return SetParametersResult(successful=True)
+                return refused(error)
+        return accepted()
 
     def _after_set_parameters(self, parameters):
         for parameter in parameters:
             if parameter.name not in RUNTIME_PARAMETERS:
                 continue
-            value = validate_runtime_parameter(parameter.name, parameter.value)
-            setattr(self.config, parameter.name, value)
+            self.config = self.config.with_runtime(parameter.name, parameter.value)
+            value = getattr(self.config, parameter.name)
             if self._step_timer is None:
                 continue
             if parameter.name == 'rate_hz' and not self.lockstep:
@@ -304,7 +276,7 @@ class PlantNode(Node):
     def diagnostic_status(self):
         """Return the plant's DiagnosticStatus (ERROR while diverged)."""
         stepper = self.stepper
-        status = DiagnosticStatus(name=self.get_name(), hardware_id=NODE_NAME)
+        status = DiagnosticStatus(name=self.get_name(), hardware_id=PLANT_NODE)
         if stepper.diverged:
             status.level = DiagnosticStatus.ERROR
             status.message = 'diverged at step %d%s' % (
@@ -337,7 +309,7 @@ class PlantNode(Node):
 
 
 def main(args=None):
-    """Run the plant node until shut down (exit status 2 on an invalid parameter)."""
+    """Run the plant node until SIGINT/SIGTERM (exit status 2 on an invalid parameter)."""
     run_node(PlantNode, args)
 
 

@@ -1,5 +1,5 @@
 """
-The simulated plant as a step machine, and the checks of its start-up parameters (no rclpy).
+The simulated plant as a step machine (no rclpy).
 
 :class:`PlantStepper` owns everything the plant node simulates: the model, the state
 ``x_k``, the step counter ``k``, the process noise ``w_k ~ N(0, W)``, the input held between
@@ -17,22 +17,14 @@ A restart from ``x0`` (:meth:`PlantStepper.reset`, or a divergence with
 stamps are always a real transition ``x_{k+1} = f(x_k, u_k) + w_k``: a recorder that pairs
 ``x_k`` with the state stamped ``k + 1`` never mistakes ``x0`` for a successor.
 
-:func:`plant_config_from_parameters` checks the node's parameters once, naming the
-parameter and the expectation in every error (:class:`ParameterError`).
+The node's parameters are checked in :mod:`dc_plant.config`.
 """
 
-from dataclasses import dataclass
 import math
-import numbers
 
-from dc_plant.models import make_model
-from dc_plant.validation import as_vector, check_psd
+from dc_common.validation import as_vector, check_psd, psd_factor
+from dc_plant.config import DIVERGENCE_POLICIES, NS_PER_S
 import numpy as np
-
-NS_PER_S = 1_000_000_000
-
-MODES = ('lockstep', 'realtime')
-DIVERGENCE_POLICIES = ('halt', 'reset')
 
 # Reasons returned by PlantStepper.offer_input.
 TAKEN = 'taken'
@@ -47,36 +39,14 @@ TOO_LARGE = 'too_large'
 REFUSALS = (BAD_STAMP, WRONG_SIZE, NON_FINITE, TOO_LARGE)
 
 
-class ParameterError(ValueError):
-    """A plant parameter is invalid; ``parameter`` names it, the message says what is expected."""
-
-    def __init__(self, parameter, message):
-        super().__init__('%s: %s' % (parameter, message))
-        self.parameter = parameter
-
-
-def psd_sqrt(matrix):
-    """
-    Return ``S`` with ``S S' = matrix`` for a PSD, possibly singular, matrix.
-
-    An eigen square root (not Cholesky, which fails on singular ``W``); ``None`` when the
-    matrix is zero, so that a noise-free plant draws no random numbers at all.
-    """
-    matrix = np.asarray(matrix, dtype=float)
-    if not np.any(matrix):
-        return None
-    vals, vecs = np.linalg.eigh(0.5 * (matrix + matrix.T))
-    return vecs * np.sqrt(np.clip(vals, 0.0, None))
-
-
 class PlantStepper:
     """
     One simulated plant: ``x_{k+1} = f(x_k, u_k) + w_k``, stepped on request.
 
     Parameters
     ----------
-    model : dc_plant.models.PlantModel
-        The dynamics (see :func:`dc_plant.models.make_model`).
+    model : dc_plant.model.models.PlantModel
+        The dynamics (see :func:`dc_plant.model.models.make_model`).
     x0 : array_like, shape (n_x,), optional
         Initial state (default zero); :meth:`reset` and a divergence reset go back to it.
     W : array_like, shape (n_x, n_x), optional
@@ -142,7 +112,8 @@ class PlantStepper:
         self.n_x, self.n_u = model.n_x, model.n_u
         self.x0 = np.zeros(self.n_x) if x0 is None else as_vector('x0', x0, self.n_x).copy()
         self.W = check_psd('W', model.W if W is None else W, self.n_x)
-        self._noise_sqrt = psd_sqrt(self.W)
+        # No factor for W = 0: a noise-free plant draws no random numbers at all.
+        self._noise_sqrt = psd_factor(self.W) if np.any(self.W) else None
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.dt_ns = int(round(dt * NS_PER_S))
@@ -172,7 +143,7 @@ class PlantStepper:
 
     @classmethod
     def from_config(cls, config):
-        """Build the stepper a validated :class:`PlantConfig` describes."""
+        """Build the stepper a validated :class:`dc_plant.config.PlantConfig` describes."""
         return cls(config.build_model(), x0=config.x0, W=config.W, seed=config.seed,
                    dt=config.dt, divergence_bound=config.divergence_bound,
                    on_divergence=config.on_divergence, input_bound=config.input_bound,
@@ -340,210 +311,3 @@ class PlantStepper:
             return 0.0
         size = float(np.max(np.abs(x)))
         return math.inf if math.isnan(size) else size
-
-
-# -- start-up parameters ------------------------------------------------------------------
-
-@dataclass
-class PlantConfig:
-    """Validated parameters of the plant node (see :func:`plant_config_from_parameters`)."""
-
-    model: str
-    linear_A: np.ndarray
-    linear_B: np.ndarray
-    x0: np.ndarray
-    W: np.ndarray
-    seed: int
-    dt: float
-    mode: str
-    rate_hz: float
-    input_timeout_s: float
-    divergence_bound: float
-    on_divergence: str
-    wait_for_designer: bool
-    input_bound: float
-    max_steps: int
-
-    def build_model(self):
-        """Return the plant model these parameters name."""
-        if self.model == 'linear':
-            return make_model('linear', A=self.linear_A, B=self.linear_B, W=self.W)
-        return make_model(self.model)
-
-
-PARAMETER_DEFAULTS = {
-    'model': 'paper_example',
-    'linear.A': [],
-    'linear.B': [],
-    'x0': [],
-    'W': [],
-    'seed': 0,
-    'dt': 0.1,
-    'mode': 'lockstep',
-    'rate_hz': 100.0,
-    'input_timeout_s': 1.0,
-    'divergence_bound': 100.0,
-    'on_divergence': 'halt',
-    'wait_for_designer': True,
-    'input_bound': 1e6,
-    'max_steps': 0,
-}
-
-PARAMETER_DESCRIPTIONS = {
-    'model': "plant model: 'paper_example' or 'linear'",
-    'linear.A': "model 'linear': A, n_x*n_x values row-major",
-    'linear.B': "model 'linear': B, n_x*n_u values row-major",
-    'x0': 'initial state, n_x values (empty: zeros)',
-    'W': 'process noise covariance, n_x*n_x values row-major or n_x diagonal values '
-         '(empty: the model default)',
-    'seed': 'seed of the process noise generator (integer >= 0)',
-    'dt': 'step length in seconds; only sets the stamps k*dt',
-    'mode': "'lockstep' (step on each answer) or 'realtime' (step at rate_hz)",
-    'rate_hz': 'realtime step rate in Hz (settable at run time)',
-    'input_timeout_s': 'lockstep: apply the held input after this many seconds '
-                       '(settable at run time)',
-    'divergence_bound': 'the state diverged when |x|_inf reaches this bound',
-    'on_divergence': "'halt' (stop stepping) or 'reset' (back to x0, k continues)",
-    'wait_for_designer': 'wait for dc_designer to subscribe /dc/state before the first step',
-    'input_bound': 'inputs with |u|_inf above this are refused',
-    'max_steps': 'stop stepping once k reaches this (0: unlimited)',
-}
-
-# Parameters that may change while the node runs; all others are fixed at start-up.
-RUNTIME_PARAMETERS = ('rate_hz', 'input_timeout_s')
-
-MAX_RATE_HZ = 100_000.0
-
-
-def _number(name, value, expectation, low=0.0, strict=True, high=math.inf):
-    """Return ``value`` as a finite float in ``(low, high]`` (``[low, high]`` if not strict)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ParameterError(name, 'expected %s but found %r' % (expectation, value))
-    value = float(value)
-    if not math.isfinite(value) or value < low or (strict and value == low) or value > high:
-        raise ParameterError(name, 'expected %s but found %r' % (expectation, value))
-    return value
-
-
-def _integer(name, value, expectation):
-    """Return ``value`` as an int ``>= 0``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
-        raise ParameterError(name, 'expected %s but found %r' % (expectation, value))
-    return int(value)
-
-
-def _choice(name, value, choices):
-    if not isinstance(value, str) or value not in choices:
-        raise ParameterError(name, 'expected one of %s but found %r'
-                             % (', '.join(repr(c) for c in choices), value))
-    return value
-
-
-def _floats(name, value):
-    """Return a parameter array as a finite flat float array (empty stays empty)."""
-    if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
-        raise ParameterError(name, 'expected an array of numbers but found %r' % (value,))
-    if any(isinstance(v, (bool, str, bytes)) for v in value):
-        raise ParameterError(name, 'expected an array of numbers but found %r' % (list(value),))
-    try:
-        return as_vector(name, list(value))
-    except ValueError as error:
-        raise ParameterError(name, str(error).split(': ', 1)[-1]) from None
-
-
-def validate_runtime_parameter(name, value):
-    """
-    Return the checked value of a parameter that may be set at run time.
-
-    Raises
-    ------
-    ParameterError
-        ``name`` is fixed at start-up, or ``value`` is invalid.
-
-    """
-    if name == 'rate_hz':
-        return _number(name, value, 'a rate in Hz in (0, %g]' % MAX_RATE_HZ, high=MAX_RATE_HZ)
-    if name == 'input_timeout_s':
-        return _number(name, value, 'a positive number of seconds')
-    raise ParameterError(name, 'fixed at start-up (only %s may change at run time); restart '
-                               'the node to change it' % ', '.join(RUNTIME_PARAMETERS))
-
-
-def plant_config_from_parameters(values):
-    """
-    Check the plant node's parameters and return them as a :class:`PlantConfig`.
-
-    Parameters
-    ----------
-    values : dict
-        Parameter name to value, as ROS delivers them (arrays as lists; integers where a
-        float is expected are accepted). Missing names take :data:`PARAMETER_DEFAULTS`.
-
-    Raises
-    ------
-    ParameterError
-        The first invalid parameter, with what was expected and what was found.
-
-    """
-    unknown = sorted(set(values) - set(PARAMETER_DEFAULTS))
-    if unknown:
-        raise ParameterError(unknown[0], 'unknown plant parameter (known: %s)'
-                             % ', '.join(sorted(PARAMETER_DEFAULTS)))
-    p = dict(PARAMETER_DEFAULTS, **values)
-    model_name = _choice('model', p['model'], ('paper_example', 'linear'))
-    A = _floats('linear.A', p['linear.A'])
-    B = _floats('linear.B', p['linear.B'])
-    if model_name == 'linear':
-        n_x = int(round(math.sqrt(A.size)))
-        if A.size == 0 or n_x * n_x != A.size:
-            raise ParameterError('linear.A', 'expected n_x*n_x values (row-major, n_x >= 1) '
-                                             'but found %d' % A.size)
-        if B.size == 0 or B.size % n_x:
-            raise ParameterError('linear.B', 'expected n_x*n_u values (row-major, n_x=%d, '
-                                             'n_u >= 1) but found %d' % (n_x, B.size))
-        A, B = A.reshape(n_x, n_x), B.reshape(n_x, -1)
-        model = make_model('linear', A=A, B=B)
-    else:
-        for name, array in (('linear.A', A), ('linear.B', B)):
-            if array.size:
-                raise ParameterError(name, "only used with model 'linear'; expected it empty "
-                                           'with model %r' % model_name)
-        model = make_model(model_name)
-    n_x = model.n_x
-    x0 = _floats('x0', p['x0'])
-    if x0.size == 0:
-        x0 = np.zeros(n_x)
-    elif x0.size != n_x:
-        raise ParameterError('x0', 'expected %d values (n_x) but found %d' % (n_x, x0.size))
-    W = _floats('W', p['W'])
-    if W.size == 0:
-        W = model.W.copy()
-    elif W.size not in (n_x, n_x * n_x):
-        raise ParameterError('W', 'expected %d values (n_x*n_x, row-major) or %d (diagonal) '
-                                  'but found %d' % (n_x * n_x, n_x, W.size))
-    try:
-        W = check_psd('W', W, n_x)
-    except ValueError as error:
-        raise ParameterError('W', str(error).split(': ', 1)[-1]) from None
-    seed = _integer('seed', p['seed'], 'an integer >= 0')
-    dt = _number('dt', p['dt'], 'a positive step length in seconds (at least 1e-9)')
-    if round(dt * NS_PER_S) < 1:
-        raise ParameterError('dt', 'expected at least 1e-9 s but found %r' % dt)
-    mode = _choice('mode', p['mode'], MODES)
-    rate_hz = validate_runtime_parameter('rate_hz', p['rate_hz'])
-    input_timeout_s = validate_runtime_parameter('input_timeout_s', p['input_timeout_s'])
-    bound = _number('divergence_bound', p['divergence_bound'], 'a positive finite bound')
-    if np.max(np.abs(x0)) >= bound:
-        raise ParameterError('x0', 'expected |x0|_inf below divergence_bound=%g but found %g'
-                             % (bound, np.max(np.abs(x0))))
-    on_divergence = _choice('on_divergence', p['on_divergence'], DIVERGENCE_POLICIES)
-    if not isinstance(p['wait_for_designer'], bool):
-        raise ParameterError('wait_for_designer', 'expected true or false but found %r'
-                             % (p['wait_for_designer'],))
-    input_bound = _number('input_bound', p['input_bound'], 'a positive finite bound')
-    max_steps = _integer('max_steps', p['max_steps'], 'an integer >= 0 (0: unlimited)')
-    return PlantConfig(model=model_name, linear_A=A, linear_B=B, x0=x0, W=W, seed=seed, dt=dt,
-                       mode=mode, rate_hz=rate_hz, input_timeout_s=input_timeout_s,
-                       divergence_bound=bound, on_divergence=on_divergence,
-                       wait_for_designer=p['wait_for_designer'], input_bound=input_bound,
-                       max_steps=max_steps)

@@ -1,19 +1,14 @@
 """
 Test set-up: DDS stays on this machine and this test process has a ROS domain of its own.
 
-The environment is set at import, before any test initialises rclpy; node tests use a
-private :class:`rclpy.context.Context` per test (fixture ``ros_context``).
+Done at import, before any test initialises rclpy; node tests use a private context each.
 """
 
-import os
-
-from dc_plant.ros_env import allocate_domain_id
+from dc_common.ros_env import isolate_this_process
+from dc_common.runtime import private_context
 import pytest
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-# Always a freshly locked id: an inherited ROS_DOMAIN_ID may be shared with a parallel run.
-DOMAIN_ID = allocate_domain_id()
-os.environ['ROS_DOMAIN_ID'] = str(DOMAIN_ID)
+DOMAIN_ID = isolate_this_process()
 
 
 @pytest.fixture
@@ -24,13 +19,6 @@ def domain_id():
 
 @pytest.fixture
 def ros_context():
-    """Yield a private, initialised rclpy context on this process's domain; shut down after."""
-    import rclpy
-    from rclpy.context import Context
-
-    context = Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID)
-    try:
+    """Yield a private, initialised rclpy context on this process's domain."""
+    with private_context(DOMAIN_ID) as context:
         yield context
-    finally:
-        rclpy.try_shutdown(context=context)

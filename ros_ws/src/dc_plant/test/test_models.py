@@ -1,8 +1,7 @@
-"""Tests of dc_plant.models, dc_plant.simulation and dc_plant.validation."""
+"""Tests of dc_plant.model: the models and the closed-loop simulation."""
 
-from dc_plant.models import LinearModel, make_model
-from dc_plant.simulation import simulate_closed_loop
-from dc_plant.validation import as_matrix, as_vector, check_psd, DimensionError
+from dc_plant.model.models import LinearModel, make_model, PaperExample
+from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 import pytest
 
@@ -100,25 +99,6 @@ def test_make_model_errors_name_the_parameter(call, prefix):
     assert str(caught.value).startswith(prefix)
 
 
-def test_validation_helpers():
-    assert as_matrix('M', 2.0).shape == (1, 1)
-    assert as_matrix('M', [1.0, 2.0], rows=2).shape == (2, 1)
-    assert as_matrix('M', [1.0, 2.0]).shape == (1, 2)
-    with pytest.raises(DimensionError, match=r'M: expected shape \(3, 3\) but found \(2, 2\)'):
-        as_matrix('M', np.eye(2), 3, 3)
-    with pytest.raises(ValueError, match='M: expected finite'):
-        as_matrix('M', [[np.nan]])
-    with pytest.raises(ValueError, match='M: expected a numeric matrix'):
-        as_matrix('M', [['a']])
-    with pytest.raises(DimensionError, match='v: expected 3 values but found 2'):
-        as_vector('v', [1, 2], 3)
-    np.testing.assert_array_equal(check_psd('S', [1.0, 2.0], 2), np.diag([1.0, 2.0]))
-    np.testing.assert_array_equal(check_psd('S', [1, 0, 0, 0], 2), np.diag([1.0, 0.0]))
-    with pytest.raises(ValueError, match='S: expected a positive definite'):
-        check_psd('S', np.diag([1.0, 0.0]), 2, strict=True)
-    assert issubclass(DimensionError, ValueError)
-
-
 def test_zero_gain_on_stable_linear_model_stays_bounded():
     model = make_model('linear', A=[0.5, 0.1, 0.0, 0.8], B=[0.0, 1.0])
     run = simulate_closed_loop(model, np.zeros((1, 2)), steps=300,
@@ -157,3 +137,14 @@ def test_simulation_rejects_wrong_gain_shape():
     model = make_model('paper_example')
     with pytest.raises(ValueError, match='K: expected shape'):
         simulate_closed_loop(model, np.zeros((2, 2)), steps=1, rng=np.random.default_rng(0))
+
+
+def test_scheduling_parameters_are_the_jacobian_entries():
+    rng = np.random.default_rng(2)
+    X, U = rng.normal(size=(50, 2)), rng.normal(size=(50, 1))
+    A, B = PaperExample().jacobians(X, U)
+    a12, b21 = PaperExample.scheduling_parameters(X)
+    np.testing.assert_array_equal(A[:, 0, 1], a12)
+    np.testing.assert_array_equal(B[:, 1, 0], b21)
+    # the sign change of the input gain at x1 = atanh(-0.4)
+    assert abs(PaperExample.scheduling_parameters([np.arctanh(-0.4), 0.0])[1]) < 1e-15

@@ -12,9 +12,11 @@ import subprocess
 import sys
 import time
 
-from dc_plant.models import make_model
-from dc_plant.plant_node import LOOP_QOS, PlantNode, StartupParameterError
-from dc_plant.ros_env import isolated_ros_env
+from dc_common.contract import INPUT_TOPIC, LOOP_QOS, PLANT_DIAGNOSTICS, STATE_TOPIC
+from dc_common.parameters import ParameterError
+from dc_common.ros_env import isolated_ros_env
+from dc_plant.model.models import make_model
+from dc_plant.plant_node import PlantNode
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
@@ -40,8 +42,8 @@ class FakeController:
         self.policy = policy
         self.states = []  # (stamp_ns, x, receive time)
         self.efforts = []  # effort of each state: the input applied on the step to it
-        self.publisher = self.node.create_publisher(JointState, '/dc/input', LOOP_QOS)
-        self.node.create_subscription(JointState, '/dc/state', self._on_state, LOOP_QOS)
+        self.publisher = self.node.create_publisher(JointState, INPUT_TOPIC, LOOP_QOS)
+        self.node.create_subscription(JointState, STATE_TOPIC, self._on_state, LOOP_QOS)
 
     def _on_state(self, msg):
         stamp = msg.header.stamp
@@ -291,9 +293,13 @@ def test_divergence_halts_reports_and_reset_service_restarts(loop):
 def test_runtime_parameter_changes(loop):
     plant = paper_plant(loop, mode='realtime')
     result = plant.set_parameters([Parameter('dt', value=0.2)])[0]
-    assert not result.successful and result.reason.startswith('dt: fixed at start-up')
+    assert not result.successful and result.reason == ('Trying to set a read-only parameter: '
+                                                       'dt.')
     result = plant.set_parameters([Parameter('rate_hz', value='fast')])[0]
-    assert not result.successful and 'rate_hz' in result.reason
+    assert not result.successful
+    assert result.reason.startswith('invalid parameter rate_hz: expected a rate in Hz')
+    result = plant.set_parameters([Parameter('rate_hz', value=-5.0)])[0]
+    assert not result.successful and 'rate_hz out of range' in result.reason
     assert plant.config.rate_hz == 100.0
     assert plant.set_parameters([Parameter('input_timeout_s', value=0.25)])[0].successful
     assert plant.config.input_timeout_s == 0.25
@@ -316,10 +322,9 @@ def test_runtime_parameter_changes(loop):
     ('wait_for_designer', 'no', 'true or false'),
 ])
 def test_bad_startup_parameter_fails_construction_naming_it(ros_context, parameter, value, words):
-    with pytest.raises(StartupParameterError) as caught:
+    with pytest.raises(ParameterError) as caught:
         PlantNode(context=ros_context, parameter_overrides=[Parameter(parameter, value=value)])
-    assert isinstance(caught.value, SystemExit) and caught.value.code == 2
-    assert caught.value.parameter == parameter
+    assert caught.value.name == parameter
     assert str(caught.value).startswith(parameter + ':') and words in str(caught.value)
 
 
@@ -341,5 +346,23 @@ def test_executable_exits_with_status_2_naming_the_parameter(domain_id):
         env=env, capture_output=True, text=True, timeout=60)
     assert completed.returncode == 2, completed.stderr
     output = completed.stdout + completed.stderr
-    assert 'divergence_bound' in output and 'positive' in output
+    assert 'invalid parameter divergence_bound: expected a positive finite bound' in output
     assert 'Traceback' not in output
+
+
+def test_parameters_describe_their_ranges_and_read_only_flags(ros_context):
+    node = PlantNode(context=ros_context)
+    try:
+        rate = node.describe_parameter('rate_hz')
+        assert not rate.read_only and rate.floating_point_range[0].to_value == 100000.0
+        assert node.describe_parameter('model').read_only
+        assert node.describe_parameter('seed').integer_range[0].from_value == 0
+        assert node.describe_parameter('x0').type == Parameter.Type.DOUBLE_ARRAY.value
+    finally:
+        node.destroy_node()
+
+
+def test_diagnostics_carry_the_contract_keys(loop):
+    plant = paper_plant(loop)
+    keys = [value.key for value in plant.diagnostic_status().values]
+    assert tuple(keys) == PLANT_DIAGNOSTICS

@@ -1,0 +1,73 @@
+"""
+The loop's interface contract in code: names, QoS profiles and diagnostics keys.
+
+Every node, tool and test takes these from here; ``docs/interfaces.md`` is the same contract
+for people. The loop's topics carry common_interfaces types only (no custom interface
+package): ``sensor_msgs/JointState`` for states and inputs, ``std_msgs/Float64MultiArray``
+for gains (its layout: :mod:`dc_common.gain_wire`), ``diagnostic_msgs/DiagnosticArray``.
+
+QoS:
+
+- :data:`LOOP_QOS`: ``/dc/state`` and ``/dc/input``, reliable, volatile, keep-last 1000;
+- :data:`RECORDER_QOS`: the designer's readers of the same topics, keep-last 20,000. The
+  designer is not in the lockstep loop and its callbacks pause now and then (writing results,
+  a collection), so the loop can run ahead of it; the deeper reader history (about 10 s of a
+  2 kHz loop) keeps those samples. History depth does not enter QoS matching, so it matches
+  the :data:`LOOP_QOS` writers;
+- :data:`GAIN_QOS`: ``/dc/gain``, reliable, transient local, depth 1, so a controller that
+  starts late (or restarts) gets the latest gain.
+"""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+STATE_TOPIC = '/dc/state'
+INPUT_TOPIC = '/dc/input'
+GAIN_TOPIC = '/dc/gain'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+PLANT_NODE = 'dc_plant'
+CONTROLLER_NODE = 'dc_controller'
+DESIGNER_NODE = 'dc_designer'
+# The designer's helper node that holds the redesign service (it may block on a solve).
+DESIGNER_SERVICE_NODE = 'dc_designer_service'
+# Relative to the designer's namespace: /dc_designer/redesign for the default name.
+REDESIGN_SERVICE_SUFFIX = '/redesign'
+REDESIGN_SERVICE = '/' + DESIGNER_NODE + REDESIGN_SERVICE_SUFFIX
+PLANT_RESET_SERVICE = '~/reset'
+
+LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+GAIN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DIAGNOSTICS_DEPTH = 10
+DIAGNOSTICS_PERIOD_S = 1.0
+
+# Names of the state and input entries in JointState.name: x1.., u1..
+STATE_NAME_PREFIX = 'x'
+INPUT_NAME_PREFIX = 'u'
+
+# The keys of each node's DiagnosticStatus (values are strings), in the order published.
+PLANT_DIAGNOSTICS = ('step', 'max_abs_x', 'diverged', 'late_inputs', 'refused_inputs', 'mode',
+                     'halted', 'finished', 'started', 'stale_inputs', 'divergences')
+CONTROLLER_DIAGNOSTICS = ('gain_version', 'gain', 'refused_gains', 'refused_states',
+                          'gain_source', 'last_refusal', 'inputs_published')
+DESIGNER_DIAGNOSTICS = ('samples', 'unpaired', 'dropped_late', 'last_status', 'last_solve_ms',
+                        'last_certified_scope', 'refused_messages', 'redesigns',
+                        'published_gains', 'kept_pairs', 'pending_states', 'pending_inputs',
+                        'reordered_pairs', 'last_redesign_ms', 'redesign_running',
+                        'output_dir')
+
+
+def entry_names(prefix, count):
+    """Return the ``JointState.name`` entries ``[prefix1, prefix2, ...]`` of ``count`` values."""
+    return ['%s%d' % (prefix, index + 1) for index in range(count)]
+
+
+def stamp_ns(header):
+    """Return a message header's stamp in integer nanoseconds."""
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)

@@ -1,0 +1,124 @@
+"""
+The wire format of a gain on ``/dc/gain``: one ``std_msgs/Float64MultiArray``, written once.
+
+``K`` has shape ``(n_u, n_x)`` and travels row-major with the layout::
+
+    layout.dim = [('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]   # (label, size, stride)
+    layout.data_offset = 0,  len(data) == n_u*n_x
+
+:func:`gain_message` writes exactly that (the designer publishes it) and
+:func:`gain_from_fields` reads it back, refusing any other layout with a message that says
+which check failed. Whether the gain's entries are acceptable (finite, bounded) is the
+controller's rule (:func:`dc_controller.gain.validate_gain`), not the format's.
+"""
+
+import numpy as np
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+LAYOUT_LABELS = ('rows', 'cols')
+
+
+class GainError(ValueError):
+    """A gain (or its message layout) is refused; the message says what is wrong."""
+
+
+def gain_to_fields(K):
+    """
+    Return ``(data, dims, data_offset)`` of ``K``: the fields of its ``Float64MultiArray``.
+
+    Parameters
+    ----------
+    K : array_like, shape (n_u, n_x)
+        The gain.
+
+    Returns
+    -------
+    data : list of float
+        Row-major entries.
+    dims : list of (str, int, int)
+        ``[('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]``.
+    data_offset : int
+        Always 0.
+
+    """
+    array = np.array(K, dtype=float)
+    if array.ndim != 2:
+        raise GainError('gain: expected a 2-D (n_u, n_x) array but found %d dimensions'
+                        % array.ndim)
+    n_u, n_x = array.shape
+    dims = [(LAYOUT_LABELS[0], int(n_u), int(n_u * n_x)), (LAYOUT_LABELS[1], int(n_x), int(n_x))]
+    return [float(value) for value in array.reshape(-1)], dims, 0
+
+
+def gain_message(K):
+    """Return ``K (n_u, n_x)`` as the ``/dc/gain`` message."""
+    data, dims, data_offset = gain_to_fields(K)
+    message = Float64MultiArray()
+    message.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride)
+                          for label, size, stride in dims]
+    message.layout.data_offset = data_offset
+    message.data = data
+    return message
+
+
+def message_fields(message):
+    """Return ``(data, dims, data_offset)`` of a received ``Float64MultiArray``."""
+    dims = [(dim.label, dim.size, dim.stride) for dim in message.layout.dim]
+    return list(message.data), dims, message.layout.data_offset
+
+
+def gain_from_fields(data, dims, data_offset, n_x, n_u):
+    """
+    Read a gain ``(n_u, n_x)`` from the fields of a ``Float64MultiArray``, or refuse it.
+
+    Parameters
+    ----------
+    data : sequence of float
+        ``msg.data``.
+    dims : sequence of (str, int, int)
+        ``(label, size, stride)`` of each ``msg.layout.dim``.
+    data_offset : int
+        ``msg.layout.data_offset``.
+    n_x, n_u : int
+        Sizes the gain must have.
+
+    Returns
+    -------
+    numpy.ndarray
+        The ``(n_u, n_x)`` float array (its entries not checked).
+
+    Raises
+    ------
+    GainError
+        The checks run in this order, each with its own message: number of dimensions,
+        labels, ``data_offset``, strides consistent with the sizes, layout agreeing with
+        ``len(data)``, sizes agreeing with ``(n_u, n_x)``.
+
+    """
+    expected = [(LAYOUT_LABELS[0], n_u, n_u * n_x), (LAYOUT_LABELS[1], n_x, n_x)]
+    dims = [tuple(dim) for dim in dims]
+    if any(len(dim) != 3 for dim in dims):
+        raise GainError('gain layout: expected (label, size, stride) per dimension but found %s'
+                        % dims)
+    if len(dims) != 2:
+        raise GainError('gain layout: expected 2 dimensions %s = %s but found %d: %s'
+                        % ("[('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]", expected,
+                           len(dims), dims))
+    (rows_label, rows, rows_stride), (cols_label, cols, cols_stride) = dims
+    if (rows_label, cols_label) != LAYOUT_LABELS:
+        raise GainError("gain layout: expected labels ('rows', 'cols') but found (%r, %r)"
+                        % (rows_label, cols_label))
+    if data_offset != 0:
+        raise GainError('gain layout: expected data_offset 0 but found %d' % data_offset)
+    if cols_stride != cols or rows_stride != rows * cols:
+        raise GainError(
+            'gain layout: strides disagree with sizes: expected (rows stride, cols stride) '
+            '= (rows*cols, cols) = (%d, %d) but found (%d, %d)'
+            % (rows * cols, cols, rows_stride, cols_stride))
+    if rows_stride != len(data):
+        raise GainError('gain layout: layout describes %d x %d = %d values but data has %d'
+                        % (rows, cols, rows * cols, len(data)))
+    if (rows, cols) != (n_u, n_x):
+        raise GainError('gain size: expected (rows, cols) = (n_u, n_x) = (%d, %d) but found '
+                        '(%d, %d)' % (n_u, n_x, rows, cols))
+    return np.asarray(data, dtype=float).reshape(n_u, n_x)

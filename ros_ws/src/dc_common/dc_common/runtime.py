@@ -1,0 +1,322 @@
+"""
+How every node of the loop runs: executors, CPU pinning, signals, start and stop.
+
+:func:`run_node` is the ``main()`` of the plant, the controller and the designer:
+
+- DDS discovery is confined to this machine unless the caller chose a range
+  (:func:`dc_common.ros_env.confine_to_localhost`);
+- SIGINT and SIGTERM only set an event that the spin loop polls (every
+  :data:`SPIN_POLL_S`). rclpy's own handler is not installed: it shuts the context down from
+  inside the signal, while an executor may be waiting on it or taking a message (which can
+  crash a node with SIGSEGV, or end it with a ``RuntimeError`` from a take in flight), and
+  a second SIGINT during the shutdown (a terminal's Ctrl-C reaches every process of the
+  foreground group, and ``ros2 launch`` forwards its own SIGINT on top) would raise
+  ``KeyboardInterrupt`` in the middle of the clean-up. With the event, any number of
+  signals means one orderly stop, and the node exits 0;
+- a bad parameter ends the process with status 2 after one log line naming it.
+
+The common parameters of every node (:data:`COMMON_PARAMETERS`): ``executor`` (``'single'``,
+the SingleThreadedExecutor, or ``'events'``, ``rclpy.experimental.EventsExecutor``, about
+twice as fast per message in these wheels but looped with ``spin_once(timeout_sec=...)``,
+since its ``spin()`` runs no callback here) and ``cpu_affinity`` (:mod:`dc_common.affinity`).
+
+:class:`BackgroundNode` is the node of the processes that watch or drive the loop from
+outside (the live demo's observer, the benchmark, the system tests' probes).
+"""
+
+import contextlib
+import faulthandler
+import signal
+import sys
+import threading
+
+from dc_common.affinity import PARAMETER as AFFINITY_PARAMETER, pin_process
+from dc_common.node_parameters import declare, finish_declaration
+from dc_common.parameters import COMMON_PARAMETERS, EXECUTOR_PARAMETER, ParameterError
+from dc_common.ros_env import confine_to_localhost
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+SPIN_POLL_S = 0.1
+STARTUP_ERROR_EXIT = 2
+
+
+def declare_common_parameters(node):
+    """
+    Declare ``executor`` and ``cpu_affinity`` on ``node``, pin the process, return the values.
+
+    Returns
+    -------
+    executor : str
+        One of :data:`dc_common.parameters.EXECUTORS`.
+    cpus : set of int or None
+        The CPUs every thread of the process was pinned to (``None``: not pinned).
+
+    Raises
+    ------
+    ParameterError
+        A bad value, or CPUs the system refuses.
+
+    """
+    values = declare(node, COMMON_PARAMETERS)
+    checked = {spec.name: spec.validate(values[spec.name]) for spec in COMMON_PARAMETERS}
+    cpus = checked[AFFINITY_PARAMETER]
+    if cpus is not None:
+        try:
+            threads = pin_process(cpus)
+        except ValueError as error:
+            raise ParameterError.wrap(AFFINITY_PARAMETER, error) from None
+        node.get_logger().info('pinned %d threads to CPUs %s' % (threads, sorted(cpus)))
+    return checked[EXECUTOR_PARAMETER], cpus
+
+
+def declare_parameters(node, schema, configure):
+    """
+    Declare a node's ``schema`` and :data:`COMMON_PARAMETERS`; validate; pin the process.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node being built.
+    schema : tuple of ParameterSpec
+        Its own parameters.
+    configure : callable
+        ``configure(values) -> config``: the node's check of the whole set (raising
+        :class:`ParameterError`).
+
+    Returns
+    -------
+    config : object
+        What ``configure`` returned.
+    executor : str
+        The ``executor`` parameter.
+    cpus : set of int or None
+        The CPUs the process was pinned to.
+
+    """
+    values = declare(node, schema)
+    executor, cpus = declare_common_parameters(node)
+    config = configure(values)
+    finish_declaration(node, tuple(schema) + COMMON_PARAMETERS)
+    return config, executor, cpus
+
+
+class StopRequest:
+    """
+    SIGINT and SIGTERM set :attr:`event`; nothing else happens in the signal handler.
+
+    Install it in the main thread before ``rclpy.init``; any number of signals is one stop.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.event = threading.Event()
+        for signum in self.SIGNALS:
+            signal.signal(signum, self._handle)
+
+    def _handle(self, signum, frame):
+        self.event.set()
+
+    def ignore_further(self):
+        """
+        Ignore SIGINT and SIGTERM from now on: the process is stopping.
+
+        A terminal's Ctrl-C and ``ros2 launch`` each send a SIGINT. Once the interpreter
+        finalises, it restores the default action for every signal that has a Python
+        handler, so a second signal then would kill the process (exit -2) in the middle of
+        its clean stop; an ignored signal stays ignored. SIGKILL still ends a stop that hangs.
+        """
+        for signum in self.SIGNALS:
+            signal.signal(signum, signal.SIG_IGN)
+
+    def is_set(self):
+        """Tell whether a stop was requested."""
+        return self.event.is_set()
+
+
+def make_executor(node, kind):
+    """Return an executor of ``kind`` (``'single'``, ``'events'``) with ``node`` added to it."""
+    if kind == 'events':
+        executor = EventsExecutor(context=node.context)
+    else:
+        executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    return executor
+
+
+def spin(node, kind, stop_event=None, poll_s=SPIN_POLL_S):
+    """
+    Spin ``node`` with the executor ``kind`` until ``stop_event`` is set or the context ends.
+
+    ``spin_once(timeout_sec=poll_s)`` in a loop (for both executors), so a stop request is
+    seen within ``poll_s``.
+    """
+    executor = make_executor(node, kind)
+    try:
+        while node.context.ok() and not (stop_event is not None and stop_event.is_set()):
+            executor.spin_once(timeout_sec=poll_s)
+    except ExternalShutdownException:
+        pass  # the context was shut down elsewhere (rclpy.shutdown)
+    except RuntimeError:
+        # A take in flight fails in rclpy's C layer when the context goes down under it
+        # ("Unable to convert call argument"): that is the shutdown too. Any other
+        # RuntimeError, with the context still up, is a real failure.
+        if node.context.ok():
+            raise
+    finally:
+        executor.shutdown()
+
+
+class ThreadSpinner:
+    """Spin each node with its own SingleThreadedExecutor in its own daemon thread."""
+
+    def __init__(self, nodes):
+        self._executors = []
+        self._threads = []
+        for node in nodes:
+            executor = SingleThreadedExecutor(context=node.context)
+            executor.add_node(node)
+            thread = threading.Thread(target=self._spin, args=(executor,), daemon=True,
+                                      name='spin_%s' % node.get_name())
+            self._executors.append(executor)
+            self._threads.append(thread)
+
+    @staticmethod
+    def _spin(executor):
+        try:
+            executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    def start(self):
+        """Start the threads; return ``self``."""
+        for thread in self._threads:
+            thread.start()
+        return self
+
+    def stop(self, timeout_s=5.0):
+        """Shut the executors down and join the threads (each bounded by ``timeout_s``)."""
+        for executor in self._executors:
+            # Only a live context's executors are shut down from here: with the context
+            # already down each executor returns by itself, and shutting one down then
+            # triggers its guard condition while its thread may still wait on it.
+            if executor.context.ok():
+                executor.shutdown(timeout_sec=timeout_s)
+        for thread in self._threads:
+            thread.join(timeout=timeout_s)
+
+
+def run_node(node_class, args=None, background_nodes=None):
+    """
+    Run one node of the loop until SIGINT or SIGTERM; always stop cleanly, exit 0.
+
+    The first signal ends the spin; further ones during the stop are ignored
+    (:meth:`StopRequest.ignore_further`).
+
+    Parameters
+    ----------
+    node_class : callable
+        Builds the node (no arguments); it declares :data:`COMMON_PARAMETERS` and keeps
+        the executor kind as ``executor_kind``. A :class:`ParameterError` from it ends the
+        process with status 2.
+    args : list of str, optional
+        Command-line arguments for ``rclpy.init``.
+    background_nodes : callable, optional
+        ``background_nodes(node)`` returns helper nodes to spin in threads beside it
+        (:class:`ThreadSpinner`), stopped before the node is destroyed.
+
+    """
+    faulthandler.enable()  # a crash in native code prints every thread's Python stack
+    confine_to_localhost()
+    stop = StopRequest()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = spinner = None
+    code = 0
+    try:
+        node = node_class()
+        spinner = ThreadSpinner(background_nodes(node) if background_nodes else ()).start()
+        spin(node, node.executor_kind, stop.event)
+    except ParameterError as error:
+        rclpy.logging.get_logger(getattr(node_class, 'NODE_NAME', 'dc_node')).fatal(
+            'invalid parameter %s' % error)
+        code = STARTUP_ERROR_EXIT
+    finally:
+        stop.ignore_further()
+        if spinner is not None:
+            spinner.stop(timeout_s=2.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
+
+
+@contextlib.contextmanager
+def private_context(domain_id):
+    """Yield an initialised rclpy context of its own on ``domain_id``; shut it down after."""
+    confine_to_localhost()
+    context = Context()
+    rclpy.init(context=context, domain_id=int(domain_id),
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
+
+
+class BackgroundNode:
+    """
+    A node of its own private context, spun by a SingleThreadedExecutor in a daemon thread.
+
+    For the processes that watch or drive the loop from outside it. Discovery is confined to
+    this machine unless the caller chose a range; rclpy installs no signal handlers, so
+    SIGINT stays the caller's. Create subscriptions, publishers and clients on :attr:`node`,
+    then call :meth:`start_spinning`; :meth:`close` undoes everything.
+
+    Parameters
+    ----------
+    node_name : str
+        Name of the node.
+    domain_id : int
+        ROS domain of the loop to watch.
+
+    """
+
+    def __init__(self, node_name, domain_id):
+        confine_to_localhost()
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = Node(node_name, context=self.context)
+        self._spin_executor = SingleThreadedExecutor(context=self.context)
+        self._spin_executor.add_node(self.node)
+        self._stopping = threading.Event()
+        self._spin_thread = threading.Thread(target=self._spin, name=node_name + '_spin',
+                                             daemon=True)
+
+    def start_spinning(self):
+        """Start the spinning thread."""
+        self._spin_thread.start()
+
+    def _spin(self):
+        while not self._stopping.is_set() and self.context.ok():
+            try:
+                self._spin_executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: B902 -- a context shut down under the spin ends it
+                if self._stopping.is_set() or not self.context.ok():
+                    return
+                raise
+
+    def close(self):
+        """Stop spinning, destroy the node and shut the context down."""
+        self._stopping.set()
+        if self._spin_thread.is_alive():
+            self._spin_thread.join(timeout=5.0)
+        self._spin_executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()

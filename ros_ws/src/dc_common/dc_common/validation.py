@@ -1,0 +1,151 @@
+"""
+Argument checking and small matrix helpers shared by the dc-control packages (numpy only).
+
+One place converts user input to float arrays and says, naming the argument, what was
+expected and what was found (in the style of python-control's ``_check_shape``), and one
+place factors covariance matrices.
+"""
+
+import numbers
+
+import numpy as np
+
+
+class DimensionError(ValueError):
+    """An argument has the wrong shape."""
+
+
+def as_matrix(name, value, rows=None, cols=None):
+    """
+    Return ``value`` as a finite 2-D float array, checking its shape.
+
+    Parameters
+    ----------
+    name : str
+        Argument name used in the error message.
+    value : array_like
+        Scalars become ``(1, 1)``; 1-D arrays become one column when ``rows`` is given and
+        matches, otherwise one row.
+    rows, cols : int, optional
+        Expected sizes.
+
+    Raises
+    ------
+    DimensionError
+        Wrong shape.
+    ValueError
+        Non-finite entries.
+
+    """
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError('%s: expected a numeric matrix (%s)' % (name, error)) from None
+    if array.ndim == 0:
+        array = array.reshape(1, 1)
+    elif array.ndim == 1:
+        array = array.reshape(-1, 1) if rows is not None and array.size == rows and \
+            (cols is None or cols == 1) else array.reshape(1, -1)
+    if array.ndim != 2:
+        raise DimensionError('%s: expected a 2-D matrix but found %d dimensions'
+                             % (name, array.ndim))
+    expected = (rows if rows is not None else array.shape[0],
+                cols if cols is not None else array.shape[1])
+    if array.shape != expected:
+        raise DimensionError('%s: expected shape %s but found %s'
+                             % (name, expected, array.shape))
+    if not np.all(np.isfinite(array)):
+        raise ValueError('%s: expected finite values but found NaN or Inf' % name)
+    return array
+
+
+def as_vector(name, value, size=None):
+    """Return ``value`` as a finite 1-D float array of length ``size`` (if given)."""
+    try:
+        array = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as error:
+        raise ValueError('%s: expected a numeric vector (%s)' % (name, error)) from None
+    if size is not None and array.size != size:
+        raise DimensionError('%s: expected %d values but found %d' % (name, size, array.size))
+    if not np.all(np.isfinite(array)):
+        raise ValueError('%s: expected finite values but found NaN or Inf' % name)
+    return array
+
+
+def check_psd(name, value, size, strict=False, sym_tol=1e-9):
+    """
+    Return ``value`` as a symmetric ``(size, size)`` matrix that is PSD (or PD).
+
+    Parameters
+    ----------
+    name : str
+        Argument name for messages.
+    value : array_like
+        Matrix, scalar (for ``size == 1``), or flat row-major list of ``size**2`` values;
+        a flat list of ``size`` values is read as a diagonal.
+    size : int
+        Expected dimension.
+    strict : bool
+        Require positive definite instead of positive semidefinite.
+    sym_tol : float
+        Relative tolerance on ``|M - M'|`` before the matrix is called non-symmetric.
+
+    """
+    array = np.array(value, dtype=float)
+    if array.ndim <= 1:
+        flat = array.reshape(-1)
+        if flat.size == size * size:
+            array = flat.reshape(size, size)
+        elif flat.size == size:
+            array = np.diag(flat)
+    matrix = as_matrix(name, array, size, size)
+    scale = max(1.0, float(np.max(np.abs(matrix))))
+    if np.max(np.abs(matrix - matrix.T)) > sym_tol * scale:
+        raise ValueError('%s: expected a symmetric matrix' % name)
+    matrix = 0.5 * (matrix + matrix.T)
+    smallest = float(np.min(np.linalg.eigvalsh(matrix)))
+    if strict and smallest <= 1e-12 * scale:
+        raise ValueError('%s: expected a positive definite matrix but the smallest '
+                         'eigenvalue is %.3g' % (name, smallest))
+    if not strict and smallest < -1e-12 * scale:
+        raise ValueError('%s: expected a positive semidefinite matrix but the smallest '
+                         'eigenvalue is %.3g' % (name, smallest))
+    return matrix
+
+
+def check_bound(name, value):
+    """
+    Return ``value`` as a float that is finite and > 0, else raise ``ValueError`` naming it.
+
+    Booleans and strings are refused (a YAML ``true`` or ``'5'`` is a mistake, not a bound).
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError('%s: expected a positive finite number but found %r' % (name, value))
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError('%s: expected a positive finite number but found %r' % (name, value))
+    return float(value)
+
+
+def _eigen(matrix):
+    """Return the eigenvalues (clipped at 0) and eigenvectors of ``matrix``'s symmetric part."""
+    matrix = np.asarray(matrix, dtype=float)
+    values, vectors = np.linalg.eigh(0.5 * (matrix + matrix.T))
+    return np.clip(values, 0.0, None), vectors
+
+
+def psd_factor(matrix):
+    """
+    Return ``F`` with ``F F' = matrix`` for a symmetric PSD, possibly singular, matrix.
+
+    An eigen factor, ``F = E sqrt(L)`` of ``matrix = E L E'`` (not Cholesky, which fails on a
+    singular covariance such as ``V = 0``). Noise ``N(0, matrix)`` is drawn as ``F z`` with
+    ``z`` standard normal.
+    """
+    values, vectors = _eigen(matrix)
+    return vectors * np.sqrt(values)
+
+
+def psd_sqrt(matrix):
+    """Return the symmetric square root ``S = S'``, ``S S = matrix``, of a PSD matrix."""
+    values, vectors = _eigen(matrix)
+    return (vectors * np.sqrt(values)) @ vectors.T

@@ -1,0 +1,35 @@
+"""The gain's wire format on ``/dc/gain`` (:mod:`dc_common.gain_wire`)."""
+
+from dc_common.gain_wire import (gain_from_fields, gain_message, gain_to_fields, GainError,
+                                 message_fields)
+import numpy as np
+import pytest
+
+
+def test_a_gain_survives_the_message_round_trip_bit_for_bit():
+    K = np.random.default_rng(0).normal(size=(2, 3))
+    message = gain_message(K)
+    data, dims, offset = message_fields(message)
+    assert dims == [('rows', 2, 6), ('cols', 3, 3)] and offset == 0
+    np.testing.assert_array_equal(gain_from_fields(data, dims, offset, 3, 2), K)
+    assert gain_to_fields(K) == (list(K.reshape(-1)), dims, 0)
+
+
+@pytest.mark.parametrize('data, dims, offset, words', [
+    ([1.0, 2.0], [('rows', 1, 2)], 0, 'expected 2 dimensions'),
+    ([1.0, 2.0], [('cols', 2, 2), ('rows', 1, 2)], 0, "expected labels ('rows', 'cols')"),
+    ([1.0, 2.0], [('rows', 1, 2), ('cols', 2, 2)], 1, 'expected data_offset 0'),
+    ([1.0, 2.0], [('rows', 1, 3), ('cols', 2, 2)], 0, 'strides disagree with sizes'),
+    ([1.0, 2.0, 3.0], [('rows', 1, 2), ('cols', 2, 2)], 0, 'but data has 3'),
+    ([1.0, 2.0, 3.0], [('rows', 1, 3), ('cols', 3, 3)], 0, 'expected (rows, cols) = (n_u, n_x)'),
+    ([1.0], [('rows', 1)], 0, 'expected (label, size, stride) per dimension'),
+])
+def test_any_other_layout_is_refused_saying_which_check_failed(data, dims, offset, words):
+    with pytest.raises(GainError) as raised:
+        gain_from_fields(data, dims, offset, 2, 1)
+    assert words in str(raised.value)
+
+
+def test_a_gain_must_be_a_matrix():
+    with pytest.raises(GainError, match='expected a 2-D'):
+        gain_to_fields([1.0, 2.0])

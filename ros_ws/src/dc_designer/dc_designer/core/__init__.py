@@ -1,0 +1,1 @@
+"""The design core: moments, hull, certificate, SDPs, designs, acceptance, redesign."""

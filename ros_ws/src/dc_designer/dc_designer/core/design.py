@@ -1,0 +1,286 @@
+"""
+The design: data -> statistics -> vertices -> hull -> SDP -> certificate -> gain.
+
+Sign convention: the gain ``K`` is applied as ``u = K x + v`` (no minus sign), so the LQR
+gain of a linear model is ``K = -(R + B'PB)^-1 B'PA``.
+
+:func:`design_from_data` is the design core's entry: it checks the data, takes the model's
+Jacobians at the recorded points as candidate models (the gain-scheduling case, paper eq.
+"samples2vertex"), their hull, and solves the strict SDP on the hull's vertices
+(:func:`design_from_vertices`). A gain is returned only when the solver reports ``optimal``
+and the independent certificate (:mod:`dc_designer.core.certificate`) holds on every
+vertex; otherwise ``K`` is ``None`` and ``reason`` says why. When the strict design has no
+gain and ``config.relax`` names a relaxation, that relaxation
+(:mod:`dc_designer.core.relaxations`) is given the problem and the strict attempt.
+"""
+
+from dataclasses import dataclass, replace
+import time
+
+from dc_designer.core.certificate import certify, spectral_radii
+from dc_designer.core.config import DesignConfig
+from dc_designer.core.hull import hull_vertex_indices
+from dc_designer.core.moments import (check_data, data_statistics, design_covariance,
+                                      jeffreys_divergence)
+from dc_designer.core.relaxations import load_relaxation, NONE
+from dc_designer.core.results import (DesignResult, failed_design, full_hull_scope, NO_SCOPE,
+                                      RELAXABLE_STATUSES, RelaxationReport, Timings)
+from dc_designer.core.sdp import solve_spec
+from dc_designer.core.sdp.spec import SdpSpec
+import numpy as np
+
+__all__ = ['DesignConfig', 'DesignResult', 'RelaxationProblem', 'design_from_data',
+           'design_from_vertices', 'design_on_points', 'hull_of_models', 'model_vertices',
+           'relaxation_report', 'solve_vertices']
+
+
+@dataclass(frozen=True)
+class RelaxationProblem:
+    """
+    What a relaxation is given: the checked data and everything derived from them.
+
+    Attributes
+    ----------
+    X, U : ndarray
+        The recorded points, shapes ``(N, n_x)``, ``(N, n_u)``.
+    model : dc_plant.model.models.PlantModel
+        Jacobians, weights and (for model-based relaxations) the dynamics.
+    config : DesignConfig
+        The design settings.
+    stats : DataStatistics
+        Moments of all the data.
+    weights : tuple
+        ``(Q, R, V, W)`` of the design.
+    A_all, B_all : ndarray
+        The candidate models at every recorded point, ``(N, n_x, n_x)``, ``(N, n_x, n_u)``.
+    hull_indices : ndarray
+        The points whose models are the vertices of their hull.
+    started : float
+        ``time.perf_counter()`` at the start of the design.
+
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    model: object
+    config: DesignConfig
+    stats: object
+    weights: tuple
+    A_all: np.ndarray
+    B_all: np.ndarray
+    hull_indices: np.ndarray
+    started: float
+
+    @property
+    def n_points(self):
+        """Return the number of recorded points."""
+        return self.A_all.shape[0]
+
+
+def model_vertices(model, X, U, formulation):
+    """
+    Return the candidate linear models ``(A (N, n, n), B (N, n, m))`` for a design.
+
+    ``'lqr'``: the single Jacobian at the origin. Otherwise the Jacobians at the recorded
+    points (the gain-scheduling case, paper eq. "samples2vertex").
+    """
+    if formulation == 'lqr':
+        A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
+        return A, B
+    return model.jacobians(X, U)
+
+
+def hull_of_models(A, B):
+    """Return the indices of the models that are vertices of the hull of ``[A_i B_i]``."""
+    points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
+    return hull_vertex_indices(points)
+
+
+def _checked(X, U, model, config):
+    """Return ``(X, U, stats, weights)`` or raise ``ValueError`` saying what is bad."""
+    weights = config.weights(model)
+    X, U = check_data(X, U, min_samples=config.min_samples)
+    if X.shape[1] != model.n_x or U.shape[1] != model.n_u:
+        raise ValueError('X, U: expected %d state and %d input columns for model %s but '
+                         'found %d and %d' % (model.n_x, model.n_u, model.name, X.shape[1],
+                                              U.shape[1]))
+    stats = data_statistics(X, U, config.resolved_normalisation)
+    if config.formulation == 'dc' and np.min(np.linalg.eigvalsh(stats.Gamma)) <= 0:
+        raise ValueError('X, U: Gamma_data is singular (the data do not excite every '
+                         'state-input direction); the dc formulation needs it invertible')
+    return X, U, stats, weights
+
+
+def design_from_data(X, U, model, config, X_next=None):
+    """
+    Design a gain from recorded data.
+
+    Parameters
+    ----------
+    X : array_like, shape (N, n_x)
+        Recorded states.
+    U : array_like, shape (N, n_u)
+        The inputs applied at them.
+    model : dc_plant.model.models.PlantModel
+        Supplies the Jacobians (gain-scheduling case) and default weights.
+    config : DesignConfig
+        Formulation, weights, variant, relaxation and solver settings.
+    X_next : array_like, optional
+        Successor states; not used (the candidate models are the model's Jacobians).
+
+    Returns
+    -------
+    DesignResult
+        ``status == 'bad_input'`` (with the reason) for data or weights that fail their
+        checks; no exception escapes for bad input.
+
+    """
+    started = time.perf_counter()
+    try:
+        X, U, stats, weights = _checked(X, U, model, config)
+    except ValueError as error:
+        return failed_design(config, 'bad_input', str(error), started,
+                             n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
+    t_stats = time.perf_counter()
+    A_all, B_all = model_vertices(model, X, U, config.formulation)
+    indices = hull_of_models(A_all, B_all)
+    t_hull = time.perf_counter()
+    strict = design_from_vertices(A_all[indices], B_all[indices], stats, weights, config,
+                                  started=started)
+    n_points = A_all.shape[0]
+    strict = replace(strict, n_points=n_points, vertex_indices=indices,
+                     scope=(full_hull_scope(strict.n_vertices, n_points) if strict.scope.full_hull
+                            else strict.scope))
+    if config.relax == NONE or config.formulation == 'lqr':
+        return replace(strict, timings=replace(strict.timings, statistics_s=t_stats - started,
+                                               vertices_hull_s=t_hull - t_stats))
+    if strict.has_gain or strict.status not in RELAXABLE_STATUSES:
+        return replace(strict, relaxation_report=RelaxationReport(strict.status),
+                       timings=replace(strict.timings, statistics_s=t_stats - started))
+    problem = RelaxationProblem(X=X, U=U, model=model, config=config, stats=stats,
+                                weights=weights, A_all=A_all, B_all=B_all,
+                                hull_indices=indices, started=started)
+    result = load_relaxation(config.relax).design(problem, strict)
+    return replace(result, n_points=problem.n_points).finished(started,
+                                                               statistics_s=t_stats - started)
+
+
+def relaxation_report(problem, strict, K, details):
+    """
+    Return the :class:`RelaxationReport` of a relaxed design with gain ``K`` (or ``None``).
+
+    ``stable_point_fraction`` is the fraction of the recorded points at which ``A_i + B_i K``
+    is Schur.
+    """
+    fraction = (float(np.mean(spectral_radii(K, problem.A_all, problem.B_all) < 1.0))
+                if K is not None else None)
+    return RelaxationReport(strict.status, ran=True, strict_reason=strict.reason,
+                            stable_point_fraction=fraction, details=details)
+
+
+def solve_vertices(A, B, stats, weights, config, slack_penalty=None):
+    """Solve the SDP of ``config`` (soft with ``slack_penalty``) on vertices ``A``, ``B``."""
+    Q, R, V, W = weights
+    spec = SdpSpec(formulation=config.formulation, A=A, B=B, Q=Q, R=R, V=V, W=W,
+                   gamma=config.gamma, stats=stats, z1_block=config.resolved_z1_block,
+                   sigma_min=config.sigma_min, slack_penalty=slack_penalty)
+    return solve_spec(spec, backend=config.backend, solver_options=config.solver_options)
+
+
+def unsolved_reason(solution, config, n_vertices):
+    """Return why a solve that was not ``optimal`` gives no gain."""
+    if solution.status == 'infeasible':
+        return ('the %s SDP is infeasible on %d vertices: no gain makes every vertex '
+                'quadratically stable with one Lyapunov matrix' % (config.formulation,
+                                                                   n_vertices))
+    if solution.status == 'inaccurate':
+        return ('the solver stopped at reduced accuracy (%s); its iterate is not used'
+                % solution.solver_status)
+    return 'solver failed: %s' % (solution.message or solution.solver_status)
+
+
+def _violation(worst_margin, tol):
+    """Return the LMI violation ``-margin`` beyond the certificate's tolerance, else 0."""
+    return float(-worst_margin) if worst_margin < -tol else 0.0
+
+
+def design_from_vertices(A, B, stats, weights, config, started=None):
+    """
+    Solve the strict SDP of ``config`` on the vertices ``A (m, n_x, n_x)``, ``B (m, n_x, n_u)``.
+
+    Parameters
+    ----------
+    A, B : ndarray
+        Vertices.
+    stats : DataStatistics
+        Data moments (regulariser of the DC formulation and the divergence report).
+    weights : tuple
+        ``(Q, R, V, W)`` as returned by :meth:`DesignConfig.weights`.
+    config : DesignConfig
+        Formulation, variant and solver settings.
+    started : float, optional
+        ``time.perf_counter()`` at the start of the enclosing design, for its total time.
+
+    Returns
+    -------
+    DesignResult
+        With a gain certified on the full hull of the vertices, or none and the reason.
+
+    """
+    started = time.perf_counter() if started is None else started
+    V, W = weights[2], weights[3]
+    solution = solve_vertices(A, B, stats, weights, config)
+    n_vertices = A.shape[0]
+    common = {'n_samples': stats.n_samples, 'n_vertices': n_vertices,
+              'Gamma_data': stats.Gamma, 'solver': solution.stats, 'Sigma': solution.Sigma,
+              'objective': solution.objective,
+              'timings': Timings(build_s=solution.setup_time_s, solve_s=solution.solve_time_s)}
+    if solution.status != 'optimal':
+        return failed_design(config, solution.status,
+                             unsolved_reason(solution, config, n_vertices), started, **common)
+    K = solution.L @ np.linalg.inv(solution.Sigma)
+    certificate = certify(K, solution.Sigma, A, B, V, W, rel_tol=config.cert_tol)
+    Gamma_des = design_covariance(solution.Sigma, K, V)
+    return DesignResult(
+        status='optimal' if certificate.certified else 'uncertified',
+        formulation=config.formulation, variant=config.variant, relax=config.relax,
+        gamma=config.gamma, K=K if certificate.certified else None,
+        certified=certificate.certified,
+        scope=full_hull_scope(n_vertices) if certificate.certified else NO_SCOPE,
+        reason=None if certificate.certified else 'certificate failed: ' + certificate.reason,
+        Gamma_des=Gamma_des, divergence=jeffreys_divergence(stats.Gamma, Gamma_des),
+        max_spectral_radius=certificate.max_spectral_radius,
+        worst_lmi_margin=certificate.worst_lmi_margin, cert_tol=config.cert_tol,
+        max_violation=_violation(certificate.worst_lmi_margin, config.cert_tol),
+        **common).finished(started)
+
+
+def design_on_points(problem, keep, stats=None):
+    """
+    Return the strict design on the hull of the kept points, and the hull's point indices.
+
+    Parameters
+    ----------
+    problem : RelaxationProblem
+        The data and their candidate models.
+    keep : ndarray of bool, shape (N,)
+        The points kept.
+    stats : DataStatistics, optional
+        Moments for the DC regulariser; default: the kept points'.
+
+    Returns
+    -------
+    result : DesignResult
+    vertices : ndarray of int
+        Indices (into the recorded points) of the kept hull's vertices.
+
+    """
+    kept = np.flatnonzero(keep)
+    local = hull_of_models(problem.A_all[kept], problem.B_all[kept])
+    config = problem.config
+    if stats is None:
+        stats = data_statistics(problem.X[kept], problem.U[kept], config.resolved_normalisation)
+    vertices = kept[local]
+    result = design_from_vertices(problem.A_all[vertices], problem.B_all[vertices], stats,
+                                  problem.weights, config, started=problem.started)
+    return replace(result, vertex_indices=vertices), vertices

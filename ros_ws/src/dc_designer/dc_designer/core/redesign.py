@@ -1,0 +1,214 @@
+"""
+The redesign step: design on the recorded data, then, if asked, the acceptance test.
+
+One function, :func:`redesign_step`, is what the designer node runs on a service call, what
+``iterate`` runs after each block of its offline loop, and what each round of the
+``fixedpoint`` relaxation runs on the model's closed loops. It is parameterised by
+
+- where the gain in force comes from (:class:`FittedGain`: the least-squares fit of the
+  pairs recorded under it, what the node and ``iterate`` use; :class:`KnownGain`: the gain
+  itself, what ``fixedpoint`` uses on its own simulated data);
+- the acceptance test's settings and rule (:class:`Acceptance`), or none;
+- the rollouts' start states (the newest states recorded under the gain in force, or given).
+
+Why the node fits the gain in force: the designer sees only ``/dc/state`` and ``/dc/input``.
+The gain it published last may have been refused by the controller, replaced by a
+``ros2 param set``, or never published (the initial ``K0``); the fit of ``u_k`` on ``x_k``
+over the pairs recorded since the last publication (less the first
+:data:`SWITCH_MARGIN_PAIRS`, the switch itself) is the gain that produced the data, up to the
+exploration noise. ``iterate`` fits it the same way, so its figures measure the node's path.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+from dc_designer.core.acceptance import (AcceptanceConfig, certify_step_on_data, check_gain,
+                                         fit_gain_in_force)
+from dc_designer.core.design import design_from_data
+import numpy as np
+
+# The gain in force is fitted to the pairs recorded since the last published gain, skipping
+# the first SWITCH_MARGIN_PAIRS of them (the switch itself), from at least MIN_FIT_PAIRS.
+SWITCH_MARGIN_PAIRS = 20
+MIN_FIT_PAIRS = 50
+
+
+@dataclass(frozen=True)
+class FittedGain:
+    """
+    The gain in force, fitted to the newest pairs recorded under it.
+
+    ``pairs_under_gain`` is the number of pairs recorded since the last published gain
+    (``None``: all the pairs are under the gain in force).
+    """
+
+    pairs_under_gain: Optional[int] = None
+
+
+@dataclass(frozen=True)
+class KnownGain:
+    """The gain in force, known exactly (the caller applied it itself)."""
+
+    K: np.ndarray
+
+
+@dataclass(frozen=True)
+class Acceptance:
+    """
+    The acceptance test of a redesign step.
+
+    Attributes
+    ----------
+    config : AcceptanceConfig
+        Rollouts, horizon, steps, bound, start states.
+    rule : {'improve', 'fewer_divergences'}
+        See :func:`dc_designer.core.acceptance.check_gain`.
+    starts : ndarray or None
+        The states the rollouts start from (drawn from the newest ``config.starts``);
+        ``None``: the newest states recorded under the gain in force.
+    certify_steps : bool
+        A step ``alpha < 1`` must be certified on the data with its own Lyapunov matrix.
+
+    """
+
+    config: AcceptanceConfig
+    rule: str = 'improve'
+    starts: Optional[np.ndarray] = None
+    certify_steps: bool = True
+
+
+@dataclass(frozen=True)
+class RedesignOutcome:
+    """
+    What one redesign step decided.
+
+    Attributes
+    ----------
+    design : DesignResult
+        The design on the data.
+    K : ndarray or None
+        The gain to apply (the design's, or the step the acceptance test took), or ``None``.
+    acceptance : AcceptanceResult or None
+        The test, when it ran.
+    fitted_pairs : int or None
+        Pairs the gain in force was fitted to (:class:`FittedGain`).
+    fit_residual_std : ndarray or None
+        Standard deviation of ``u - K x`` over them.
+    refusal : str or None
+        Why the acceptance test gave no gain (``None`` when it did not run or took a step).
+    tested : bool
+        The acceptance test was asked for (it ran, or the gain in force could not be had).
+
+    """
+
+    design: object
+    K: Optional[np.ndarray]
+    acceptance: object = None
+    fitted_pairs: Optional[int] = None
+    fit_residual_std: Optional[np.ndarray] = None
+    refusal: Optional[str] = None
+    tested: bool = False
+
+    @property
+    def has_gain(self):
+        """Tell whether there is a gain to apply."""
+        return self.K is not None
+
+    def acceptance_record(self):
+        """Return the ``accept`` object of the node's reply (``None`` without a test)."""
+        if not self.tested:
+            return None
+        if self.acceptance is None:
+            return {'accepted': False, 'reason': self.refusal}
+        record = self.acceptance.to_json_dict()
+        if self.fitted_pairs is not None:
+            record.update(fitted_pairs=self.fitted_pairs,
+                          fit_residual_std=np.asarray(self.fit_residual_std).tolist())
+        return record
+
+    def to_json_dict(self):
+        """
+        Return the design's JSON object, with the test's record when the test ran.
+
+        With a test: ``accept`` (its record), ``K_published`` (the gain to apply, or
+        ``None``) and, for a refusal, ``reason`` says so.
+        """
+        body = self.design.to_json_dict()
+        if not self.tested:
+            return body
+        if self.K is None:
+            body['reason'] = 'refused by the acceptance test: %s' % self.refusal
+        body['accept'] = self.acceptance_record()
+        body['K_published'] = None if self.K is None else np.asarray(self.K).tolist()
+        return body
+
+
+def _gain_in_force(X, U, incumbent, starts_cap):
+    """Return ``(K, n_fit, residual_std)`` of the gain in force (``ValueError`` if unknown)."""
+    if isinstance(incumbent, KnownGain):
+        return np.asarray(incumbent.K, dtype=float), None, None
+    available = len(X) if incumbent.pairs_under_gain is None else \
+        min(len(X), max(0, int(incumbent.pairs_under_gain) - SWITCH_MARGIN_PAIRS))
+    n_fit = min(available, starts_cap)
+    K, residual_std = fit_gain_in_force(X[len(X) - n_fit:], U[len(U) - n_fit:], MIN_FIT_PAIRS)
+    return K, n_fit, residual_std
+
+
+def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0):
+    """
+    Design on ``X, U``; with ``acceptance``, apply only the step the test takes.
+
+    Parameters
+    ----------
+    X, U : ndarray
+        The recorded pairs, oldest first.
+    model : dc_plant.model.models.PlantModel
+        The design's model (Jacobians, weights) and the acceptance test's rollouts.
+    config : DesignConfig
+        The design settings (its ``seed`` seeds a ``fixedpoint`` design's rollouts).
+    incumbent : FittedGain or KnownGain, optional
+        Where the gain in force comes from (needed with ``acceptance``).
+    acceptance : Acceptance, optional
+        The acceptance test; ``None``: a design's gain is applied as it is.
+    seed : int
+        Seed of the acceptance test's draws.
+
+    Returns
+    -------
+    RedesignOutcome
+
+    """
+    design = design_from_data(X, U, model, config)
+    K = None if not design.has_gain else np.asarray(design.K, dtype=float)
+    if acceptance is None or K is None:
+        return RedesignOutcome(design=design, K=K)
+    try:
+        K_in_force, n_fit, residual_std = _gain_in_force(X, U, incumbent,
+                                                         acceptance.config.starts)
+    except ValueError as error:
+        return RedesignOutcome(design=design, K=None, tested=True,
+                               refusal='the gain in force: %s' % error)
+    if acceptance.starts is not None:
+        starts = acceptance.starts
+    else:
+        starts = X if n_fit is None else X[len(X) - n_fit:]
+    certify = (certify_step_on_data(X, U, model, config) if acceptance.certify_steps
+               else None)
+    check = check_gain(model, K_in_force, K, starts, acceptance.config, seed,
+                       certify_step=certify, rule=acceptance.rule)
+    return RedesignOutcome(design=design, K=None if not check.accepted else
+                           np.asarray(check.K, dtype=float),
+                           acceptance=check, fitted_pairs=n_fit,
+                           fit_residual_std=residual_std, tested=True,
+                           refusal=None if check.accepted else check.reason)
+
+
+def designer_acceptance(rollouts, horizon):
+    """
+    Return the acceptance test of the designer node's ``accept: simulate``.
+
+    ``rollouts`` rollouts of ``horizon`` steps from the newest 500 states recorded under the
+    gain in force, the ``'improve'`` rule, a certificate for every step ``alpha < 1``.
+    ``iterate --accept simulate`` runs the same.
+    """
+    return Acceptance(config=AcceptanceConfig(rollouts=rollouts, horizon=horizon))

@@ -1,0 +1,115 @@
+"""
+``design``: offline design of a gain from a recorded data file.
+
+Usage::
+
+    ros2 run dc_designer design DATA.npz [--formulation dc] [--gamma 10] [--json]
+
+Exit status: 0 when a gain certified over its stated scope was produced, 2 when there is
+no such gain (the reason is printed), 1 on bad input (file, options, weights, data).
+"""
+
+import argparse
+import json
+import sys
+
+from dc_designer.core.config import VARIANTS
+from dc_designer.core.design import design_from_data, DesignConfig
+from dc_designer.core.relaxations import relaxation_names
+from dc_designer.core.sdp.spec import FORMULATIONS
+from dc_designer.experiments.arguments import (add_model_arguments, integer,
+                                               join_negative_lists, model_from_arguments,
+                                               MODEL_LIST_OPTIONS, number, parse_numbers)
+from dc_designer.recording.datafiles import DataFileError, load_dataset
+import numpy as np
+
+EXIT_GAIN, EXIT_BAD_INPUT, EXIT_NO_GAIN = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors exit with :data:`EXIT_BAD_INPUT` (2 means no gain)."""
+
+    def error(self, message):
+        """Print the usage and the error; exit with :data:`EXIT_BAD_INPUT`."""
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_BAD_INPUT, '%s: error: %s\n' % (self.prog, message))
+
+
+def build_parser():
+    """Return the argument parser of ``design``."""
+    parser = _Parser(
+        prog='design',
+        description='Design a state-feedback gain u = K x + v from recorded data (LQR about '
+                    'the origin, robust LQR, or data-conforming robust LQR).')
+    parser.add_argument('data', help='.npz with X (N, n_x), U (N, n_u), optional X_next')
+    parser.add_argument('--formulation', choices=FORMULATIONS, default='dc')
+    parser.add_argument('--gamma', type=number(0.0), default=10.0,
+                        help='DC regularisation weight (default 10)')
+    parser.add_argument('--variant', choices=VARIANTS, default='paper',
+                        help="'published': the authors' Z1 block and Upsilon, W = 0 in the "
+                        'design, statistics divided by N')
+    parser.add_argument('--relax', choices=relaxation_names(), default='none')
+    parser.add_argument('--seed', type=integer(0), default=0,
+                        help='seed of the model rollouts of --relax fixedpoint (default 0)')
+    add_model_arguments(parser, parse=False)
+    for name in ('Q', 'R', 'V', 'W'):
+        parser.add_argument('--' + name, help='%s, comma-separated row-major (default: the '
+                            "model's)" % name)
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    return parser
+
+
+def summary(result, path):
+    """Return a human-readable multi-line summary of a design result."""
+    lines = ['design of %s: formulation %s, variant %s, relax %s, gamma %g'
+             % (path, result.formulation, result.variant, result.relax, result.gamma),
+             '  samples %d, candidate models %d, hull vertices %d'
+             % (result.n_samples, result.n_points, result.n_vertices),
+             '  status %s, certified %s, scope: %s'
+             % (result.status, result.certified, result.certified_scope)]
+    if result.has_gain:
+        lines.append('  K = %s   (u = K x + v)' % np.array2string(result.K, precision=5))
+        figures = (result.objective, result.divergence, result.max_spectral_radius)
+        lines.append('  objective %.6g, Jeffreys divergence to the data %.4g, max closed-loop '
+                     'spectral radius %.4f' % figures)
+    else:
+        lines.append('  NO GAIN: %s' % result.reason)
+    lines.append('  time: solve %.1f ms, total %.1f ms'
+                 % (1e3 * result.solve_time_s, 1e3 * result.total_time_s))
+    return '\n'.join(lines)
+
+
+def main(argv=None):
+    """Run the CLI; return the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(join_negative_lists(sys.argv[1:] if argv is None else argv,
+                                                 MODEL_LIST_OPTIONS))
+    try:
+        model, _ = model_from_arguments(args)
+        weights = {}
+        for name in ('Q', 'R', 'V', 'W'):
+            if getattr(args, name):
+                try:
+                    weights[name] = parse_numbers(getattr(args, name))
+                except ValueError as error:
+                    raise ValueError('--%s: %s' % (name, error)) from None
+        config = DesignConfig(formulation=args.formulation, gamma=args.gamma,
+                              variant=args.variant, relax=args.relax, seed=args.seed,
+                              **weights)
+        data = load_dataset(args.data)
+    except (ValueError, DataFileError) as error:
+        print('design: bad input: %s' % error, file=sys.stderr)
+        return EXIT_BAD_INPUT
+    result = design_from_data(data['X'], data['U'], model, config,
+                              X_next=data.get('X_next'))
+    if args.json:
+        print(json.dumps(result.to_json_dict(), allow_nan=False))
+    else:
+        print(summary(result, args.data))
+    if result.status == 'bad_input':
+        print('design: bad input: %s' % result.reason, file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if not result.has_gain:
+        print('design: no gain (%s): %s' % (result.status, result.reason), file=sys.stderr)
+        return EXIT_NO_GAIN
+    return EXIT_GAIN

@@ -1,0 +1,161 @@
+"""
+Independent tasks in worker processes, with progress: the one process pool of the project.
+
+:func:`run_tasks` runs ``function(*task)`` for every task, in this process (``workers=1``)
+or in spawned worker processes, and returns the results in task order; a task reports its
+progress with :func:`report_progress`, which reaches the caller's ``progress`` either way.
+Results depend only on the tasks (each seeds itself), never on the number of workers.
+
+Every worker process (:func:`spawn_pool`, also the designer node's solver process):
+
+- ends within a second of its parent's death (:func:`watch_parent`): a worker of a parent
+  killed by SIGKILL, or by the default SIGTERM handler, would otherwise go on computing for
+  nobody;
+- ignores SIGINT: a terminal's Ctrl-C reaches the whole foreground process group, and the
+  parent decides how to stop (otherwise every worker would print a ``KeyboardInterrupt``
+  traceback from ``multiprocessing``). SIGINT is ignored before the spawn, so the new
+  interpreter starts with it ignored and there is no window before its initializer runs.
+"""
+
+import concurrent.futures
+import contextlib
+import multiprocessing
+import os
+import queue
+import signal
+import threading
+import time
+
+POLL_S = 1.0
+_DRAIN_S = 0.5
+_reporter = None
+
+
+def _watch(parent_pid, poll_s):
+    while True:
+        time.sleep(poll_s)
+        if os.getppid() != parent_pid:
+            os._exit(0)
+
+
+def watch_parent(parent_pid, poll_s=POLL_S):
+    """
+    Exit this process (``os._exit(0)``) once ``parent_pid`` is no longer its parent.
+
+    Parameters
+    ----------
+    parent_pid : int
+        The pid of the process that started this one (``os.getpid()`` there).
+    poll_s : float
+        How often the parent is checked.
+
+    """
+    threading.Thread(target=_watch, args=(int(parent_pid), float(poll_s)), daemon=True,
+                     name='watch_parent').start()
+
+
+def _init_worker(parent_pid, report_queue, initializer, initargs):
+    """Set up a worker: SIGINT ignored, tied to its parent, its progress queue."""
+    global _reporter
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    watch_parent(parent_pid)
+    _reporter = None if report_queue is None else report_queue.put
+    if initializer is not None:
+        initializer(*initargs)
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Ignore SIGINT in this (main) thread for the block; a no-op in other threads."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def spawn_pool(workers, initializer=None, initargs=(), report_queue=None, warm_up=None):
+    """
+    Return a ``ProcessPoolExecutor`` of ``workers`` spawned processes set up as above.
+
+    ``warm_up``, if given, is submitted at once, so the processes start (with SIGINT
+    ignored) before this returns.
+    """
+    context = multiprocessing.get_context('spawn')
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=_init_worker,
+        initargs=(os.getpid(), report_queue, initializer, initargs))
+    with _sigint_ignored():
+        # ProcessPoolExecutor spawns its processes on submission, in this thread.
+        for _ in range(workers if warm_up is not None else 0):
+            pool.submit(warm_up)
+    return pool
+
+
+def report_progress(count=1):
+    """Report ``count`` finished units of work to the caller of :func:`run_tasks`."""
+    if _reporter is not None:
+        _reporter(count)
+
+
+def _drain(report_queue, update):
+    """Pass every queued count to ``update``."""
+    while True:
+        try:
+            count = report_queue.get_nowait()
+        except queue.Empty:
+            return
+        if update:
+            update(count)
+
+
+def run_tasks(function, tasks, workers=1, progress=None):
+    """
+    Return ``[function(*task) for task in tasks]``, run in ``workers`` processes.
+
+    Parameters
+    ----------
+    function : callable
+        A module-level function (it is pickled to the workers).
+    tasks : list of tuple
+        The arguments of each call.
+    workers : int
+        1: in this process; more: spawned processes (:func:`spawn_pool`).
+    progress : dc_designer.experiments.progress.Progress, optional
+        Receives what the tasks report with :func:`report_progress`.
+
+    Raises
+    ------
+    Exception
+        The first exception a task raised (the other tasks are cancelled).
+
+    """
+    global _reporter
+    update = progress.update if progress else None
+    if workers == 1:
+        _reporter, previous = update, _reporter
+        try:
+            return [function(*task) for task in tasks]
+        finally:
+            _reporter = previous
+    report_queue = multiprocessing.get_context('spawn').Queue()
+    pool = spawn_pool(workers, report_queue=report_queue)
+    try:
+        with _sigint_ignored():
+            futures = [pool.submit(function, *task) for task in tasks]
+        pending = set(futures)
+        while pending:
+            done, pending = concurrent.futures.wait(pending, timeout=_DRAIN_S)
+            for future in done:
+                future.result()  # a task's exception surfaces here
+            _drain(report_queue, update)
+        _drain(report_queue, update)
+        results = [future.result() for future in futures]
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return results

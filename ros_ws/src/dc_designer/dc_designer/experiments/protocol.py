@@ -1,0 +1,494 @@
+"""
+The paper's Monte Carlo protocol (section "Numerical simulations"), without rclpy.
+
+One trial: sample ``GRID_POINTS`` grid points ``x ~ N(0, .5 I)``, ``u ~ N(0, .5)``
+independently; take the Jacobians at them as candidate models (``model_vertices``) and their
+hull; design the robust and the data-conforming (DC) gains; simulate every gain once on the
+true nonlinear plant (``STEPS`` steps from ``x0 = 0`` with the model's ``W`` and ``V``
+noise); a closed loop is stable when every state is finite and ``max |x_k|_inf < BOUND``.
+The LQR gain about the origin is designed once per run.
+
+Randomness: trial ``i`` of a run with seed ``s`` draws its grid from
+``SeedSequence(s, spawn_key=(i, 0))`` and its noise from ``SeedSequence(s, spawn_key=(i, 1))``,
+so a trial's result depends on ``(s, i)`` only, not on how trials are split among processes.
+Every controller of a trial sees the same noise sequence (common random numbers: the
+comparison between controllers is paired). The simulation itself is
+:func:`dc_plant.model.simulation.simulate_closed_loop`, run once per trial for all its
+controllers.
+
+Modes. ``strict``: :class:`~dc_designer.core.config.DesignConfig` ``variant='paper'``,
+``relax='none'``; a trial without a certified gain counts as *no design* (never stable).
+``soft``, ``scenario``, ``trim``, ``fixedpoint``: the same with ``relax=<mode>`` (a gain
+counts when ``has_gain``, whatever its certified scope; ``fixedpoint`` simulates the model
+while it designs, seeded by its own stream, apart from the evaluation noise).
+``published``: the authors' notebook, with its six departures from the paper each switchable
+(:data:`DEPARTURES`; ``docs/numerics.md`` describes them):
+
+``w_zero``
+    ``W = 0`` in every design SDP (the simulation keeps ``W``).
+``z1_published``
+    Their ``Z1`` block ``[Sigma_data; L]`` and ``Upsilon = blkdiag(V, 0)``.
+``first_hull_dc``
+    The DC gain is designed once, on the hull of the *first* trial's sample, and reused in
+    every trial, while the robust gain is designed in each trial on all its Jacobians (no
+    hull). Off: both on each trial's hull, as in the paper.
+``normalise_n``
+    ``Sigma_data``, ``Gamma_data`` divided by ``N`` instead of ``N + 1``.
+``read_iterate``
+    The gain is ``K = L Sigma^-1`` of the solver's variables whatever its termination
+    status: for a problem the solver did not solve, the last iterate Clarabel reports
+    (``SdpSolution.iterate`` of the Clarabel backend). The published mode therefore builds
+    its :class:`~dc_designer.core.sdp.spec.SdpSpec` itself (weights from
+    :meth:`DesignConfig.weights`, moments from :func:`data_statistics`, as
+    :func:`~dc_designer.core.design.design_from_vertices` does) and calls
+    ``solve_spec(spec, backend='clarabel')``.
+    No published gain is certified. Off: a gain only when the solver reports ``optimal``.
+``nan_stable``
+    Their test ``any(abs.(X) .>= 100)`` is false for NaN states, so a run whose states
+    become NaN before any finite state reaches 100 counts as stable.
+
+Their margins ``Sigma >= 1e-5 I`` (LQR, robust) and ``1e-6 I`` (DC) come with
+``variant='published'``. Their solver ran with Clarabel's default tolerances
+(:data:`PUBLISHED_SOLVER_OPTIONS`); the project tightens them to ``1e-9`` elsewhere.
+"""
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+from dc_designer.core.design import (design_from_data, DesignConfig, hull_of_models,
+                                     model_vertices)
+from dc_designer.core.moments import data_statistics
+from dc_designer.core.sdp import solve_spec
+from dc_designer.core.sdp.spec import SdpSpec
+from dc_designer.experiments.parallel import report_progress
+from dc_plant.model.models import make_model
+from dc_plant.model.simulation import simulate_closed_loop
+import numpy as np
+
+MODES = ('strict', 'published', 'soft', 'scenario', 'trim', 'fixedpoint')
+CONTROLLERS = ('lqr', 'robust', 'dc')
+DEPARTURES = ('w_zero', 'z1_published', 'first_hull_dc', 'normalise_n', 'read_iterate',
+              'nan_stable')
+# Table 1 of the paper: percentages of stable simulations out of 1000.
+PAPER_TABLE1 = {'lqr': 0.0, 'robust': 64.9, 'dc': 94.8}
+SWEEP_GAMMAS = (0.0, 0.1, 1.0, 10.0, 100.0)
+MODEL_NAME = 'paper_example'
+GRID_POINTS = 500
+GRID_VARIANCE = 0.5
+STEPS = 500
+BOUND = 100.0
+# Clarabel's own defaults (Clarabel.jl as the authors ran it), replacing the project's 1e-9.
+PUBLISHED_SOLVER_OPTIONS = {'tol_gap_abs': 1e-8, 'tol_gap_rel': 1e-8, 'tol_feas': 1e-8}
+_GRID_STREAM, _NOISE_STREAM, _DESIGN_STREAM = 0, 1, 2
+
+
+def default_departures(mode):
+    """Return the departures in force by default: all on in ``published``, else all off."""
+    return {name: mode == 'published' for name in DEPARTURES}
+
+
+@dataclass
+class GainDesign:
+    """
+    One designed gain as the protocol uses it.
+
+    Attributes
+    ----------
+    status : str
+        Design status in the project's vocabulary (``optimal``, ``infeasible``, ...).
+    K : ndarray or None
+        The gain simulated, ``None`` for *no design*.
+    certified : bool
+        Certified over its stated scope (never in the published mode).
+    full_hull : bool
+        Certified over the whole hull.
+    source : str
+        ``'solution'``, ``'iterate'`` (published ``read_iterate`` on an unsolved problem)
+        or ``'none'``.
+
+    """
+
+    status: str
+    K: Optional[np.ndarray] = None
+    certified: bool = False
+    full_hull: bool = False
+    source: str = 'none'
+
+    @property
+    def designed(self):
+        """Return whether there is a gain to simulate."""
+        return self.K is not None
+
+
+@dataclass
+class Protocol:
+    """
+    Everything a worker needs to run trials; built once by :func:`prepare_protocol`.
+
+    Attributes
+    ----------
+    mode : str
+        One of :data:`MODES`.
+    seed : int
+        Root of every trial's randomness.
+    gammas : tuple of float
+        DC weights designed in every trial.
+    departures : dict
+        ``{name: bool}`` over :data:`DEPARTURES`.
+    lqr : GainDesign
+        LQR about the origin (once per run).
+    fixed_dc : dict
+        ``{gamma: GainDesign}`` designed once on the first trial's sample
+        (``first_hull_dc``); empty otherwise.
+    record_trial : int
+        Trial whose grid and trajectories are kept (Figure 1).
+
+    """
+
+    mode: str
+    seed: int
+    gammas: tuple
+    departures: dict
+    lqr: GainDesign
+    fixed_dc: dict = field(default_factory=dict)
+    record_trial: int = 0
+
+    @property
+    def published(self):
+        """Return whether the mode is the authors' notebook (``'published'``)."""
+        return self.mode == 'published'
+
+
+@dataclass
+class ControllerOutcome:
+    """
+    One controller in one trial.
+
+    ``cost`` is the trial's mean ``x'Qx + u'Ru`` when the run stayed finite and bounded,
+    else NaN; ``nan_only`` marks a run counted stable only by the ``nan_stable`` rule.
+    """
+
+    status: str
+    designed: bool
+    stable: bool
+    cost: float
+    certified: bool = False
+    full_hull: bool = False
+    nan_only: bool = False
+
+
+@dataclass
+class TrialOutcome:
+    """
+    The outcome of one trial: per controller, and the trajectories of the recorded trial.
+
+    ``dc`` maps each gamma to its outcome. ``grid`` is ``(X, U)`` of the sample and
+    ``trajectories`` maps ``'lqr'``, ``'robust'`` and ``('dc', gamma)`` to ``(X, U)`` of
+    the closed loop (``None`` without a gain); both only for the recorded trial.
+    """
+
+    index: int
+    lqr: ControllerOutcome
+    robust: ControllerOutcome
+    dc: dict
+    grid: Optional[tuple] = None
+    trajectories: Optional[dict] = None
+
+
+def trial_rng(seed, trial, stream):
+    """Return the generator of ``stream`` (grid 0, noise 1) of trial ``trial``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, stream)))
+
+
+def sample_grid(model, seed, trial):
+    """Return the trial's grid ``X (GRID_POINTS, n_x)``, ``U (GRID_POINTS, n_u)``."""
+    rng = trial_rng(seed, trial, _GRID_STREAM)
+    scale = np.sqrt(GRID_VARIANCE)
+    X = scale * rng.standard_normal((GRID_POINTS, model.n_x))
+    U = scale * rng.standard_normal((GRID_POINTS, model.n_u))
+    return X, U
+
+
+def published_config(formulation, gamma, departures):
+    """Return the :class:`DesignConfig` of the published mode with ``departures``."""
+    return DesignConfig(formulation=formulation, gamma=gamma, variant='published',
+                        w_zero=departures['w_zero'],
+                        z1_block='published' if departures['z1_published'] else 'paper',
+                        normalisation='n' if departures['normalise_n'] else 'n_plus_1',
+                        backend='clarabel', solver_options=dict(PUBLISHED_SOLVER_OPTIONS))
+
+
+def project_config(mode, formulation, gamma, seed=0):
+    """Return the :class:`DesignConfig` of the strict and relaxation modes."""
+    return DesignConfig(formulation=formulation, gamma=gamma, variant='paper',
+                        relax='none' if mode == 'strict' else mode, backend='clarabel',
+                        seed=seed)
+
+
+def published_design(model, X, U, formulation, gamma, departures, use_hull):
+    """
+    Design as the authors' notebook does (docs/numerics.md); no certificate.
+
+    Parameters
+    ----------
+    model : dc_plant.model.models.PlantModel
+        Supplies the Jacobians and weights.
+    X, U : ndarray
+        The grid.
+    formulation : {'lqr', 'robust', 'dc'}
+        The SDP.
+    gamma : float
+        DC weight.
+    departures : dict
+        Uses ``w_zero``, ``z1_published``, ``normalise_n`` and ``read_iterate``.
+    use_hull : bool
+        Pass only the hull's vertices (else every Jacobian) to the SDP.
+
+    Returns
+    -------
+    GainDesign
+        ``K = L Sigma^-1`` of the solution, or with ``read_iterate`` of Clarabel's last
+        iterate whatever the status (``None`` only when there is no ``Sigma`` or it is
+        exactly singular); never certified.
+
+    """
+    config = published_config(formulation, gamma, departures)
+    Q, R, V, W = config.weights(model)
+    stats = data_statistics(X, U, config.resolved_normalisation)
+    A, B = model_vertices(model, X, U, formulation)
+    if use_hull and formulation != 'lqr':
+        indices = hull_of_models(A, B)
+        A, B = A[indices], B[indices]
+    spec = SdpSpec(formulation=formulation, A=A, B=B, Q=Q, R=R, V=V, W=W, gamma=config.gamma,
+                   stats=stats, z1_block=config.resolved_z1_block, sigma_min=config.sigma_min,
+                   assembly='literal')
+    # The literal statement, as JuMP passes it: the gain comes from the solver's path.
+    solution = solve_spec(spec, backend='clarabel', solver_options=config.solver_options)
+    Sigma, L, source = solution.Sigma, solution.L, 'solution'
+    if solution.status != 'optimal':
+        if not departures['read_iterate']:
+            return GainDesign(status=solution.status)
+        if Sigma is None and solution.iterate is not None:
+            Sigma, L, source = solution.iterate.Sigma, solution.iterate.L, 'iterate'
+    if Sigma is None or L is None:
+        return GainDesign(status=solution.status)
+    try:
+        with np.errstate(all='ignore'):
+            K = L @ np.linalg.inv(Sigma)
+    except np.linalg.LinAlgError:
+        return GainDesign(status=solution.status)
+    if not departures['read_iterate'] and not np.all(np.isfinite(K)):
+        return GainDesign(status=solution.status)
+    # With read_iterate a non-finite K is simulated as their code would (see nan_stable).
+    return GainDesign(status=solution.status, K=K, source=source)
+
+
+def project_design(model, X, U, mode, formulation, gamma, seed=0):
+    """
+    Design with the project's rules (:func:`design_from_data`); a gain only if certified.
+
+    ``seed`` seeds the model rollouts of the ``fixedpoint`` mode (unused by the others).
+    """
+    result = design_from_data(X, U, model, project_config(mode, formulation, gamma, seed))
+    if not result.has_gain:
+        return GainDesign(status=result.status)
+    return GainDesign(status=result.status, K=result.K, certified=True,
+                      full_hull=bool(result.full_hull_certified), source='solution')
+
+
+def design_gain(model, X, U, protocol, formulation, gamma=0.0, use_hull=True, trial=0):
+    """
+    Design one gain under the protocol's mode.
+
+    The ``fixedpoint`` mode's rollouts draw from ``SeedSequence([seed, trial, 2])``, a
+    stream apart from the grid's (0) and the evaluation noise's (1).
+    """
+    if protocol.published:
+        return published_design(model, X, U, formulation, gamma, protocol.departures,
+                                use_hull)
+    return project_design(model, X, U, protocol.mode, formulation, gamma,
+                          design_seed(protocol.seed, trial))
+
+
+def design_seed(seed, trial):
+    """Return the integer seed of trial ``trial``'s design: ``SeedSequence([seed, trial, 2])``."""
+    return int(np.random.SeedSequence([int(seed), int(trial), _DESIGN_STREAM])
+               .generate_state(1)[0])
+
+
+def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0):
+    """
+    Return the :class:`Protocol` of a run: the once-per-run designs done here.
+
+    The LQR gain about the origin (formulation ``'lqr'``) is designed once, on the first
+    trial's grid (only the moments are taken from it, for the record). In the published
+    mode with ``first_hull_dc`` the DC gains of every gamma are designed once on the hull
+    of the first trial's grid.
+    """
+    if mode not in MODES:
+        raise ValueError('mode: expected one of %s but found %r' % (MODES, mode))
+    departures = dict(default_departures(mode) if departures is None else departures)
+    unknown = sorted(set(departures) - set(DEPARTURES))
+    if unknown or set(departures) != set(DEPARTURES):
+        raise ValueError('departures: expected the keys %s but found %s'
+                         % (DEPARTURES, sorted(departures)))
+    if mode != 'published' and any(departures.values()):
+        raise ValueError('departures: only the published mode departs from the paper')
+    model = make_model(MODEL_NAME)
+    X, U = sample_grid(model, seed, 0)
+    protocol = Protocol(mode=mode, seed=int(seed), gammas=tuple(float(g) for g in gammas),
+                        departures=departures, lqr=GainDesign(status='pending'),
+                        record_trial=int(record_trial))
+    protocol.lqr = design_gain(model, X, U, protocol, 'lqr')
+    if protocol.published and departures['first_hull_dc']:
+        protocol.fixed_dc = {gamma: design_gain(model, X, U, protocol, 'dc', gamma)
+                             for gamma in protocol.gammas}
+    return protocol
+
+
+class CommonNoise:
+    """
+    Generator facade that gives every closed loop of a batch the same noise draws.
+
+    :func:`simulate_closed_loop` draws ``standard_normal((trials, n))`` each step; this
+    draws ``n`` numbers and repeats them for every row, so row ``j`` of a batch equals a
+    one-trial simulation of gain ``j`` with the underlying generator (test_reproduce.py).
+    """
+
+    def __init__(self, rng):
+        """Wrap the generator ``rng``."""
+        self._rng = rng
+
+    def standard_normal(self, size):
+        """Return ``size`` standard normals, identical along the first axis."""
+        size = tuple(size)
+        return np.broadcast_to(self._rng.standard_normal(size[1:]), size)
+
+
+def closed_loop_verdicts(run, nan_stable=False, bound=BOUND):
+    """
+    Return ``(stable, strictly_stable)`` per row of a closed-loop run.
+
+    ``run`` is a :class:`~dc_plant.model.simulation.ClosedLoopRun`. ``strictly_stable``:
+    every state finite and ``max |x_k|_inf < bound``. ``stable`` is that, or with
+    ``nan_stable`` the authors' test: no *finite* state reaches ``bound`` (states after a
+    non-finite one are NaN in the run).
+    """
+    # The run does not record non-finite states, so an Inf state counts like NaN here (in
+    # their code abs(Inf) >= 100 holds). Jumping from below the bound to Inf in one step
+    # needs |K| of order 1e300; every finite state on the way is recorded and checked.
+    X = run.X
+    finite = np.isfinite(X)
+    with np.errstate(invalid='ignore'):
+        reached = np.any(finite & (np.abs(np.where(finite, X, 0.0)) >= bound), axis=(1, 2))
+    strictly = np.all(finite, axis=(1, 2)) & ~reached
+    return (~reached if nan_stable else strictly), strictly
+
+
+def simulate_gains(model, gains, rng):
+    """
+    Simulate each gain of ``gains (C, n_u, n_x)`` once with common noise from ``rng``.
+
+    The run has no early stop (``bound = inf``), so states are kept until they stop being
+    finite; :func:`closed_loop_verdicts` applies the bound.
+    """
+    with np.errstate(all='ignore'):
+        return simulate_closed_loop(model, gains, STEPS, CommonNoise(rng), trials=len(gains),
+                                    bound=np.inf)
+
+
+def run_trial(model, protocol, trial):
+    """Run trial ``trial`` of ``protocol`` and return its :class:`TrialOutcome`."""
+    X, U = sample_grid(model, protocol.seed, trial)
+    per_trial_hull = not (protocol.published and protocol.departures['first_hull_dc'])
+    designs = {'lqr': protocol.lqr,
+               'robust': design_gain(model, X, U, protocol, 'robust', use_hull=per_trial_hull,
+                                     trial=trial)}
+    for gamma in protocol.gammas:
+        designs[('dc', gamma)] = (protocol.fixed_dc[gamma] if protocol.fixed_dc else
+                                  design_gain(model, X, U, protocol, 'dc', gamma, trial=trial))
+    names = [name for name, design in designs.items() if design.designed]
+    outcomes = {name: ControllerOutcome(status=design.status, designed=False, stable=False,
+                                        cost=float('nan'))
+                for name, design in designs.items()}
+    trajectories = dict.fromkeys(designs)
+    if names:
+        gains = np.stack([designs[name].K for name in names])
+        run = simulate_gains(model, gains, trial_rng(protocol.seed, trial, _NOISE_STREAM))
+        stable, strictly = closed_loop_verdicts(run, protocol.departures['nan_stable'])
+        for row, name in enumerate(names):
+            design = designs[name]
+            cost = float(run.cost[row]) if strictly[row] else float('nan')
+            outcomes[name] = ControllerOutcome(
+                status=design.status, designed=True, stable=bool(stable[row]),
+                cost=cost if np.isfinite(cost) else float('nan'), certified=design.certified,
+                full_hull=design.full_hull, nan_only=bool(stable[row] and not strictly[row]))
+            trajectories[name] = (run.X[row], run.U[row])
+    recorded = trial == protocol.record_trial
+    return TrialOutcome(index=trial, lqr=outcomes['lqr'], robust=outcomes['robust'],
+                        dc={gamma: outcomes[('dc', gamma)] for gamma in protocol.gammas},
+                        grid=(X, U) if recorded else None,
+                        trajectories=trajectories if recorded else None)
+
+
+def run_chunk(protocol, trials):
+    """Run the trials ``trials`` (an iterable of indices); the unit of work of a process."""
+    model = make_model(MODEL_NAME)
+    outcomes = []
+    for trial in trials:
+        outcomes.append(run_trial(model, protocol, int(trial)))
+        report_progress(1)
+    return outcomes
+
+
+def split_trials(n_trials, workers):
+    """
+    Return contiguous chunks of ``range(n_trials)`` for ``workers`` processes.
+
+    About eight chunks per worker (at most 50 trials each) keep the processes busy to the
+    end and the progress estimate fresh; results do not depend on the split.
+    """
+    if n_trials <= 0:
+        return []
+    size = max(1, min(50, -(-n_trials // (8 * max(1, workers)))))
+    return [range(start, min(n_trials, start + size)) for start in range(0, n_trials, size)]
+
+
+def summarise(outcomes):
+    """
+    Summarise one controller's outcomes over the trials.
+
+    Returns
+    -------
+    dict
+        ``stable_pct``, ``no_design_pct``, ``certified_pct``, ``full_hull_pct`` (of all
+        trials), ``median_cost`` over the stable trials with a finite cost (``None`` if
+        none), ``cost_trials`` (how many), ``nan_only_stable`` (trials stable only by the
+        ``nan_stable`` rule) and ``design_status`` ``{status: count}``.
+
+    """
+    n = len(outcomes)
+    costs = [o.cost for o in outcomes if o.stable and np.isfinite(o.cost)]
+    status = {}
+    for outcome in outcomes:
+        status[outcome.status] = status.get(outcome.status, 0) + 1
+
+    def pct(count):
+        return 100.0 * count / n if n else 0.0
+
+    return {
+        'stable_pct': pct(sum(o.stable for o in outcomes)),
+        'no_design_pct': pct(sum(not o.designed for o in outcomes)),
+        'certified_pct': pct(sum(o.certified for o in outcomes)),
+        'full_hull_pct': pct(sum(o.full_hull for o in outcomes)),
+        'median_cost': float(np.median(costs)) if costs else None,
+        'cost_trials': len(costs),
+        'nan_only_stable': int(sum(o.nan_only for o in outcomes)),
+        'design_status': dict(sorted(status.items())),
+    }
+
+
+def binomial_se_pct(pct, trials):
+    """Return the binomial standard error ``sqrt(p (1 - p) / trials)`` in percentage points."""
+    p = pct / 100.0
+    return 100.0 * float(np.sqrt(max(p * (1.0 - p), 0.0) / trials)) if trials else None

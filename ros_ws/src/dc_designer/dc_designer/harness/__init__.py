@@ -1,0 +1,1 @@
+"""Processes that start, watch and measure the live loop from outside it (DDS and JSON)."""

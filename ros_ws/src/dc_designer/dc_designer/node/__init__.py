@@ -1,0 +1,1 @@
+"""The designer node: its parameters, its solver process and the node itself."""

@@ -1,0 +1,413 @@
+"""
+The designer node: record ``(x_k, u_k)`` pairs, redesign on request, publish certified gains.
+
+Node ``dc_designer`` declares the parameters (:mod:`dc_designer.node.settings`, and the
+common ``executor`` and ``cpu_affinity``), subscribes ``/dc/input`` and ``/dc/state`` (into a
+:class:`dc_designer.recording.recorder.PairRecorder`), publishes ``/dc/gain`` and
+``/diagnostics`` (the contract: ``docs/interfaces.md``). An internal second node,
+``dc_designer_service``, holds the service ``/dc_designer/redesign`` (std_srvs/Trigger) and
+the auto-redesign timer. Each node is spun by its own executor in its own thread, so the
+service callback can block on a solve while the recording callbacks keep running; the solve
+itself runs in the solver process (:mod:`dc_designer.node.worker`).
+
+Files in ``output_dir`` (default ``$ROS_HOME/dc_designer``, i.e. ``~/.ros/dc_designer``):
+``dataset.npz`` (the kept pairs and the recorder's counters; written atomically every
+``persist_every`` new pairs, at every redesign and at a clean shutdown, and reloaded at
+start-up), ``design_NNNN.json`` (one per redesign, numbering continues after a restart) and
+``latest.json`` (a copy of the newest).
+"""
+
+from concurrent.futures.process import BrokenProcessPool
+import json
+import os
+import re
+import threading
+import time
+
+from dc_common.contract import (DESIGNER_DIAGNOSTICS, DESIGNER_NODE, DESIGNER_SERVICE_NODE,
+                                DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC,
+                                GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC, RECORDER_QOS,
+                                REDESIGN_SERVICE_SUFFIX, stamp_ns, STATE_TOPIC)
+from dc_common.gain_wire import gain_message
+from dc_common.jsonable import json_ready
+from dc_common.node_parameters import accepted, changes, refused
+from dc_common.parameters import ParameterError
+from dc_common.runtime import declare_parameters, run_node
+from dc_designer.core.results import failed_design
+from dc_designer.node.settings import DESIGNER_PARAMETERS, designer_settings
+from dc_designer.node.worker import redesign_reply, RedesignRequest, start_solver
+from dc_designer.recording.datafiles import DataFileError, save_dataset, save_json
+from dc_designer.recording.recorder import PairRecorder
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+DATASET_FILE = 'dataset.npz'
+LATEST_FILE = 'latest.json'
+AUTO_TICK_S = 0.1
+_READ_ONLY = tuple(spec.name for spec in DESIGNER_PARAMETERS if spec.read_only)
+
+
+def _existing_iterations(output_dir):
+    numbers = [int(match.group(1)) for match in
+               (re.fullmatch(r'design_(\d+)\.json', name) for name in os.listdir(output_dir))
+               if match]
+    return max(numbers, default=0)
+
+
+class DesignerNode(Node):
+    """
+    Record pairs, redesign on ``/dc_designer/redesign``, publish certified gains.
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (e.g. ``context``, ``parameter_overrides``).
+
+    Raises
+    ------
+    dc_common.parameters.ParameterError
+        A parameter is invalid at start-up, or ``output_dir/dataset.npz`` exists but does
+        not fit the model (the node is destroyed before raising).
+
+    """
+
+    NODE_NAME = DESIGNER_NODE
+
+    def __init__(self, **kwargs):
+        super().__init__(DESIGNER_NODE, **kwargs)
+        self._closing = False
+        self.service_node = None
+        self._pool = None
+        self._persister = None
+        try:
+            # The CPU pinning (cpu_affinity) is applied here, before the solver process
+            # starts: it inherits the affinity, and pins itself to the same CPUs as well.
+            self._settings, self.executor_kind, self.cpus = declare_parameters(
+                self, DESIGNER_PARAMETERS, designer_settings)
+            self._values = {spec.name: self.get_parameter(spec.name).value
+                            for spec in DESIGNER_PARAMETERS}
+            for warning in self._settings.warnings:
+                self.get_logger().warning(warning)
+            self._setup()
+        except BaseException:
+            self.destroy_node()
+            raise
+
+    # -- set-up ---------------------------------------------------------------------------
+
+    def _setup(self):
+        settings = self._settings
+        self.n_x, self.n_u = settings.model.n_x, settings.model.n_u
+        self.output_dir = settings.output_dir
+        self.dataset_path = os.path.join(self.output_dir, DATASET_FILE)
+        # The pairing horizon and the pending tables match the reader history: the input
+        # queue may lag the state queue by as much as the history holds.
+        self.recorder = PairRecorder(self.n_x, self.n_u, window=settings.window,
+                                     state_bound=settings.state_bound,
+                                     input_bound=settings.input_bound,
+                                     late_horizon=RECORDER_QOS.depth,
+                                     max_pending=2 * RECORDER_QOS.depth)
+        if os.path.exists(self.dataset_path):
+            try:
+                restored = self.recorder.restore(self.dataset_path)
+            except DataFileError as error:
+                raise ParameterError('output_dir', '%s does not fit model %s (%s); move it '
+                                     'away or choose another output_dir'
+                                     % (self.dataset_path, settings.model_name, error)) from None
+            self.get_logger().info('restored %d pairs (%d recorded in all) from %s'
+                                   % (restored, self.recorder.samples, self.dataset_path))
+        self._settings_lock = threading.Lock()
+        self._redesign_lock = threading.Lock()
+        self._persist_lock = threading.Lock()
+        self._persist_due = threading.Event()
+        self._persisted_at = self.recorder.samples
+        self.iteration = _existing_iterations(self.output_dir)
+        self.redesigns = 0
+        self.published_gains = 0
+        self._published_at = None  # pairs recorded in all when the last gain was published
+        self.last_result = None
+        self.last_redesign_s = None
+        self._last_redesign_end = time.monotonic()
+        self._redesign_running = False
+
+        # The input subscription first: when both topics are ready in one wait, the
+        # executor then takes u_k before x_{k+1}, so no in-time input is called late.
+        self._input_sub = self.create_subscription(JointState, INPUT_TOPIC, self._on_input,
+                                                   RECORDER_QOS)
+        self._state_sub = self.create_subscription(JointState, STATE_TOPIC, self._on_state,
+                                                   RECORDER_QOS)
+        self.gain_publisher = self.create_publisher(Float64MultiArray, GAIN_TOPIC, GAIN_QOS)
+        self._diagnostics_publisher = self.create_publisher(DiagnosticArray,
+                                                            DIAGNOSTICS_TOPIC, DIAGNOSTICS_DEPTH)
+        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S,
+                                                    self.publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._persister = threading.Thread(target=self._persist_loop, name='dc_designer_persist',
+                                           daemon=True)
+        self._persister.start()
+        self._start_pool()
+
+        # Global arguments (a launch file's __node:= remap, -p overrides) are for the main
+        # node only: the helper keeps its own name and has no parameters.
+        self.service_node = Node(DESIGNER_SERVICE_NODE, namespace=self.get_namespace(),
+                                 context=self.context, use_global_arguments=False,
+                                 start_parameter_services=False)
+        self.redesign_service = self.service_node.create_service(
+            Trigger, self.get_name() + REDESIGN_SERVICE_SUFFIX, self._on_redesign)
+        self._auto_timer = self.service_node.create_timer(AUTO_TICK_S, self._on_auto_tick)
+        self.get_logger().info(
+            'recording %s and %s for model %s (n_x=%d, n_u=%d); %s; output_dir %s'
+            % (STATE_TOPIC, INPUT_TOPIC, settings.model_name, self.n_x, self.n_u,
+               settings.describe(), self.output_dir))
+
+    def _start_pool(self):
+        self._pool = start_solver(self.cpus)
+
+    # -- parameters -----------------------------------------------------------------------
+
+    def _on_set_parameters(self, parameters):
+        candidate = dict(self._values)
+        candidate.update({name: value for name, value in changes(parameters).items()
+                          if name in self._values and name not in _READ_ONLY})
+        try:
+            settings = designer_settings(candidate)
+        except ParameterError as error:
+            return refused(error)
+        with self._settings_lock:
+            old_window = self._settings.window
+            self._values, self._settings = candidate, settings
+        if settings.window != old_window:
+            self.recorder.set_window(settings.window)
+        self.recorder.set_bounds(settings.state_bound, settings.input_bound)
+        return accepted()
+
+    @property
+    def settings(self):
+        """Return the validated settings in force."""
+        with self._settings_lock:
+            return self._settings
+
+    # -- recording ------------------------------------------------------------------------
+
+    def _on_state(self, message):
+        # effort = the input the plant applied on the step that produced this state (the
+        # dc_plant extension of the contract): the recorder's verdict on the pair before.
+        outcome = self.recorder.add_state(stamp_ns(message.header), message.position,
+                                          applied=message.effort)
+        self._after(outcome)
+
+    def _on_input(self, message):
+        outcome = self.recorder.add_input(stamp_ns(message.header), message.effort)
+        self._after(outcome)
+
+    def _after(self, outcome):
+        if outcome.kind in ('paired', 'pending'):
+            # A state may record the pair before it (once the plant's verdict is in), so
+            # check the count on both kinds.
+            every = self._settings.persist_every
+            samples = self.recorder.samples
+            if every and samples - self._persisted_at >= every:
+                self._persisted_at = samples
+                self._persist_due.set()
+        elif outcome.kind == 'refused':
+            self.get_logger().warning('refused: %s' % outcome.reason, throttle_duration_sec=5.0)
+        elif outcome.kind == 'dropped_late':
+            self.get_logger().info('dropped: %s' % outcome.reason, throttle_duration_sec=5.0)
+
+    # -- persistence ----------------------------------------------------------------------
+
+    def persist(self):
+        """Write ``output_dir/dataset.npz`` atomically from the recorder; return the path."""
+        with self._persist_lock:
+            save_dataset(self.dataset_path, **self.recorder.dataset_arrays())
+        return self.dataset_path
+
+    def _persist_loop(self):
+        while not self._closing:
+            if self._persist_due.wait(timeout=0.5) and not self._closing:
+                self._persist_due.clear()
+                try:
+                    self.persist()
+                except OSError as error:
+                    self.get_logger().error('cannot persist %s: %s' % (self.dataset_path, error))
+
+    # -- redesign -------------------------------------------------------------------------
+
+    def _on_redesign(self, request, response):
+        body = self.redesign(trigger='service')
+        response.success = bool(body['published'])
+        response.message = json.dumps(body)
+        return response
+
+    def _on_auto_tick(self):
+        period = self.settings.auto_redesign_period_s
+        if period > 0 and time.monotonic() - self._last_redesign_end >= period:
+            self.redesign(trigger='timer')
+
+    def _solve(self, snapshot, settings, pairs_under_gain=None):
+        """Run the redesign step in the solver process; return ``(body, K or None)``."""
+        request = RedesignRequest(X=snapshot.X, U=snapshot.U, model=settings.model,
+                                  config=settings.config, accept=settings.accept,
+                                  pairs_under_gain=pairs_under_gain, seed=self.iteration)
+        try:
+            reply = self._pool.submit(redesign_reply, request).result()
+            return reply.body, reply.K
+        except BrokenProcessPool as error:
+            reason = 'the solver process died (%s); a new one is started' % (error,)
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            if not self._closing:
+                self._start_pool()
+        except Exception as error:  # noqa: B902 -- any failure in the worker is reported
+            reason = 'the design raised %s: %s' % (type(error).__name__, error)
+        return failed_design(settings.config, 'solver_error', reason,
+                             n_samples=len(snapshot.X)).to_json_dict(), None
+
+    def redesign(self, trigger='call'):
+        """
+        Design from the recorded pairs, save the results, publish a certified gain.
+
+        Returns
+        -------
+        dict
+            The ``design --json`` object plus ``iteration``, ``samples`` (pairs recorded in
+            all), ``published`` and ``trigger``; it is also the service's response message.
+
+        """
+        with self._redesign_lock:
+            self._redesign_running = True
+            started = time.perf_counter()
+            try:
+                return self._redesign(trigger, started)
+            finally:
+                self._redesign_running = False
+                self.last_redesign_s = time.perf_counter() - started
+                self._last_redesign_end = time.monotonic()
+
+    def _redesign(self, trigger, started):
+        settings = self.settings
+        self.iteration += 1
+        self.redesigns += 1
+        iteration = self.iteration
+        snapshot = self.recorder.snapshot()
+        samples = self.recorder.samples
+        n = snapshot.X.shape[0]
+        K = None
+        if n < settings.min_samples:
+            result = failed_design(settings.config, 'bad_input', 'only %d recorded pairs; '
+                                   'min_samples is %d' % (n, settings.min_samples),
+                                   n_samples=n).to_json_dict()
+        else:
+            under_gain = None if self._published_at is None else \
+                samples - self._published_at
+            result, K = self._solve(snapshot, settings, under_gain)
+        publish = bool(K is not None and np.shape(K) == (self.n_u, self.n_x)
+                       and np.all(np.isfinite(K)))
+        body = json_ready(dict(result, iteration=iteration, samples=samples,
+                               published=publish, trigger=trigger))
+        try:
+            self.persist()
+            save_json(os.path.join(self.output_dir, 'design_%04d.json' % iteration), body)
+            save_json(os.path.join(self.output_dir, LATEST_FILE), body)
+        except OSError as error:
+            self.get_logger().error('cannot write the results of redesign %d to %s: %s'
+                                    % (iteration, self.output_dir, error))
+        if publish and not self._closing:
+            self.gain_publisher.publish(gain_message(K))
+            self.published_gains += 1
+            self._published_at = self.recorder.samples
+        self.last_result = body
+        accept = body.get('accept')
+        self.get_logger().info(
+            'redesign %d (%s): samples %d (used %d), status %s, K %s, scope %s, %.0f ms%s%s'
+            % (iteration, trigger, samples, n, body['status'],
+               np.array2string(np.asarray(K), precision=4) if publish else 'none',
+               body.get('certified_scope'), 1000 * (time.perf_counter() - started),
+               '' if body.get('reason') is None else ', reason: %s' % body['reason'],
+               ', acceptance test: %s' % accept['reason']
+               if accept is not None and accept['accepted'] else ''))
+        return body
+
+    # -- diagnostics ----------------------------------------------------------------------
+
+    def diagnostics_values(self):
+        """Return the diagnostics key-value pairs as a dict of strings."""
+        counts = self.recorder.counters()
+        last = self.last_result or {}
+        solve_s = last.get('total_time_s')
+        values = {
+            'samples': str(counts['samples']),
+            'unpaired': str(counts['unpaired']),
+            'dropped_late': str(counts['dropped_late']),
+            'last_status': str(last.get('status', 'none')),
+            'last_solve_ms': '%.1f' % (1000 * solve_s) if solve_s is not None else 'nan',
+            'last_certified_scope': str(last.get('certified_scope', 'none')),
+            'refused_messages': str(counts['refused']),
+            'redesigns': str(self.redesigns),
+            'published_gains': str(self.published_gains),
+            'kept_pairs': str(counts['kept']),
+            'pending_states': str(counts['pending_states']),
+            'pending_inputs': str(counts['pending_inputs']),
+            'reordered_pairs': str(counts['reordered']),
+            'last_redesign_ms': ('%.1f' % (1000 * self.last_redesign_s)
+                                 if self.last_redesign_s is not None else 'nan'),
+            'redesign_running': str(self._redesign_running).lower(),
+            'output_dir': self.output_dir,
+        }
+        return {key: values[key] for key in DESIGNER_DIAGNOSTICS}
+
+    def publish_diagnostics(self):
+        """Publish one DiagnosticArray with one status named after this node."""
+        values = self.diagnostics_values()
+        status = DiagnosticStatus(name=self.get_name(), hardware_id=self.get_name())
+        last = self.last_result
+        if last is not None and not last['published']:
+            status.level = DiagnosticStatus.WARN
+            status.message = 'last redesign published no gain: %s' % last['status']
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = 'recording; %s pairs' % values['samples']
+        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_publisher.publish(array)
+
+    # -- shutdown -------------------------------------------------------------------------
+
+    def destroy_node(self):
+        """Persist the data set, stop the worker and the helper node, destroy the node."""
+        if not self._closing:
+            self._closing = True
+            if self._persister is not None:
+                self._persist_due.set()
+                self._persister.join(timeout=5.0)
+                try:
+                    self.persist()
+                except OSError as error:
+                    self.get_logger().error('cannot persist %s at shutdown: %s'
+                                            % (self.dataset_path, error))
+            if self._pool is not None:
+                processes = list((getattr(self._pool, '_processes', None) or {}).values())
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                for process in processes:
+                    process.join(timeout=2.0)
+                    if process.is_alive():
+                        # A solve still running would hold the shutdown; the process is ours.
+                        process.terminate()
+                        process.join(timeout=2.0)
+            if self.service_node is not None:
+                self.service_node.destroy_node()
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Run the designer until SIGINT/SIGTERM: the recorder node, the service node beside it."""
+    run_node(DesignerNode, args, background_nodes=lambda node: [node.service_node])
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,186 @@
+"""
+The designer node's parameters: the schema and the validated settings (no rclpy).
+
+:data:`DESIGNER_PARAMETERS` is the declarative table the node declares (with the common
+``executor`` and ``cpu_affinity``); :func:`designer_settings` checks a whole set of values,
+including the rules between parameters (the weights' sizes follow the model, the design
+settings are a valid :class:`~dc_designer.core.config.DesignConfig`), and returns the
+:class:`DesignerSettings` a redesign runs with. Every parameter but the model and
+``output_dir`` may change at run time; a set is validated as a whole.
+"""
+
+from dataclasses import dataclass, field
+import os
+from typing import Optional
+
+from dc_common.parameters import (check_values, choice, floats, integer, number,
+                                  ParameterError, text)
+from dc_common.validation import check_psd
+from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
+from dc_designer.core.config import DesignConfig, VARIANTS
+from dc_designer.core.relaxations import relaxation_names
+from dc_designer.core.sdp.spec import FORMULATIONS
+from dc_designer.recording.recorder import DEFAULT_BOUND
+from dc_plant.model.models import make_model, MODELS
+
+DESIGNER_PARAMETERS = (
+    choice('model', 'paper_example', 'plant model whose Jacobians are the candidate models',
+           sorted(MODELS, reverse=True), read_only=True),
+    floats('linear.A', "model 'linear': A, n_x*n_x values row-major", read_only=True),
+    floats('linear.B', "model 'linear': B, n_x*n_u values row-major", read_only=True),
+    choice('formulation', 'dc', "'lqr' (about the origin), 'robust' or 'dc' "
+           '(data-conforming robust LQR)', FORMULATIONS),
+    number('gamma', 10.0, 'DC regularisation weight', 'a finite number >= 0', open_low=False),
+    floats('Q', 'state cost, n_x*n_x values row-major or n_x diagonal (empty: the model)'),
+    floats('R', 'input cost, n_u*n_u values row-major or n_u diagonal (empty: the model)'),
+    floats('V', 'exploration covariance, n_u*n_u or n_u diagonal (empty: the model)'),
+    floats('W', 'design process noise covariance, n_x*n_x or n_x diagonal (empty: the '
+           'model)'),
+    choice('variant', 'paper', "'paper' or 'published' (the authors' code)", VARIANTS),
+    choice('relax', 'none', "'none' (strict designs only), or the relaxation used when the "
+           'strict design has no gain', relaxation_names()),
+    integer('window', 0, 'design on the newest window pairs only (0: all)'),
+    integer('min_samples', 20, 'fewer recorded pairs than this is bad_input', minimum=1),
+    text('output_dir', '', "data set and results directory ('': $ROS_HOME/dc_designer)",
+         read_only=True),
+    integer('persist_every', 500, 'persist the data set every this many new pairs (0: only at '
+            'redesign and shutdown)'),
+    number('auto_redesign_period_s', 0.0, 'redesign this long after the previous one ended '
+           '(0: off)', 'a finite number >= 0 (0 = off)', open_low=False),
+    number('state_bound', DEFAULT_BOUND, 'largest credible |x_i| of a /dc/state message; a '
+           'larger one is refused', 'a positive finite number'),
+    number('input_bound', DEFAULT_BOUND, 'largest credible |u_i| of a /dc/input message (and '
+           'of the applied input a state carries); a larger one is refused',
+           'a positive finite number'),
+    choice('accept', 'none', "'none', or 'simulate': publish a design only through the "
+           'trust-region acceptance test on the model', ACCEPT_MODES),
+    integer('accept_rollouts', 64, 'rollouts per candidate of the acceptance test', minimum=1),
+    integer('accept_horizon', 1000, 'steps per rollout of the acceptance test', minimum=1),
+)
+WEIGHTS = (('Q', False), ('R', True), ('V', True), ('W', False))
+
+
+@dataclass(frozen=True)
+class DesignerSettings:
+    """
+    Validated parameters of the designer (see :func:`designer_settings`).
+
+    ``accept`` is ``(rollouts, horizon)`` with ``accept: simulate``, else ``None``.
+    """
+
+    model_name: str
+    model: object
+    config: DesignConfig
+    window: int
+    min_samples: int
+    output_dir: str
+    persist_every: int
+    auto_redesign_period_s: float
+    state_bound: float = DEFAULT_BOUND
+    input_bound: float = DEFAULT_BOUND
+    accept: Optional[tuple] = None
+    warnings: tuple = field(default_factory=tuple)
+
+    def describe(self):
+        """Return the design settings as ``name=value`` text for the start-up log."""
+        config = self.config
+        items = ['formulation=%s' % config.formulation, 'gamma=%g' % config.gamma,
+                 'variant=%s' % config.variant, 'relax=%s' % config.relax,
+                 'min_samples=%d' % config.min_samples]
+        items.append('accept=%s' % ('none' if self.accept is None else
+                                    'simulate (%d rollouts x %d steps)' % self.accept))
+        return ', '.join(items)
+
+
+def default_output_dir(env=None):
+    """Return ``$ROS_HOME/dc_designer`` (``ROS_HOME`` defaults to ``~/.ros``)."""
+    env = os.environ if env is None else env
+    ros_home = env.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
+    return os.path.join(ros_home, 'dc_designer')
+
+
+def _model(p):
+    """Return ``(model, warnings)`` of the model parameters."""
+    A, B = p['linear.A'], p['linear.B']
+    if p['model'] != 'linear':
+        warnings = (('linear.A and linear.B are ignored for model %r' % p['model'],)
+                    if A.size or B.size else ())
+        return make_model(p['model']), warnings
+    for name, array in (('linear.A', A), ('linear.B', B)):
+        if array.size == 0:
+            raise ParameterError(name, 'model linear needs it (flat row-major)')
+    try:
+        return make_model('linear', A=A, B=B), ()
+    except ValueError as error:
+        message = str(error)
+        name = 'linear.B' if message.startswith(('B', 'linear.B')) else 'linear.A'
+        raise ParameterError.wrap(name, error) from None
+
+
+def _weights(p, model):
+    """Return ``{name: checked matrix or None}`` of ``Q``, ``R``, ``V``, ``W``."""
+    weights = {}
+    for name, strict in WEIGHTS:
+        size = model.n_x if name in ('Q', 'W') else model.n_u
+        if p[name].size == 0:
+            weights[name] = None
+            continue
+        try:
+            weights[name] = check_psd(name, p[name], size, strict=strict)
+        except ValueError as error:
+            raise ParameterError(name, '%s (flat row-major %d*%d values, or %d diagonal '
+                                 'values)' % (str(error).split(': ', 1)[-1], size, size,
+                                              size)) from None
+    return weights
+
+
+def _output_dir(value):
+    """Return the absolute ``output_dir``, created and writable."""
+    output_dir = os.path.abspath(os.path.expanduser(value or default_output_dir()))
+    try:
+        os.makedirs(output_dir, exist_ok=True)
+    except OSError as error:
+        raise ParameterError('output_dir', 'cannot create %s (%s)' % (output_dir, error)) \
+            from None
+    if not os.access(output_dir, os.W_OK | os.X_OK):
+        raise ParameterError('output_dir', 'expected a writable directory but %s is not'
+                             % output_dir)
+    return output_dir
+
+
+def designer_settings(values):
+    """
+    Validate raw parameter values into :class:`DesignerSettings`.
+
+    Parameters
+    ----------
+    values : dict
+        Parameter name to value (missing names take the defaults; matrix parameters are
+        flat sequences, empty for the model's default).
+
+    Raises
+    ------
+    ParameterError
+        Naming the first invalid parameter and what was expected.
+
+    """
+    p = check_values(DESIGNER_PARAMETERS, values)
+    model, warnings = _model(p)
+    try:
+        config = DesignConfig(formulation=p['formulation'], gamma=p['gamma'],
+                              variant=p['variant'], relax=p['relax'],
+                              min_samples=p['min_samples'], **_weights(p, model))
+        config.weights(model)
+    except ValueError as error:
+        message = str(error)
+        raise ParameterError.wrap(message.split(':')[0].strip(), error) from None
+    accept = None
+    if p['accept'] == 'simulate':
+        accept = (p['accept_rollouts'], p['accept_horizon'])
+        AcceptanceConfig(rollouts=accept[0], horizon=accept[1])
+    return DesignerSettings(
+        model_name=p['model'], model=model, config=config, window=p['window'],
+        min_samples=p['min_samples'], output_dir=_output_dir(p['output_dir']),
+        persist_every=p['persist_every'], auto_redesign_period_s=p['auto_redesign_period_s'],
+        state_bound=p['state_bound'], input_bound=p['input_bound'], accept=accept,
+        warnings=warnings)

@@ -1,0 +1,106 @@
+"""
+The designer's solver process: the redesign step runs here, away from the recording.
+
+One spawned process (:func:`dc_designer.experiments.parallel.spawn_pool`: it ignores
+SIGINT, leaving the stop to the node, and ends with the node) at ``nice`` 10, on the node's
+CPUs. A solve then neither holds the recording's GIL nor competes with the loop at normal
+priority. :func:`redesign_reply` is what the node submits: one
+:func:`dc_designer.core.redesign.redesign_step` with the node's gain-in-force estimate,
+answered as the JSON body and the gain. The JSON is built here, not in the node: the node's
+service thread shares the GIL with the recording, which takes it for every message of a
+full-speed loop, so every bit of Python work left to that thread lengthens the answer.
+"""
+
+from dataclasses import dataclass, replace
+import os
+from typing import Optional
+
+from dc_common.affinity import pin_process
+from dc_designer.core.redesign import designer_acceptance, FittedGain, redesign_step
+from dc_designer.experiments.parallel import spawn_pool
+import numpy as np
+
+NICE = 10
+
+
+@dataclass(frozen=True)
+class RedesignRequest:
+    """
+    Everything one redesign needs, sent to the solver process.
+
+    Attributes
+    ----------
+    X, U : ndarray
+        The recorded pairs, oldest first.
+    model : PlantModel
+        The design's model.
+    config : DesignConfig
+        The design settings.
+    accept : tuple of (rollouts, horizon) or None
+        The acceptance test, or none.
+    pairs_under_gain : int or None
+        Pairs recorded since the last published gain (``None``: none was published).
+    seed : int
+        Seed of the acceptance test and of a ``fixedpoint`` design's rollouts (the node
+        passes the redesign's iteration number).
+
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    model: object
+    config: object
+    accept: Optional[tuple] = None
+    pairs_under_gain: Optional[int] = None
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class RedesignReply:
+    """
+    The solver process's answer: ``body`` (the reply's JSON object) and ``K``.
+
+    ``K`` is the gain to publish (``None``: none).
+    """
+
+    body: dict
+    K: Optional[np.ndarray] = None
+
+
+def _init_solver(cpus):
+    """Set up the solver process: low priority, the node's CPUs."""
+    os.nice(NICE)
+    if cpus:
+        pin_process(set(cpus))
+
+
+def _warm_up():
+    """Return the pid once the design core is imported (it is, at module level)."""
+    return os.getpid()
+
+
+def start_solver(cpus=None):
+    """Return the one-process pool of the solver, already started."""
+    return spawn_pool(1, initializer=_init_solver, initargs=(sorted(cpus or ()),),
+                      warm_up=_warm_up)
+
+
+def redesign(request):
+    """
+    Run one redesign step for the node; return its outcome.
+
+    The outcome is a :class:`~dc_designer.core.redesign.RedesignOutcome`. The gain in force,
+    for the acceptance test, is fitted to the newest pairs recorded under it
+    (:class:`~dc_designer.core.redesign.FittedGain`).
+    """
+    config = replace(request.config, seed=int(request.seed))
+    acceptance = None if request.accept is None else designer_acceptance(*request.accept)
+    return redesign_step(request.X, request.U, request.model, config,
+                         incumbent=FittedGain(request.pairs_under_gain),
+                         acceptance=acceptance, seed=request.seed)
+
+
+def redesign_reply(request):
+    """Run :func:`redesign`; return its :class:`RedesignReply`."""
+    outcome = redesign(request)
+    return RedesignReply(body=outcome.to_json_dict(), K=outcome.K)

@@ -1,0 +1,1 @@
+"""Recording the loop's pairs and keeping data sets and results on disk (no rclpy)."""

@@ -1,0 +1,106 @@
+"""
+Data sets and design results on disk, written atomically (write, fsync, rename).
+
+A data set is an ``.npz`` with ``X`` of shape ``(N, n_x)``, ``U`` of shape ``(N, n_u)`` and,
+optionally, ``X_next`` of shape ``(N, n_x)`` (the successor of each state) and ``stamps``
+(``(N,)`` int64 nanoseconds). The designer node saves this format and the ``design`` CLI
+reads it.
+"""
+
+import json
+import os
+import tempfile
+
+from dc_common.jsonable import json_ready
+import numpy as np
+
+
+class DataFileError(ValueError):
+    """A data file is missing, unreadable or not of the expected layout."""
+
+
+def _umask():
+    """Return the process's umask (reading it means setting it: set it straight back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _atomic_write(path, write):
+    """
+    Write via ``write(file_object)`` into a temp file beside ``path``, then rename.
+
+    The file gets the permissions a plain ``open`` would give it (``0o666`` less the umask),
+    not the temp file's private ``0o600``.
+    """
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix='.' + os.path.basename(path) + '.',
+                               suffix='.tmp')
+    try:
+        with os.fdopen(fd, 'wb') as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_dataset(path, X, U, X_next=None, stamps=None, **extra):
+    """Save a data set atomically; extra arrays are stored beside ``X`` and ``U``."""
+    arrays = {'X': np.asarray(X, dtype=float), 'U': np.asarray(U, dtype=float)}
+    if X_next is not None:
+        arrays['X_next'] = np.asarray(X_next, dtype=float)
+    if stamps is not None:
+        arrays['stamps'] = np.asarray(stamps, dtype=np.int64)
+    arrays.update({key: np.asarray(value) for key, value in extra.items()})
+    _atomic_write(path, lambda handle: np.savez(handle, **arrays))
+
+
+def load_dataset(path):
+    """
+    Load a data set.
+
+    Returns
+    -------
+    dict
+        ``X``, ``U`` and, when present, ``X_next`` and ``stamps`` (other arrays too).
+
+    Raises
+    ------
+    DataFileError
+        The file cannot be read or lacks ``X``/``U`` of consistent shapes.
+
+    """
+    try:
+        with np.load(os.fspath(path), allow_pickle=False) as archive:
+            data = {key: archive[key] for key in archive.files}
+    except (OSError, ValueError) as error:
+        raise DataFileError('data file %s: cannot read it as .npz (%s)' % (path, error)) \
+            from None
+    for key in ('X', 'U'):
+        if key not in data:
+            raise DataFileError('data file %s: expected an array %r, found %s'
+                                % (path, key, sorted(data)))
+        if data[key].ndim != 2:
+            raise DataFileError('data file %s: %s: expected a 2-D array (N, n) but found '
+                                'shape %s' % (path, key, data[key].shape))
+    n = data['X'].shape[0]
+    if data['U'].shape[0] != n:
+        raise DataFileError('data file %s: X has %d rows but U has %d'
+                            % (path, n, data['U'].shape[0]))
+    if 'X_next' in data and data['X_next'].shape != data['X'].shape:
+        raise DataFileError('data file %s: X_next: expected shape %s but found %s'
+                            % (path, data['X'].shape, data['X_next'].shape))
+    return data
+
+
+def save_json(path, obj):
+    """Write ``obj`` as indented, strict JSON atomically (non-finite floats as ``null``)."""
+    text = json.dumps(json_ready(obj), indent=2, sort_keys=False, allow_nan=False) + '\n'
+    _atomic_write(path, lambda handle: handle.write(text.encode()))

@@ -1,0 +1,169 @@
+"""
+The plant node's parameters: the schema and the validated configuration (no rclpy).
+
+:data:`PLANT_PARAMETERS` is the declarative table the node declares (with the common
+``executor`` and ``cpu_affinity``); :func:`plant_config` checks a whole set of values,
+including the rules between parameters (the sizes of ``x0`` and ``W`` follow the model), and
+returns a :class:`PlantConfig`. Only :data:`RUNTIME_PARAMETERS` may change while the node
+runs.
+"""
+
+from dataclasses import dataclass, replace
+import math
+
+from dc_common.parameters import (check_values, choice, flag, floats, integer, number,
+                                  ParameterError)
+from dc_common.validation import check_psd
+from dc_plant.model.models import make_model, MODELS
+import numpy as np
+
+NS_PER_S = 1_000_000_000
+MODES = ('lockstep', 'realtime')
+DIVERGENCE_POLICIES = ('halt', 'reset')
+MAX_RATE_HZ = 100_000.0
+
+PLANT_PARAMETERS = (
+    choice('model', 'paper_example', 'plant model', sorted(MODELS, reverse=True),
+           read_only=True),
+    floats('linear.A', "model 'linear': A, n_x*n_x values row-major", read_only=True),
+    floats('linear.B', "model 'linear': B, n_x*n_u values row-major", read_only=True),
+    floats('x0', 'initial state, n_x values (empty: zeros)', read_only=True),
+    floats('W', 'process noise covariance, n_x*n_x values row-major or n_x diagonal values '
+           '(empty: the model default)', read_only=True),
+    integer('seed', 0, 'seed of the process noise generator', read_only=True),
+    number('dt', 0.1, 'step length in seconds; only sets the stamps k*dt',
+           'a positive step length in seconds (at least 1e-9)', read_only=True),
+    choice('mode', 'lockstep', "'lockstep' (step on each answer) or 'realtime' (step at "
+           'rate_hz)', MODES, read_only=True),
+    number('rate_hz', 100.0, 'realtime step rate in Hz', 'a rate in Hz in (0, %g]'
+           % MAX_RATE_HZ, high=MAX_RATE_HZ),
+    number('input_timeout_s', 1.0, 'lockstep: apply the held input after this many seconds',
+           'a positive number of seconds'),
+    number('divergence_bound', 100.0, 'the state diverged when |x|_inf reaches this bound',
+           'a positive finite bound', read_only=True),
+    choice('on_divergence', 'halt', "'halt' (stop stepping) or 'reset' (back to x0, k "
+           'continues)', DIVERGENCE_POLICIES, read_only=True),
+    flag('wait_for_designer', True, 'wait for the designer to subscribe /dc/state and '
+         '/dc/input before the first step', read_only=True),
+    number('input_bound', 1e6, 'inputs with |u|_inf above this are refused',
+           'a positive finite bound', read_only=True),
+    integer('max_steps', 0, 'stop stepping once k reaches this (0: unlimited)',
+            read_only=True),
+)
+RUNTIME_PARAMETERS = tuple(spec.name for spec in PLANT_PARAMETERS if not spec.read_only)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Validated parameters of the plant node (see :func:`plant_config`)."""
+
+    model: str
+    linear_A: np.ndarray
+    linear_B: np.ndarray
+    x0: np.ndarray
+    W: np.ndarray
+    seed: int
+    dt: float
+    mode: str
+    rate_hz: float
+    input_timeout_s: float
+    divergence_bound: float
+    on_divergence: str
+    wait_for_designer: bool
+    input_bound: float
+    max_steps: int
+
+    def build_model(self):
+        """Return the plant model these parameters name."""
+        if self.model == 'linear':
+            return make_model('linear', A=self.linear_A, B=self.linear_B, W=self.W)
+        return make_model(self.model)
+
+    def with_runtime(self, name, value):
+        """Return a copy with the run-time parameter ``name`` set to its checked ``value``."""
+        return replace(self, **{name: check_runtime_parameter(name, value)})
+
+
+def check_runtime_parameter(name, value):
+    """
+    Return the checked value of a parameter that may change at run time.
+
+    Raises
+    ------
+    ParameterError
+        ``name`` is fixed at start-up, or ``value`` is invalid.
+
+    """
+    spec = next((spec for spec in PLANT_PARAMETERS if spec.name == name), None)
+    if spec is None or spec.read_only:
+        raise ParameterError(name, 'fixed at start-up (only %s may change at run time)'
+                             % ', '.join(RUNTIME_PARAMETERS))
+    return spec.validate(value)
+
+
+def _linear_model(A, B):
+    """Return the linear model of flat ``A``, ``B``, naming the parameter that is wrong."""
+    n_x = int(round(math.sqrt(A.size)))
+    if A.size == 0 or n_x * n_x != A.size:
+        raise ParameterError('linear.A', 'expected n_x*n_x values (row-major, n_x >= 1) but '
+                                         'found %d' % A.size)
+    if B.size == 0 or B.size % n_x:
+        raise ParameterError('linear.B', 'expected n_x*n_u values (row-major, n_x=%d, n_u >= '
+                                         '1) but found %d' % (n_x, B.size))
+    return make_model('linear', A=A.reshape(n_x, n_x), B=B.reshape(n_x, -1))
+
+
+def plant_config(values):
+    """
+    Check the plant node's parameters and return them as a :class:`PlantConfig`.
+
+    Parameters
+    ----------
+    values : dict
+        Parameter name to value, as ROS delivers them; missing names take the defaults.
+
+    Raises
+    ------
+    ParameterError
+        The first invalid parameter, with what was expected and what was found.
+
+    """
+    p = check_values(PLANT_PARAMETERS, values)
+    A, B = p['linear.A'], p['linear.B']
+    if p['model'] == 'linear':
+        model = _linear_model(A, B)
+        A, B = model.A, model.B
+    else:
+        for name, array in (('linear.A', A), ('linear.B', B)):
+            if array.size:
+                raise ParameterError(name, "only used with model 'linear'; expected it empty "
+                                           'with model %r' % p['model'])
+        model = make_model(p['model'])
+    n_x = model.n_x
+    x0 = p['x0']
+    if x0.size == 0:
+        x0 = np.zeros(n_x)
+    elif x0.size != n_x:
+        raise ParameterError('x0', 'expected %d values (n_x) but found %d' % (n_x, x0.size))
+    W = p['W']
+    if W.size == 0:
+        W = model.W.copy()
+    elif W.size not in (n_x, n_x * n_x):
+        raise ParameterError('W', 'expected %d values (n_x*n_x, row-major) or %d (diagonal) '
+                                  'but found %d' % (n_x * n_x, n_x, W.size))
+    try:
+        W = check_psd('W', W, n_x)
+    except ValueError as error:
+        raise ParameterError.wrap('W', error) from None
+    if round(p['dt'] * NS_PER_S) < 1:
+        raise ParameterError('dt', 'expected at least 1e-9 s but found %r' % p['dt'])
+    if np.max(np.abs(x0)) >= p['divergence_bound']:
+        raise ParameterError('x0', 'expected |x0|_inf below divergence_bound=%g but found %g'
+                             % (p['divergence_bound'], np.max(np.abs(x0))))
+    return PlantConfig(model=p['model'], linear_A=A, linear_B=B, x0=x0, W=W, seed=p['seed'],
+                       dt=p['dt'], mode=p['mode'], rate_hz=p['rate_hz'],
+                       input_timeout_s=p['input_timeout_s'],
+                       divergence_bound=p['divergence_bound'],
+                       on_divergence=p['on_divergence'],
+                       wait_for_designer=p['wait_for_designer'],
+                       input_bound=p['input_bound'], max_steps=p['max_steps'])

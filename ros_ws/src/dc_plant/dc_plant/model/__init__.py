@@ -1,0 +1,1 @@
+"""Plant models and their vectorised closed-loop simulation (pure: numpy, no rclpy)."""

@@ -1,0 +1,103 @@
+"""
+Vectorised closed-loop simulation for Monte Carlo experiments (no rclpy).
+
+Runs ``T`` independent trials of ``x_{k+1} = f(x_k, u_k) + w_k`` with
+``u_k = K x_k + v_k`` at once, each trial with its own gain if wanted.
+"""
+
+from dataclasses import dataclass
+
+from dc_common.validation import psd_factor
+import numpy as np
+
+
+@dataclass
+class ClosedLoopRun:
+    """
+    Trajectories and verdicts of a batch of closed-loop trials.
+
+    Attributes
+    ----------
+    X : ndarray, shape (T, steps + 1, n_x)
+        States ``x_0 .. x_steps``; NaN after a trial diverged (its state is frozen).
+    U : ndarray, shape (T, steps, n_u)
+        Inputs ``u_0 .. u_{steps-1}``.
+    stable : ndarray of bool, shape (T,)
+        Every state finite and ``max_k |x_k|_inf < bound``.
+    cost : ndarray, shape (T,)
+        Mean over the steps of ``x_k' Q x_k + u_k' R u_k`` (k = 0..steps-1); ``inf`` when
+        the trial is not stable.
+
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    stable: np.ndarray
+    cost: np.ndarray
+
+
+def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None, Q=None,
+                         R=None, bound=100.0):
+    """
+    Simulate ``trials`` closed loops of ``model`` under ``u = K x + v``.
+
+    Parameters
+    ----------
+    model : dc_plant.model.models.PlantModel
+        The plant.
+    K : array_like, shape (n_u, n_x) or (trials, n_u, n_x)
+        One gain for all trials, or one per trial.
+    steps : int
+        Number of steps.
+    rng : numpy.random.Generator
+        Source of the process noise ``w ~ N(0, W)`` and exploration noise ``v ~ N(0, V)``.
+    x0 : array_like, shape (n_x,) or (trials, n_x), optional
+        Initial state of every trial, or one per trial; default zero.
+    trials : int
+        Number of independent trials.
+    V, W, Q, R : array_like, optional
+        Default to the model's.
+    bound : float
+        A trial whose ``|x|_inf`` reaches ``bound`` (or becomes non-finite) is unstable;
+        it is frozen from then on so that no overflow propagates.
+
+    """
+    n_x, n_u = model.n_x, model.n_u
+    K = np.asarray(K, dtype=float)
+    if K.shape == (n_u, n_x):
+        K = np.broadcast_to(K, (trials, n_u, n_x))
+    if K.shape != (trials, n_u, n_x):
+        raise ValueError('K: expected shape (%d, %d) or (%d, %d, %d) but found %s'
+                         % (n_u, n_x, trials, n_u, n_x, K.shape))
+    V = model.V if V is None else np.asarray(V, dtype=float)
+    W = model.W if W is None else np.asarray(W, dtype=float)
+    Q = model.Q if Q is None else np.asarray(Q, dtype=float)
+    R = model.R if R is None else np.asarray(R, dtype=float)
+    chol_w = psd_factor(W)
+    chol_v = psd_factor(V)
+    X = np.full((trials, steps + 1, n_x), np.nan)
+    U = np.full((trials, steps, n_u), np.nan)
+    if x0 is None:
+        x = np.zeros((trials, n_x))
+    else:
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape not in ((n_x,), (trials, n_x)):
+            raise ValueError('x0: expected shape (%d,) or (%d, %d) but found %s'
+                             % (n_x, trials, n_x, x0.shape))
+        x = np.broadcast_to(x0, (trials, n_x)).copy()
+    X[:, 0] = x
+    alive = np.all(np.isfinite(x), axis=1) & (np.max(np.abs(x), axis=1) < bound)
+    for k in range(steps):
+        v = rng.standard_normal((trials, n_u)) @ chol_v.T
+        w = rng.standard_normal((trials, n_x)) @ chol_w.T
+        u = np.einsum('tij,tj->ti', K, x) + v
+        with np.errstate(over='ignore', invalid='ignore'):
+            x_next = model.step(x, u, w)
+        U[alive, k] = u[alive]
+        alive &= np.all(np.isfinite(x_next), axis=1) & (np.max(np.abs(x_next), axis=1) < bound)
+        x = np.where(alive[:, None], x_next, 0.0)
+        X[alive, k + 1] = x[alive]
+    stage = np.einsum('tki,ij,tkj->tk', X[:, :-1], Q, X[:, :-1]) + \
+        np.einsum('tki,ij,tkj->tk', U, R, U)
+    cost = np.where(alive, np.mean(stage, axis=1) if steps else 0.0, np.inf)
+    return ClosedLoopRun(X=X, U=U, stable=alive, cost=cost)
