@@ -1,0 +1,116 @@
+#!/bin/bash
+# Regenerate the measurements quoted in docs/results/: the JSON and text files in
+# docs/results/data/ and the figures in docs/results/. Each results page names the command
+# behind each figure; this script runs them all (or the topics given) in that order:
+#
+#   tools/regenerate_results.sh [reproduction] [relaxations] [iterate] [speed] [live_demo] [soak]
+#
+# About 80 minutes on 2 cores for all of them. Run it on an otherwise idle machine (the speed
+# figures need one), after `make build`. DDS stays on this machine; every loop takes a ROS
+# domain of its own.
+set -eo pipefail
+cd "$(dirname "$0")/.."
+source .venv/bin/activate
+source ros_ws/install/setup.bash  # not under set -u: colcon's scripts read unset variables
+set -u
+export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
+BIN=ros_ws/install/dc_designer/lib/dc_designer
+DATA=docs/results/data
+FIGURES=docs/results
+mkdir -p "$DATA"
+topics=("$@")
+[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak)
+
+say() { echo "[$(date +%H:%M:%S)] $*"; }
+
+reproduction() {
+    for mode in strict published soft scenario trim fixedpoint; do
+        say "reproduce --mode $mode (1000 trials)"
+        plot=()
+        [ "$mode" = published ] && plot=(--plot "$FIGURES/figure1_published.png")
+        "$BIN/reproduce" --mode "$mode" --trials 1000 --seed 0 --workers 2 --no-progress \
+            --json "$DATA/reproduce_$mode.json" "${plot[@]}"
+    done
+    say 'published mode, 300 trials, with the gamma sweep'
+    "$BIN/reproduce" --mode published --trials 300 --seed 0 --workers 2 --no-progress --sweep \
+        --json "$DATA/published_300.json" --sweep-json "$DATA/published_300_sweep.json"
+    for departure in w-zero z1-published first-hull-dc normalise-n read-iterate nan-stable; do
+        say "published mode, 300 trials, --no-$departure"
+        "$BIN/reproduce" --mode published --trials 300 --seed 0 --workers 2 --no-progress \
+            "--no-$departure" --json "$DATA/published_300_no_$departure.json"
+    done
+}
+
+relaxations() {
+    say 'yardstick'
+    python tools/yardstick.py --json "$DATA/yardstick.json"
+    say 'probe_relaxations (10 grids, 200 closed loops per gain)'
+    python tools/probe_relaxations.py --seeds 10 --trials 200 | tee "$DATA/probe_relaxations.txt"
+    say 'probe_fixedpoint (60 trials, four slack penalties)'
+    python tools/probe_fixedpoint.py --trials 60 | tee "$DATA/probe_fixedpoint.txt"
+}
+
+summarise_iterate() {  # full iterate JSON -> the committed summary (no per-design records)
+    python - "$1" "$2" <<'PYTHON'
+import json
+import sys
+
+with open(sys.argv[1]) as handle:
+    report = json.load(handle)
+omitted = ['designs', 'K_path']
+summary = {key: value for key, value in report.items() if key not in omitted}
+summary['omitted'] = omitted
+with open(sys.argv[2], 'w') as handle:
+    json.dump(summary, handle, indent=1)
+    handle.write('\n')
+PYTHON
+}
+
+iterate_run() {  # name, then iterate's options
+    local name=$1
+    shift
+    say "iterate $name: $*"
+    mkdir -p out/results
+    "$BIN/iterate" --seeds 20 --redesigns 20 --workers 2 --no-progress \
+        --json "out/results/iterate_$name.json" "$@"
+    summarise_iterate "out/results/iterate_$name.json" "$DATA/iterate_$name.json"
+}
+
+iterate() {
+    iterate_run soft_accept --relax soft --window 2000 --accept simulate \
+        --plot "$FIGURES/iterate_accept.png"
+    iterate_run soft_accept_seed1 --relax soft --window 2000 --accept simulate --seed 1
+    iterate_run soft_accept_gamma0 --relax soft --window 2000 --accept simulate --gamma 0
+    iterate_run soft_accept_gamma100 --relax soft --window 2000 --accept simulate --gamma 100
+    iterate_run trim_accept --relax trim --window 2000 --accept simulate
+    iterate_run trim --relax trim
+    iterate_run trim_gamma0 --relax trim --gamma 0
+    iterate_run trim_gamma100 --relax trim --gamma 100
+    iterate_run soft_k0 --relax soft --k0=-0.1,-1
+    iterate_run scenario_k0 --relax scenario --k0=-0.1,-1
+    iterate_run yardstick_fixed --relax none --k0=-0.1026,-1.7815
+}
+
+speed() {
+    say 'bench'
+    "$BIN/bench" --json "$DATA/bench.json" | tee "$DATA/bench.txt"
+    say 'Table-1 protocol, strict mode, 1000 trials, wall time with start-up'
+    { /usr/bin/time -f '%e s wall' "$BIN/reproduce" --mode strict --trials 1000 --workers 2 \
+        --no-progress; } 2>&1 | tail -1 | tee "$DATA/reproduce_strict_wall.txt"
+}
+
+live_demo() {
+    say 'live demo (make demo)'
+    python tools/run_demo.py --json "$DATA/live_demo.json" --plot "$FIGURES/live_demo.png" \
+        --log-dir out/live_demo_run | tee "$DATA/live_demo.txt"
+}
+
+soak() {
+    say 'soak (make soak)'
+    "$BIN/soak" --out "$DATA/soak.json" | tee "$DATA/soak.txt"
+}
+
+for topic in "${topics[@]}"; do
+    "$topic"
+done
+say done
