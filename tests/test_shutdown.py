@@ -21,6 +21,7 @@ from probes import alive, counter, K_START, LINEAR, LINEAR_W
 import pytest
 
 EXIT_WAIT_S = 15.0
+CHILDREN_WAIT_S = 5.0
 # name -> (signal the process group, seconds before one more SIGINT to each node or None)
 WAYS = {
     'kill_pid': (False, None),
@@ -60,6 +61,12 @@ def stops(start_loop):
         children = {process.role: descendants(process.pid) for process in loop.processes}
         interrupt(loop.processes, group, second_after_s)
         codes = {process.role: process.wait(EXIT_WAIT_S) for process in loop.processes}
+        # The designer's children (the solver and multiprocessing's resource tracker) end
+        # once it has gone: the tracker on the end of its pipe, within moments.
+        deadline = time.monotonic() + CHILDREN_WAIT_S
+        while any(alive(pid) for pids in children.values() for pid in pids) and \
+                time.monotonic() < deadline:
+            time.sleep(0.05)
         left = [pid for pids in children.values() for pid in pids if alive(pid)]
         logs = {process.role: process.log_text() for process in loop.processes}
         loop.stop()  # whatever still runs (a failure) is stopped and reported
