@@ -56,6 +56,7 @@ MAX_STEPS = {'single': 15000, 'events': 15000}
 # Far above any answer time: every step waits for the input answering its state.
 LOCKSTEP_TIMEOUT_S = 10.0
 QUIESCENCE_TIMEOUT_S = 10.0
+PROGRESS_TIMEOUT_S = 30.0
 REDESIGN_AFTER_STEPS = 500
 # Steps skipped after the controller reported the new gain: the gain arrives within ms of
 # its publication and the report comes up to 1 s later; this is slack on top.
@@ -164,6 +165,11 @@ def certified_run(start_loop, request):
     run['plant_early'] = loop.diagnostics('dc_plant')
     loop.wait_for(lambda: designer_samples(observer) >= REDESIGN_AFTER_STEPS, 60.0,
                   '%d pairs recorded by the designer' % REDESIGN_AFTER_STEPS)
+    # Progress, not a rate: a reliable sample lost on a loaded machine is resent after the
+    # writer's next heartbeat, and a lockstep loop then pauses for a second or more.
+    early_step = int(run['plant_early']['step'])
+    loop.wait_for(lambda: int((observer.diagnostics('dc_plant') or {}).get('step', 0))
+                  > early_step, PROGRESS_TIMEOUT_S, 'the plant to step on')
     run['plant_later'] = loop.diagnostics('dc_plant')
     redesign_and_await_gain(loop, run, timeout_s=60.0)
     if run['success']:
