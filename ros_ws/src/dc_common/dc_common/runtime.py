@@ -5,13 +5,13 @@ How every node of the loop runs: executors, CPU pinning, signals, start and stop
 
 - DDS discovery is confined to this machine unless the caller chose a range
   (:func:`dc_common.ros_env.confine_to_localhost`);
-- SIGINT and SIGTERM only set an event that the spin loop polls (every
+- SIGINT and SIGTERM only set a flag that the spin loop polls (every
   :data:`SPIN_POLL_S`). rclpy's own handler is not installed: it shuts the context down from
   inside the signal, while an executor may be waiting on it or taking a message (which can
   crash a node with SIGSEGV, or end it with a ``RuntimeError`` from a take in flight), and
   a second SIGINT during the shutdown (a terminal's Ctrl-C reaches every process of the
   foreground group, and ``ros2 launch`` forwards its own SIGINT on top) would raise
-  ``KeyboardInterrupt`` in the middle of the clean-up. With the event, any number of
+  ``KeyboardInterrupt`` in the middle of the clean-up. With the flag, any number of
   signals means one orderly stop, and the node exits 0;
 - a bad parameter ends the process with status 2 after one log line naming it.
 
@@ -107,20 +107,24 @@ def declare_parameters(node, schema, configure):
 
 class StopRequest:
     """
-    SIGINT and SIGTERM set :attr:`event`; nothing else happens in the signal handler.
+    SIGINT and SIGTERM set a flag; nothing else happens in the signal handler.
 
     Install it in the main thread before ``rclpy.init``; any number of signals is one stop.
+    The handler takes no lock (a ``threading.Event`` would): Python runs a handler between
+    two bytecodes of the main thread, so a signal that lands while the previous one's handler
+    holds a lock runs the next handler inside it, and that one then waits forever on the lock.
+    Assigning an attribute is atomic, and :meth:`is_set` is all the spin loop polls.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
-        self.event = threading.Event()
+        self._requested = False
         for signum in self.SIGNALS:
             signal.signal(signum, self._handle)
 
     def _handle(self, signum, frame):
-        self.event.set()
+        self._requested = True
 
     def ignore_further(self):
         """
@@ -136,7 +140,7 @@ class StopRequest:
 
     def is_set(self):
         """Tell whether a stop was requested."""
-        return self.event.is_set()
+        return self._requested
 
 
 def make_executor(node, kind):
@@ -152,6 +156,9 @@ def make_executor(node, kind):
 def spin(node, kind, stop_event=None, poll_s=SPIN_POLL_S):
     """
     Spin ``node`` with the executor ``kind`` until ``stop_event`` is set or the context ends.
+
+    ``stop_event`` is anything with ``is_set()``: a ``threading.Event`` or a
+    :class:`StopRequest`.
 
     ``spin_once(timeout_sec=poll_s)`` in a loop (for both executors), so a stop request is
     seen within ``poll_s``.
@@ -240,7 +247,7 @@ def run_node(node_class, args=None, background_nodes=None):
     try:
         node = node_class()
         spinner = ThreadSpinner(background_nodes(node) if background_nodes else ()).start()
-        spin(node, node.executor_kind, stop.event)
+        spin(node, node.executor_kind, stop)
     except ParameterError as error:
         rclpy.logging.get_logger(getattr(node_class, 'NODE_NAME', 'dc_node')).fatal(
             'invalid parameter %s' % error)

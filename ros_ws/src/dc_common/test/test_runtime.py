@@ -78,6 +78,38 @@ def test_any_number_of_signals_is_one_stop_request():
             signal.signal(signum, handler)
 
 
+SIGNAL_TARGET = """
+import time
+from dc_common.runtime import StopRequest
+
+stop = StopRequest()
+print('ready', flush=True)
+end = time.monotonic() + 2.0
+while time.monotonic() < end:  # bytecode, so handlers run between instructions
+    pass
+print('stop requested' if stop.is_set() else 'no stop', flush=True)
+"""
+
+
+def test_a_burst_of_signals_never_deadlocks_the_handler():
+    # 5000 SIGINTs as fast as os.kill goes: many land while the previous handler runs, so
+    # the next one runs inside it. A handler that took a lock (threading.Event.set) hung
+    # here in 3 of 5 runs.
+    for _ in range(3):
+        target = subprocess.Popen([sys.executable, '-c', SIGNAL_TARGET],
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            assert target.stdout.readline().strip() == 'ready'
+            for _ in range(5000):
+                os.kill(target.pid, signal.SIGINT)
+            output, _ = target.communicate(timeout=30)
+        finally:
+            if target.poll() is None:
+                target.kill()
+        assert target.returncode == 0, output
+        assert output.strip() == 'stop requested', output
+
+
 PROBE = """
 import sys
 from dc_common.runtime import declare_parameters, run_node
