@@ -25,7 +25,6 @@ variance ``V sqrt(2 / n)``, and the least-squares gain ``K_hat`` of ``u`` on ``x
 and the chi-square quantile at ``1e-4`` (false alarm rate about 1e-5 per check).
 """
 
-import json
 import math
 import os
 import time
@@ -35,16 +34,13 @@ from dc_designer.harness.processes import descendants, find_install_root, read_e
 from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
+from probes import controller_gain, K_START, LINEAR, LINEAR_W, PAPER_K0, PROGRESS_TIMEOUT_S
 import pytest
 
 Z = 4.5
 CHI2_2DOF_1E4 = -2.0 * math.log(1e-4)  # chi2(2) quantile at 1 - 1e-4 (18.4)
 
-LINEAR_A = [1.02, 0.1, 0.0, 0.95]
-LINEAR_B = [0.0, 0.5]
-LINEAR_W = [0.02, 0.0, 0.0, 0.02]
 V = 0.05
-K_START = [-0.4, -0.5]  # A + B K_START has spectral radius ~0.94
 # A small DC weight, so that the new gain differs clearly from K_START (with gamma 10 the
 # design stays within ~0.01 of the gain that produced the data: nothing to tell apart).
 LINEAR_GAMMA = 0.1
@@ -56,14 +52,12 @@ MAX_STEPS = {'single': 15000, 'events': 15000}
 # Far above any answer time: every step waits for the input answering its state.
 LOCKSTEP_TIMEOUT_S = 10.0
 QUIESCENCE_TIMEOUT_S = 10.0
-PROGRESS_TIMEOUT_S = 30.0
 REDESIGN_AFTER_STEPS = 500
 # Steps skipped after the controller reported the new gain: the gain arrives within ms of
 # its publication and the report comes up to 1 s later; this is slack on top.
 SWITCH_MARGIN_STEPS = 100
 MIN_PAIRS_AFTER_SWITCH = 1500
 
-PAPER_K0 = [-0.1, -1.0]
 PAPER_STEPS = 500
 PAPER_PAIRS_AFTER = 1000
 # The fixedpoint loop also runs pinned: plant and controller on the last CPU, the designer
@@ -97,11 +91,6 @@ def gain_fit(X, U, K, covariance):
 def designer_samples(observer):
     """Return the designer's recorded pairs from its newest diagnostics (0 before any)."""
     return int((observer.diagnostics('dc_designer') or {}).get('samples', 0))
-
-
-def controller_gain(values):
-    """Return ``(version, K)`` from the controller's diagnostics values."""
-    return int(values['gain_version']), np.array(json.loads(values['gain']), dtype=float)
 
 
 def redesign_and_await_gain(loop, run, timeout_s):
@@ -148,7 +137,7 @@ def certified_run(start_loop, request):
     Twice: every node spun by the SingleThreadedExecutor, then by the EventsExecutor
     (parameter ``executor``), so the faster executor is held to the same counts.
     """
-    matrices = {'linear.A': LINEAR_A, 'linear.B': LINEAR_B, 'executor': request.param}
+    matrices = dict(LINEAR, executor=request.param)
     max_steps = MAX_STEPS[request.param]
     loop = start_loop(
         'linear_%s' % request.param,
@@ -210,8 +199,8 @@ class TestCertifiedRedesign:
         K = np.array(body['K'], dtype=float)
         assert K.shape == (1, 2) and np.all(np.isfinite(K))
         # Independent check of the certificate's claim on the true plant.
-        A = np.reshape(LINEAR_A, (2, 2))
-        B = np.reshape(LINEAR_B, (2, 1))
+        A = np.reshape(LINEAR['linear.A'], (2, 2))
+        B = np.reshape(LINEAR['linear.B'], (2, 1))
         assert max(abs(np.linalg.eigvals(A + B @ K))) < 1.0
 
     def test_controller_applies_the_new_gain(self, certified_run):
@@ -431,8 +420,7 @@ class TestShippedConfiguration:
         before_version, _ = controller_gain(shipped_run['controller_before'])
         version, gain = controller_gain(shipped_run['controller_after'])
         assert version == before_version + 1
-        np.testing.assert_allclose(gain, np.reshape(shipped_run['body']['K_published'],
-                                                    gain.shape), rtol=1e-12)
+        np.testing.assert_allclose(gain, shipped_run['body']['K_published'], rtol=1e-12)
 
     def test_processes_confined_to_localhost(self, shipped_run):
         assert_confined(shipped_run['loop'])

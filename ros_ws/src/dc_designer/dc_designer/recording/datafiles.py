@@ -9,7 +9,7 @@ reads it.
 
 import json
 import os
-import tempfile
+import secrets
 
 from dc_common.jsonable import json_ready
 import numpy as np
@@ -19,31 +19,33 @@ class DataFileError(ValueError):
     """A data file is missing, unreadable or not of the expected layout."""
 
 
-def _umask():
-    """Return the process's umask (reading it means setting it: set it straight back)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
+def _open_temp(path):
+    """
+    Create a new temp file beside ``path``; return ``(fd, temp path)``.
+
+    Opened with mode ``0o666``, so the kernel applies the umask and the file gets the
+    permissions a plain ``open`` would give it (``tempfile.mkstemp`` makes it ``0o600``).
+    """
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    while True:
+        tmp = os.path.join(directory, '.%s.%s.tmp' % (os.path.basename(path),
+                                                      secrets.token_hex(6)))
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), tmp
+        except FileExistsError:
+            continue
 
 
 def _atomic_write(path, write):
-    """
-    Write via ``write(file_object)`` into a temp file beside ``path``, then rename.
-
-    The file gets the permissions a plain ``open`` would give it (``0o666`` less the umask),
-    not the temp file's private ``0o600``.
-    """
+    """Write via ``write(file_object)`` into a temp file beside ``path``, then rename."""
     path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix='.' + os.path.basename(path) + '.',
-                               suffix='.tmp')
+    fd, tmp = _open_temp(path)
     try:
         with os.fdopen(fd, 'wb') as handle:
             write(handle)
             handle.flush()
             os.fsync(handle.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
