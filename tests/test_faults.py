@@ -46,7 +46,10 @@ def designer_kill_run(start_loop):
                'on_divergence': 'reset', 'input_timeout_s': 10.0},
         controller={'K': PAPER_K0, 'seed': 22},
         designer={'model': 'paper_example', 'formulation': 'dc', 'gamma': 10.0,
-                  'relax': 'scenario', 'min_samples': 50, 'persist_every': PERSIST_EVERY},
+                  'relax': 'scenario', 'min_samples': 50, 'persist_every': PERSIST_EVERY,
+                  # The relaxed gains here have no certificate and no validation: this
+                  # test is about the faults, so it asks for them to be published anyway.
+                  'publish_unproven': True},
         probe=Probe)
     output_dir = loop.params['designer']['output_dir']
     run = {'loop': loop}
@@ -137,6 +140,7 @@ class TestDesignerKilled:
         body = designer_kill_run['body']
         assert body['status'] == 'optimal' and body['relaxation'] == 'soft', body
         assert designer_kill_run['success'] is True and body['published'] is True, body
+        assert body['publish_basis'] == 'user_override', body
         assert body['samples'] >= designer_kill_run['restored2'][1], body  # in all
         assert counter(designer_kill_run['designer_final'], 'samples') > \
             designer_kill_run['restored2'][1]

@@ -14,7 +14,7 @@ process that records ``/dc/state``, ``/dc/input`` and ``/diagnostics`` and calls
   conservative gain ``K0`` is infeasible: the redesign is refused and ``K0`` stays in force.
 * ``TestFixedPointRedesign``: the same loop with ``relax: fixedpoint``: the designer
   iterates design and data region on the model in its solver process and publishes a gain
-  certified on its own closed-loop samples, with that scope in the answer.
+  that is not certified but validated on fresh model rollouts, with that bound in the answer.
 * ``TestShippedConfiguration``: the parameters the launch file loads, as installed: the
   first redesign after the demo's first block publishes a gain, and the controller takes it.
 
@@ -195,6 +195,8 @@ class TestCertifiedRedesign:
         assert certified_run['success'] is True, body
         assert body['status'] == 'optimal', body
         assert body['certified'] is True and body['published'] is True, body
+        assert body['publish_basis'] == 'certificate', body
+        assert body['scope']['points'] == body['n_samples'], 'certified at every point'
         assert body['n_samples'] >= REDESIGN_AFTER_STEPS
         K = np.array(body['K'], dtype=float)
         assert K.shape == (1, 2) and np.all(np.isfinite(K))
@@ -355,13 +357,15 @@ class TestFixedPointRedesign:
                 children += pid != process.pid
         assert children >= 1, 'the designer solver process was checked too'
 
-    def test_redesign_publishes_a_scoped_gain(self, fixedpoint_run):
+    def test_redesign_publishes_a_validated_gain(self, fixedpoint_run):
         body = fixedpoint_run['body']
         assert fixedpoint_run['success'] is True, body
         assert body['status'] == 'optimal' and body['relaxation'] == 'fixedpoint', body
-        assert body['certified'] is True and body['published'] is True, body
-        assert body['full_hull_certified'] is False, body
-        assert 'closed-loop model samples under the gain itself' in body['certified_scope']
+        # Never certified on this plant; published on its fresh validation's bound.
+        assert body['certified'] is False and body['published'] is True, body
+        assert body['basis'] == body['publish_basis'] == 'validation', body
+        validation = body['validation']
+        assert validation['divergence_upper'] <= 0.02 and validation['rollouts'] == 300, body
         assert body['details']['strict_status'] in ('infeasible', 'uncertified'), body
         assert body['details']['fixedpoint']['rounds_accepted'] >= 1, body
 
@@ -414,6 +418,7 @@ class TestShippedConfiguration:
         body = shipped_run['body']
         assert shipped_run['success'] is True, body
         assert body['status'] == 'optimal' and body['published'] is True, body
+        assert body['publish_basis'] in ('certificate', 'validation'), body
         assert body['relaxation'] == shipped_run['params']['designer']['relax'], body
 
     def test_controller_applies_the_published_step(self, shipped_run):

@@ -3,7 +3,8 @@
 # docs/results/data/ and the figures in docs/results/. Each results page names the command
 # behind each figure; this script runs them all (or the topics given) in that order:
 #
-#   tools/regenerate_results.sh [reproduction] [relaxations] [iterate] [speed] [live_demo] [soak]
+#   tools/regenerate_results.sh [reproduction] [sensitivity] [relaxations] [iterate] [speed]
+#                               [live_demo] [soak]
 #
 # About 80 minutes on 2 cores for all of them. Run it on an otherwise idle machine (the speed
 # figures need one), after `make build`. DDS stays on this machine; every loop takes a ROS
@@ -34,10 +35,25 @@ reproduction() {
     say 'published mode, 300 trials, with the gamma sweep'
     "$BIN/reproduce" --mode published --trials 300 --seed 0 --workers 2 --no-progress --sweep \
         --json "$DATA/published_300.json" --sweep-json "$DATA/published_300_sweep.json"
+    sensitivity
     for departure in w-zero z1-published first-hull-dc normalise-n read-iterate nan-stable; do
         say "published mode, 300 trials, --no-$departure"
         "$BIN/reproduce" --mode published --trials 300 --seed 0 --workers 2 --no-progress \
             "--no-$departure" --json "$DATA/published_300_no_$departure.json"
+    done
+}
+
+sensitivity() {  # the published robust figure against the solver's path, 400 trials a cell
+    for lmi in 2x2 3x3; do
+        for chordal in on off; do
+            for tol in 1e-8 1e-9; do
+                say "published mode, 400 trials, $lmi LMI, chordal $chordal, tol $tol"
+                "$BIN/reproduce" --mode published --trials 400 --seed 0 --workers 2 \
+                    --no-progress --published-lmi "$lmi" --published-chordal "$chordal" \
+                    --published-tol "$tol" \
+                    --json "$DATA/published_400_${lmi}_chordal_${chordal}_tol_${tol}.json"
+            done
+        done
     done
 }
 

@@ -57,7 +57,8 @@ PLANT_DIAGNOSTICS = ('step', 'max_abs_x', 'diverged', 'late_inputs', 'refused_in
 CONTROLLER_DIAGNOSTICS = ('gain_version', 'gain', 'refused_gains', 'refused_states',
                           'gain_source', 'last_refusal', 'inputs_published')
 DESIGNER_DIAGNOSTICS = ('samples', 'unpaired', 'dropped_late', 'last_status', 'last_solve_ms',
-                        'last_certified_scope', 'refused_messages', 'redesigns',
+                        'last_certified_scope', 'last_publish_basis', 'refused_messages',
+                        'redesigns',
                         'published_gains', 'kept_pairs', 'pending_states', 'pending_inputs',
                         'reordered_pairs', 'last_redesign_ms', 'redesign_running',
                         'output_dir')

@@ -43,12 +43,17 @@ dc_designer:
     W: [0.2, 0.0, 0.0, 0.1]
     variant: paper
     # The paper example admits no strict gain ('none' answers infeasible): the soft
-    # relaxation designs one, and the acceptance test publishes only a step that does better
-    # than the gain in force in rollouts on the model.
+    # relaxation designs one, uncertified. The acceptance test takes only a step that does
+    # better than the gain in force in rollouts on the model, and validates it on 300 fresh
+    # ones; it is published only when their 95 % bound on the divergence probability is at
+    # most max_divergence (0 of 300 diverged gives 0.0099).
     relax: soft
     accept: simulate
-    accept_rollouts: 64
+    accept_rollouts: 300
     accept_horizon: 1000
+    max_divergence: 0.02
+    # true would also publish a gain with neither a certificate nor a passing validation.
+    publish_unproven: false
     window: 2000
     min_samples: 20
     # '' = $ROS_HOME/dc_designer (~/.ros/dc_designer): dataset.npz, design_NNNN.json,

@@ -26,12 +26,13 @@ CORE_FORBIDDEN = ('matplotlib', 'os', 'sys', 'io', 'pathlib', 'shutil', 'tempfil
                   'socket', 'pickle', 'json', 'yaml', 'argparse') + ROS_CLIENT
 # The layers of the design core, lowest first: a module imports its own layer or lower.
 CORE_LAYERS = (
-    ('dc_designer.core.moments', 'dc_designer.core.hull', 'dc_designer.core.certificate'),
+    ('dc_designer.core.moments', 'dc_designer.core.hull', 'dc_designer.core.certificate',
+     'dc_designer.core.evidence'),
     ('dc_designer.core.sdp',),
     ('dc_designer.core.config', 'dc_designer.core.results', 'dc_designer.core.design',
      'dc_designer.core.relaxations'),
     ('dc_designer.core.scope',),
-    ('dc_designer.core.acceptance',),
+    ('dc_designer.core.acceptance', 'dc_designer.core.judgement'),
     ('dc_designer.core.redesign',),
     ('dc_designer.core.relaxations.',),  # the relaxation modules (not the registry)
 )

@@ -1,8 +1,7 @@
 """Tests of the simulated trust-region acceptance test (``dc_designer.core.acceptance``)."""
 
-from dc_designer.core.acceptance import (AcceptanceConfig, certify_step_on_data, check_gain,
-                                         fit_gain_in_force, rollout_costs)
-from dc_designer.core.design import DesignConfig
+from dc_designer.core.acceptance import (AcceptanceConfig, check_gain, fit_gain_in_force,
+                                         rollout_costs, validate_gain)
 from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
@@ -101,38 +100,33 @@ def test_common_random_numbers_and_reproducibility():
     assert first == second
 
 
-def test_uncertified_steps_are_passed_over():
-    # The design of the test above: its rollouts take the step alpha = 1/2 (and would
-    # take the shorter ones), but here no step gets a certificate.
+def test_the_accepted_gain_is_validated_on_fresh_rollouts():
+    # The step is chosen by the comparison rollouts; its bound comes from rollouts drawn
+    # after the choice, on a seed stream of their own.
     model = linear_model()
     states, _ = recorded_states(model, K_POOR)
-    K_far = K_POOR + 6.0 * (lqr_gain(model) - K_POOR)
-    seen = []
-
-    def refuse(K):
-        seen.append(np.array(K))
-        return False, 'none'
-
-    result = check_gain(model, K_POOR, K_far, states,
-                        AcceptanceConfig(rollouts=16, horizon=2000, starts=200), seed=2,
-                        certify_step=refuse)
-    assert not result.accepted and result.K is None
-    asked = [c.alpha for c in result.candidates if c.certified_scope is not None]
-    assert asked == [0.5, 0.25, 0.125], 'every step that passed its rollouts was certified'
-    for alpha, K in zip(asked, seen):
-        np.testing.assert_allclose(K, K_POOR + alpha * (K_far - K_POOR))
-    assert all(c.certified_scope == 'none' for c in result.candidates[1:])
-    assert result.candidates[0].certified_scope is None, 'alpha = 1 is the design, certified'
+    config = AcceptanceConfig(rollouts=40, horizon=300, starts=200)
+    result = check_gain(model, K_POOR, lqr_gain(model), states, config, seed=3)
+    assert result.accepted
+    validation = result.validation
+    assert validation.rollouts == 40 and validation.horizon == 300
+    assert validation.diverged == 0
+    assert validation.divergence_upper == pytest.approx(1.0 - 0.05 ** (1.0 / 40), rel=1e-9)
+    assert validation == validate_gain(model, result.K, states, config, seed=3)
+    assert 'linear' in validation.model and 'recorded' in validation.starts
+    assert 'fresh validated: 0 of 40 rollouts' in result.reason
+    # An unstable gain's validation: every rollout diverges, the bound is 1.
+    unstable = validate_gain(model, K_UNSTABLE, states, config, seed=3)
+    assert unstable.diverged == 40 and unstable.divergence_upper == 1.0
+    assert not unstable.passes(0.02)
 
 
-def test_certify_step_on_data_certifies_a_stabilising_gain():
+def test_a_refused_step_carries_no_validation():
     model = linear_model()
-    X, U = recorded_states(model, K_POOR)
-    certify = certify_step_on_data(X, U, model, DesignConfig(formulation='dc'))
-    certified, scope = certify(K_POOR)
-    assert certified and scope.startswith('hull of 400 of 400 recorded points')
-    certified, scope = certify(K_UNSTABLE)
-    assert not certified and scope == 'none'
+    states, _ = recorded_states(model, K_POOR)
+    result = check_gain(model, K_POOR, K_UNSTABLE, states, SMALL, seed=1)
+    assert not result.accepted and result.validation is None
+    assert result.to_json_dict()['validation'] is None
 
 
 def test_fit_gain_in_force_recovers_the_gain():

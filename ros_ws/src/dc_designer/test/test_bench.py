@@ -7,16 +7,19 @@ No timing threshold is asserted here: the speed goals are in the benchmark's out
 
 import json
 
+from dc_designer.core.acceptance import AcceptanceConfig
 from dc_designer.harness import bench
+from dc_designer.harness.acceptance_timing import measure_acceptance
 from dc_plant.model.models import make_model
 import numpy as np
 import pytest
 
 REQUIRED_KEYS = ('redesign_ms_median', 'redesign_ms_p90', 'cvxpy_ms_median',
                  'speedup_vs_cvxpy', 'loop_hz', 'loop_p50_ms', 'loop_p99_ms',
-                 'loop_p99_ms_during_redesign', 'scaling', 'targets')
+                 'loop_p99_ms_during_redesign', 'scaling', 'targets', 'acceptance',
+                 'acceptance_worst_case_ms')
 TARGET_NAMES = ('redesign_median_ms', 'speedup_vs_cvxpy', 'loop_hz', 'loop_p99_ms',
-                'loop_p99_during_redesign')
+                'loop_p99_during_redesign', 'acceptance_test_worst_case')
 
 
 @pytest.fixture(scope='module')
@@ -130,6 +133,19 @@ def test_targets_compare_with_their_bounds():
     results['loop_p99_ms_during_redesign'] = 2.4
     assert bench.evaluate_targets(results)['loop_p99_during_redesign']['met']
     assert not bench.evaluate_targets({})['loop_hz']['met']
+    assert not targets['acceptance_test_worst_case']['met']  # not measured
+    results['acceptance_worst_case_ms'] = 999.0
+    assert bench.evaluate_targets(results)['acceptance_test_worst_case']['met']
+
+
+def test_acceptance_timing_counts_the_batches_of_the_test():
+    config = AcceptanceConfig(rollouts=20, horizon=100)
+    timing = measure_acceptance(2, config)
+    assert timing['rollouts'] == 20 and timing['horizon'] == 100
+    assert timing['worst_case_ms'] == pytest.approx(6 * timing['batch_ms'])
+    # The design gain beats K0 = [-0.1, -1] at alpha = 1: incumbent, one step, validation.
+    assert timing['test_alpha'] == 1.0 and timing['test_batches'] == 3
+    assert timing['test_ms'] > 0
 
 
 def test_quick_run_with_the_loop_writes_the_json(tmp_path, capsys):

@@ -126,6 +126,29 @@ def test_regulariser_non_increasing_in_gamma_and_divergence_drops():
     assert divergences[10.0] < divergences[0.0] - 0.1, divergences
 
 
+def test_the_sdp_minimises_the_surrogate_and_the_exact_divergence_is_reported_beside_it():
+    # F = 2 J + 2 (n_x + n_u) = surrogate + tr(V^-1 (K - T)(Sigma_data - Sigma)(K - T)')
+    #     + tr(V^-1 (M - H' Sigma_data^-1 H)), T = H' Sigma_data^-1 (docs/numerics.md §4):
+    # the exact divergence and the surrogate differ by a term that depends on the design.
+    A, B, stats, weights = uncertain_linear_example()
+    V = weights[2]
+    result = design_from_vertices(A, B, stats, weights, DesignConfig(formulation='dc',
+                                                                     gamma=10.0))
+    assert result.has_gain
+    K, Sigma = result.K, result.Sigma
+    T = stats.H.T @ np.linalg.inv(stats.Sigma)
+    middle = np.trace(np.linalg.solve(V, (K - T) @ (stats.Sigma - Sigma) @ (K - T).T))
+    constant = np.trace(np.linalg.solve(V, stats.M - stats.H.T @ np.linalg.solve(
+        stats.Sigma, stats.H)))
+    F = 2 * result.divergence + 2 * 3
+    assert F == pytest.approx(result.dc_regulariser + middle + constant, rel=1e-6)
+    assert abs(middle) > 1e-6, 'the surrogate differs from the divergence here'
+    payload = result.to_json_dict()
+    assert payload['dc_regulariser'] == pytest.approx(result.dc_regulariser)
+    robust = design_from_vertices(A, B, stats, weights, DesignConfig(formulation='robust'))
+    assert robust.dc_regulariser is None and robust.divergence is not None
+
+
 def test_paper_example_dc_divergence_not_above_robust():
     model = make_model('paper_example')
     X, U = small_region_data()
@@ -155,7 +178,7 @@ def test_certified_gains_are_schur_at_every_vertex_and_perturbed_gain_fails():
             assert scale < 1e3
         failed = certify(result.K + scale * direction, result.Sigma, A, B, V, W)
         assert not failed.certified
-        assert 'spectral radius' in failed.reason and 'vertex' in failed.reason
+        assert 'Lyapunov decrease' in failed.reason and 'model' in failed.reason
 
 
 def test_paper_protocol_strict_designs_are_infeasible_with_no_gain():

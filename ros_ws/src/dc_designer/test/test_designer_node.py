@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 
+from datasets import paper_protocol_data
 from dc_common.contract import (DESIGNER_DIAGNOSTICS, GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC,
                                 LOOP_QOS, REDESIGN_SERVICE, STATE_TOPIC)
 from dc_common.parameters import ParameterError
@@ -383,6 +384,26 @@ def test_redesign_through_the_acceptance_test_publishes_what_it_accepted(
     np.testing.assert_allclose(np.array(driver.gains[0].data).reshape(1, 2),
                                body['K_published'], rtol=1e-12)
     assert designer.published_gains == 1
+
+
+@pytest.mark.parametrize('unproven', [False, True])
+def test_an_unproven_gain_is_published_only_when_asked_for(make_designer, driver, unproven):
+    # The paper grid admits no strict gain; soft returns one with no certificate, and with
+    # no acceptance test nothing validates it: the publish rule holds it back unless
+    # publish_unproven says otherwise, and the diagnostics say on what basis it went out.
+    designer = make_designer(model='paper_example', formulation='robust', relax='soft',
+                             publish_unproven=unproven)
+    X, U = paper_protocol_data(n=200)
+    assert driver.feed(designer, X, U) == 200
+    response, body = driver.call_redesign()
+    assert body['has_gain'] and body['basis'] == 'none' and not body['certified']
+    assert body['publish_basis'] == ('user_override' if unproven else 'none')
+    assert response.success is unproven and body['published'] is unproven
+    if not unproven:
+        assert 'publish_unproven is false' in body['not_published']
+    values = designer.diagnostics_values()
+    assert values['last_publish_basis'] == body['publish_basis']
+    assert values['published_gains'] == ('1' if unproven else '0')
 
 
 def test_data_survive_a_restart(make_designer, driver, tmp_path):

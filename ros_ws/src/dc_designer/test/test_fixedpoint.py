@@ -1,7 +1,6 @@
 """The ``fixedpoint`` relaxation: design and data region iterated on the model."""
 
 from datasets import paper_protocol_data, small_region_data
-from dc_designer.core.certificate import certify, spectral_radii
 from dc_designer.core.design import design_from_data, DesignConfig
 from dc_designer.experiments import protocol as experiment
 from dc_plant.model.models import make_model
@@ -31,33 +30,34 @@ def test_strict_feasible_data_give_the_strict_gain():
     assert relaxed.to_json_dict()['relaxation'] == 'fixedpoint'
 
 
-def test_infeasible_data_give_a_scoped_gain_certified_on_its_own_closed_loop(paper_design):
+def test_infeasible_data_give_a_validated_gain_never_certified(paper_design):
     model, X, U, config, result = paper_design
     assert result.has_gain and np.all(np.isfinite(result.K))
-    assert not result.full_hull_certified
-    assert 'closed-loop model samples' in result.certified_scope
+    assert not result.certified and not result.full_hull_certified
     payload = result.to_json_dict()
     assert payload['relaxation'] == 'fixedpoint'
     assert payload['details']['strict_status'] == 'infeasible'
     report = payload['details']['fixedpoint']
     accepted = [record for record in report['rounds'] if record['accepted']]
     assert len(accepted) == report['rounds_accepted'] >= 1
-    assert accepted[-1]['K'] == result.K.tolist() and accepted[-1]['diverged'] == 0
-    assert payload['discarded'] == result.discarded
-    # n_samples counts the recorded pairs; the scope's samples are the gain's own.
+    assert accepted[-1]['K'] == result.K.tolist()
+    # n_samples counts the recorded pairs; the coverage's samples are the gain's own.
     assert result.n_samples == len(X) == 500
-    assert result.scope.kind == 'closed_loop_samples'
-    assert result.scope.of_points == result.discarded + result.scope.points
-    assert payload['details']['closed_loop_samples'] == result.scope.of_points
-    assert payload['details']['scope_point_count'] == result.scope.points
-    assert payload['scope']['vertices'] == result.n_vertices
-    # Re-derive the scope's models from its points and check the certificate independently:
-    # the LMI with the returned Sigma and every closed-loop eigenvalue inside the unit disc.
-    points = payload['details']['scope_vertex_points']
-    A, B = model.jacobians(np.array(points['X']), np.array(points['U']))
-    _, _, V, W = config.weights(model)
-    assert certify(result.K, result.Sigma, A, B, V, W).certified
-    assert np.all(spectral_radii(result.K, A, B) < 1.0)
+    # The validation: fresh rollouts of the model from x0 = 0, drawn after the rounds.
+    validation = payload['validation']
+    assert validation['rollouts'] == 300 and validation['horizon'] == 1000
+    assert validation['starts'].startswith('x0 = ') and 'paper_example' in validation['model']
+    run = simulate_closed_loop(model, result.K, 1000, np.random.default_rng(7),
+                               x0=np.zeros(2), trials=300, bound=100.0)
+    # An independent draw agrees with it to within what 300 rollouts can tell apart.
+    assert abs(int(np.sum(~run.stable)) - validation['diverged']) <= 10
+    if validation['diverged'] == 0:
+        assert result.basis == 'validation'
+        assert validation['divergence_upper'] == pytest.approx(1 - 0.05 ** (1 / 300))
+    # No coverage is shown unless it reaches half of the closed-loop samples.
+    scope = payload['lyapunov_scope']
+    assert scope is None or (scope['data'] == 'closed_loop_model_samples'
+                             and scope['fraction'] >= 0.5)
 
 
 def test_the_gain_is_stable_on_the_true_plant_from_the_protocols_start(paper_design):

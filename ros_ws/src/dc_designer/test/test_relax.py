@@ -23,33 +23,56 @@ def test_strict_feasible_data_give_the_strict_gain(relax):
     assert relaxed.full_hull_certified and relaxed.certified_scope.startswith('full hull')
 
 
+def passes_everywhere(result, model, X, U):
+    """Return, per recorded point, the independent certificate's verdict on the result."""
+    A, B = model.jacobians(X, U)
+    Q, R, V, W = DesignConfig().weights(model)
+    return certify(result.K, result.Sigma, A, B, V, W).passed
+
+
 @pytest.mark.parametrize('relax', ['soft', 'scenario', 'trim'])
-def test_infeasible_data_give_a_finite_gain_with_scope(relax):
+def test_infeasible_data_give_an_uncertified_gain_and_no_small_coverage(relax):
     model = make_model('paper_example')
     X, U = paper_protocol_data()
     result = design_from_data(X, U, model, DesignConfig(formulation='dc', relax=relax))
     assert result.has_gain and np.all(np.isfinite(result.K))
-    assert not result.full_hull_certified
-    assert 0 < result.discarded < X.shape[0]
-    assert 'discarded' in result.certified_scope
+    assert not result.certified and not result.full_hull_certified
+    assert result.basis == 'none' and result.scope.kind == 'none'
+    # Far below half of the points: no coverage is shown.
+    assert np.mean(passes_everywhere(result, model, X, U)) < 0.5
+    assert result.lyapunov_scope is None
     payload = result.to_json_dict()
-    assert payload['relaxation'] == relax and payload['discarded'] == result.discarded
+    assert payload['has_gain'] and payload['certified'] is False
+    assert payload['basis'] == 'none' and payload['lyapunov_scope'] is None
+    assert payload['validation'] is None
+    assert payload['relaxation'] == relax
     assert payload['details']['strict_status'] == 'infeasible'
     assert 0.0 <= payload['details']['stable_point_fraction'] <= 1.0
 
 
-def test_soft_gain_is_certified_on_its_scope_with_its_own_lyapunov_matrix():
+@pytest.mark.parametrize('relax', ['soft', 'scenario', 'trim'])
+def test_the_coverage_is_the_independent_count_of_points_the_gain_passes(relax):
     model = make_model('paper_example')
     X, U = paper_protocol_data()
-    result = design_from_data(X, U, model, DesignConfig(formulation='robust', relax='soft'))
-    assert result.has_gain and result.max_violation > 0
-    A, B = model.jacobians(X, U)
-    Q, R, V, W = DesignConfig().weights(model)
-    check = certify(result.K, result.Sigma, A[result.vertex_indices],
-                    B[result.vertex_indices], V, W)
-    assert check.certified
-    assert result.scope.points == X.shape[0] - result.discarded
-    assert result.to_json_dict()['details']['scope_point_count'] == result.scope.points
+    result = design_from_data(X, U, model, DesignConfig(formulation='robust', relax=relax,
+                                                        coverage_min=0.0))
+    passed = passes_everywhere(result, model, X, U)
+    assert 0 < passed.sum() < len(X)
+    assert result.lyapunov_scope.points == passed.sum() and result.lyapunov_scope.of == len(X)
+    assert result.lyapunov_scope.data == 'recorded' and not result.certified
+    assert result.statement() == 'Lyapunov coverage %d of %d recorded points' % (
+        passed.sum(), len(X))
+
+
+def test_soft_gain_is_judged_with_its_own_lyapunov_matrix():
+    model = make_model('paper_example')
+    X, U = paper_protocol_data()
+    result = design_from_data(X, U, model, DesignConfig(formulation='robust', relax='soft',
+                                                        coverage_min=0.0))
+    assert result.has_gain and result.max_violation > 0 and result.discarded == 0
+    details = result.to_json_dict()['details']
+    # The prefix its Lyapunov matrix was found on passes, with that matrix.
+    assert details['scope_point_count'] <= result.lyapunov_scope.points
 
 
 def test_campi_garatti_bound_matches_its_definition():

@@ -96,14 +96,16 @@ def test_published_report_structure_and_invariants(published_runs):
     assert all(one['departures'].values())
     assert one['certified_pct'] == {'robust': 0.0, 'dc': 0.0}
     assert any('never certified' in note for note in one['notes'])
-    # The DC gain is designed once on the first trial's hull and reused: one status.
-    assert len(one['design_status']['dc']) == 1
-    assert one['gains']['dc_first_trial'] is not None
+    # Every trial's DC gain is designed on the first trial's hull.
+    assert one['dc_first_hull_vertices'] > 0
+    assert one['solver_path'] == experiment.PUBLISHED_PATH
     for name in CONTROLLERS:
         distance = one['distance_to_paper'][name]
         assert distance['pp'] == pytest.approx(one['stable_pct'][name] - one['paper'][name])
-        p = one['stable_pct'][name] / 100.0
-        assert distance['se_pp'] == pytest.approx(100.0 * np.sqrt(p * (1 - p) / 4))
+        p, q = one['stable_pct'][name] / 100.0, one['paper'][name] / 100.0
+        # The standard error of the difference of two proportions (4 trials here, 1000 there).
+        assert distance['se_pp'] == pytest.approx(
+            100.0 * np.sqrt(p * (1 - p) / 4 + q * (1 - q) / 1000))
 
 
 def test_published_numbers_do_not_depend_on_workers(published_runs):
@@ -121,8 +123,39 @@ def test_each_departure_flag_switches_only_its_departure(published_runs, name):
 
 def test_first_hull_flag_changes_the_dc_design(published_runs):
     _, _, toggled, _ = published_runs
-    assert 'dc_first_trial' in toggled['read_iterate']['gains']
-    assert 'dc_first_trial' not in toggled['first_hull_dc']['gains']
+    assert 'dc_first_hull_vertices' in toggled['read_iterate']
+    assert 'dc_first_hull_vertices' not in toggled['first_hull_dc']
+
+
+def test_first_hull_dc_designs_each_trial_with_its_own_moments():
+    # The notebook's loop: the first sample's hull, each trial's X_grid, U_grid. Two trials'
+    # DC gains on the same vertices differ, through their Gamma_data alone.
+    model = make_model('paper_example')
+    protocol = experiment.prepare_protocol('published', 0, (10.0,))
+    A, B = protocol.first_hull
+    X0, U0 = experiment.sample_grid(model, 0, 0)
+    assert len(A) == len(experiment.hull_of_models(*model.jacobians(X0, U0)))
+    gains = []
+    for trial in (1, 2):
+        X, U = experiment.sample_grid(model, 0, trial)
+        design = experiment.design_gain(model, X, U, protocol, 'dc', 10.0, trial=trial,
+                                        vertices=protocol.first_hull)
+        assert design.designed
+        gains.append(design.K)
+    assert not np.allclose(gains[0], gains[1])
+
+
+def test_the_published_solver_path_is_clarabels_defaults_and_switchable():
+    options = experiment.published_solver_options(experiment.PUBLISHED_PATH)
+    assert options == {'tol_gap_abs': 1e-8, 'tol_gap_rel': 1e-8, 'tol_feas': 1e-8,
+                       'max_iter': 200, 'equilibrate_enable': True, 'presolve_enable': True,
+                       'chordal_decomposition_enable': True}
+    off = experiment.published_solver_options({'lmi': '3x3', 'chordal': False, 'tol': 1e-9})
+    assert off['chordal_decomposition_enable'] is False and off['tol_feas'] == 1e-9
+    with pytest.raises(ValueError, match='path: expected lmi in'):
+        experiment.check_path({'lmi': '4x4', 'chordal': True, 'tol': 1e-8})
+    with pytest.raises(SystemExit):
+        main(['--mode', 'strict', '--published-lmi', '3x3', '--trials', '1'])
 
 
 def test_figure1_is_a_png(strict_runs, published_runs):

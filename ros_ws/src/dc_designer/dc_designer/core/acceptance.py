@@ -1,10 +1,9 @@
 r"""
 Acceptance of a designed gain by simulation on the known model: a validated trust region.
 
-A certified gain is certified over the models of its scope; when the scope is smaller than
-the region the closed loop visits (the relaxations of :mod:`dc_designer.core.relaxations`),
-the certificate says nothing about the excursions, and a redesigned gain can be worse than
-the gain in force.
+A certificate is about the models it was checked at (the sampled Jacobians), and a relaxed
+gain (:mod:`dc_designer.core.relaxations`) has none: a redesigned gain can be worse than the
+gain in force where the closed loop goes.
 In the gain-scheduling case the design already uses the model ``f`` (its Jacobians are the
 vertices), so the designer can also check a candidate on ``f`` before it is applied. This
 module does that, as a trust-region step between the gain in force ``K_old`` and the design's
@@ -25,6 +24,11 @@ only wins on the median's noise is not taken) is accepted; otherwise the gain in
 (a refusal). The step is monotone on the simulated cost and never accepts a gain seen to
 diverge; both statements are about the ``R`` rollouts, not a proof for the plant.
 
+The step is chosen *by* those rollouts (the first of up to four that passes), so they cannot
+also bound the chosen gain's divergence probability. The accepted gain is validated on fresh
+rollouts (new start states, new noise: :class:`~dc_designer.core.evidence.Validation`, a
+Clopper-Pearson bound), drawn after the choice; that bound is what the gain carries.
+
 The redesign step (:mod:`dc_designer.core.redesign`) runs it for the designer node and
 ``iterate``, and the ``fixedpoint`` relaxation with its own settings.
 """
@@ -32,8 +36,7 @@ The redesign step (:mod:`dc_designer.core.redesign`) runs it for the designer no
 from dataclasses import dataclass
 import time
 
-from dc_designer.core.design import model_vertices
-from dc_designer.core.scope import certify_gain_scope
+from dc_designer.core.evidence import DEFAULT_CONFIDENCE, Validation
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 
@@ -48,7 +51,7 @@ class AcceptanceConfig:
     Attributes
     ----------
     rollouts : int
-        Rollouts ``R`` per candidate.
+        Rollouts ``R`` per candidate, and of the fresh validation of the accepted one.
     horizon : int
         Steps ``H`` per rollout.
     alphas : tuple of float
@@ -57,14 +60,17 @@ class AcceptanceConfig:
         A rollout whose ``|x|_inf`` reaches it diverged.
     starts : int
         Newest recorded states the rollouts' initial states are drawn from.
+    confidence : float
+        Confidence of the validation's bound.
 
     """
 
-    rollouts: int = 64
+    rollouts: int = 300
     horizon: int = 1000
     alphas: tuple = (1.0, 0.5, 0.25, 0.125)
     bound: float = 100.0
     starts: int = 500
+    confidence: float = DEFAULT_CONFIDENCE
 
     def __post_init__(self):
         """Check the settings; raise ``ValueError`` naming the field."""
@@ -80,6 +86,9 @@ class AcceptanceConfig:
         if not (np.isfinite(self.bound) and self.bound > 0):
             raise ValueError('bound: expected a positive finite number but found %r'
                              % (self.bound,))
+        if not 0.0 < self.confidence < 1.0:
+            raise ValueError('confidence: expected a probability in (0, 1) but found %r'
+                             % (self.confidence,))
 
 
 @dataclass(frozen=True)
@@ -87,25 +96,20 @@ class Candidate:
     """
     One trust-region step tried by :func:`check_gain`.
 
-    ``wins`` counts the rollouts cheaper than the incumbent's on the same draws;
-    ``certified_scope`` is the step's own certificate (``None`` when none was asked for).
+    ``wins`` counts the rollouts cheaper than the incumbent's on the same draws.
     """
 
     alpha: float
     median_cost: float
     diverged: int
     wins: int
-    certified_scope: object = None
 
     def to_json_dict(self):
         """Return the candidate's record (a non-finite cost as ``None``)."""
-        out = {'alpha': self.alpha,
-               'median_cost': float(self.median_cost) if np.isfinite(self.median_cost)
-               else None,
-               'diverged': self.diverged, 'wins': self.wins}
-        if self.certified_scope is not None:
-            out['certified_scope'] = self.certified_scope
-        return out
+        return {'alpha': self.alpha,
+                'median_cost': float(self.median_cost) if np.isfinite(self.median_cost)
+                else None,
+                'diverged': self.diverged, 'wins': self.wins}
 
 
 @dataclass(frozen=True)
@@ -131,6 +135,8 @@ class AcceptanceResult:
         Each ``alpha`` tried, in order.
     reason : str
         Why it was accepted or refused.
+    validation : Validation or None
+        The accepted gain's fresh rollouts (``None`` when refused).
     seed : int
         Seed of the rollouts' generator.
     elapsed_s : float
@@ -147,6 +153,7 @@ class AcceptanceResult:
     incumbent_diverged: int
     candidates: tuple = ()
     reason: str = ''
+    validation: object = None
     seed: int = 0
     elapsed_s: float = 0.0
 
@@ -162,7 +169,10 @@ class AcceptanceResult:
                 'incumbent_median_cost': number(self.incumbent_median_cost),
                 'incumbent_diverged': int(self.incumbent_diverged),
                 'candidates': [candidate.to_json_dict() for candidate in self.candidates],
-                'reason': self.reason, 'seed': int(self.seed),
+                'reason': self.reason,
+                'validation': (None if self.validation is None else
+                               self.validation.to_json_dict()),
+                'seed': int(self.seed),
                 'elapsed_s': float(self.elapsed_s)}
 
 
@@ -197,20 +207,48 @@ def _improves(candidate, rule, incumbent_median, incumbent_diverged, rollouts):
                                             or incumbent_diverged == rollouts)
 
 
-def _starts(model, states, config, seed):
-    """Return the rollouts' initial states and noise seed drawn from ``seed``."""
+# Seed streams: the candidates' common draws, and the accepted gain's fresh validation.
+_COMPARE_STREAM, _VALIDATE_STREAM = 0, 1
+
+
+def _starts(model, states, config, seed, stream=_COMPARE_STREAM):
+    """Return the rollouts' initial states and noise seed drawn from ``(seed, stream)``."""
     states = np.asarray(states, dtype=float)
     if states.ndim != 2 or states.shape[1] != model.n_x or len(states) == 0:
         raise ValueError('states: expected shape (N >= 1, %d) but found %s'
                          % (model.n_x, states.shape))
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0]))
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(stream)]))
     recent = states[-config.starts:]
     x0s = recent[rng.integers(0, len(recent), config.rollouts)]
     return x0s, int(rng.integers(0, 2 ** 63 - 1))
 
 
-def check_gain(model, K_incumbent, K_design, states, config, seed, certify_step=None,
-               rule='improve'):
+def _describe_starts(states, config):
+    """Return where the rollouts start, in words."""
+    recent = np.asarray(states, dtype=float)[-config.starts:]
+    if np.all(recent == recent[0]):
+        return 'x0 = %s' % np.array2string(recent[0], precision=4)
+    return 'states drawn from the newest %d recorded' % len(recent)
+
+
+def validate_gain(model, K, states, config, seed):
+    """
+    Validate a fixed gain on fresh rollouts of ``model``: the :class:`Validation`.
+
+    ``config.rollouts`` rollouts of ``config.horizon`` steps from states drawn from the
+    newest ``config.starts`` of ``states``, with the model's ``W`` and ``V`` noise, on the
+    seed stream kept for validation (apart from the acceptance test's comparisons).
+    """
+    x0s, noise_seed = _starts(model, states, config, seed, stream=_VALIDATE_STREAM)
+    stable, _ = rollout_costs(model, np.asarray(K, dtype=float), x0s, config.horizon,
+                              noise_seed, config.bound)
+    return Validation(rollouts=config.rollouts, horizon=config.horizon,
+                      diverged=int(np.sum(~stable)), confidence=config.confidence,
+                      model='%s model with its W and V noise' % model.name,
+                      starts=_describe_starts(states, config), bound=config.bound)
+
+
+def check_gain(model, K_incumbent, K_design, states, config, seed, rule='improve'):
     """
     Run the trust-region acceptance test of ``K_design`` against ``K_incumbent``.
 
@@ -225,11 +263,8 @@ def check_gain(model, K_incumbent, K_design, states, config, seed, certify_step=
     config : AcceptanceConfig
         The settings.
     seed : int
-        Seeds the draws of the initial states and the rollouts' noise.
-    certify_step : callable, optional
-        ``certify_step(K) -> (certified, scope)`` for a step ``alpha < 1`` that passed the
-        rollouts (the design's certificate covers ``alpha = 1`` only); a step it does not
-        certify is passed over, so every accepted gain carries a certificate.
+        Seeds the draws of the initial states and the rollouts' noise (and, apart, the
+        fresh validation).
     rule : {'improve', 'fewer_divergences'}
         ``'improve'``: no rollout diverges, the median cost is lower than the gain in
         force's and lower in more than half of the rollouts. ``'fewer_divergences'``: that,
@@ -241,8 +276,7 @@ def check_gain(model, K_incumbent, K_design, states, config, seed, certify_step=
     Returns
     -------
     AcceptanceResult
-        The accepted step's own certificate in ``candidates[-1].certified_scope`` when
-        ``certify_step`` ran.
+        With the accepted gain's fresh :class:`Validation`.
 
     """
     started = time.perf_counter()
@@ -261,63 +295,38 @@ def check_gain(model, K_incumbent, K_design, states, config, seed, certify_step=
     incumbent_diverged = int(np.sum(~stable))
     candidates, accepted = [], None
     for alpha in config.alphas:
-        K = K_old + alpha * (K_new - K_old)
+        # alpha = 1 is the design's own gain, bit for bit (its certificate is about it).
+        K = K_new.copy() if alpha == 1.0 else K_old + alpha * (K_new - K_old)
         stable, cost = rollout_costs(model, K, x0s, config.horizon, noise_seed, config.bound)
         candidate = Candidate(alpha=alpha, median_cost=float(np.median(cost)),
                               diverged=int(np.sum(~stable)),
                               wins=int(np.sum(cost < incumbent_cost)))
         passes = _improves(candidate, rule, incumbent_median, incumbent_diverged,
                            config.rollouts)
-        if passes and alpha < 1.0 and certify_step is not None:
-            certified, scope = certify_step(K)
-            candidate = Candidate(candidate.alpha, candidate.median_cost, candidate.diverged,
-                                  candidate.wins, certified_scope=scope)
-            passes = certified
         candidates.append(candidate)
         if passes:
             accepted = (K, candidate)
             break
+    validation = None
     if accepted is None:
         reason = ('no step in %s improved on the gain in force (median cost %.4g) without a '
-                  'divergent rollout (and with a certificate)'
+                  'divergent rollout'
                   % (', '.join('%g' % a for a in config.alphas), incumbent_median))
     else:
+        validation = validate_gain(model, accepted[0], states, config, seed)
         candidate = accepted[1]
         reason = ('rule %s, alpha %g: median cost %.4g against %.4g of the gain in force, '
                   'lower in %d of %d rollouts of %d steps, %d diverged (the gain in force: '
                   '%d)' % (rule, candidate.alpha, candidate.median_cost, incumbent_median,
                            candidate.wins, config.rollouts, config.horizon,
-                           candidate.diverged, incumbent_diverged))
+                           candidate.diverged, incumbent_diverged)) + '; fresh ' + \
+            validation.sentence()
     return AcceptanceResult(
         accepted=accepted is not None, K=None if accepted is None else accepted[0],
         alpha=None if accepted is None else accepted[1].alpha, K_incumbent=K_old,
         K_design=K_new, incumbent_median_cost=incumbent_median,
         incumbent_diverged=incumbent_diverged, candidates=tuple(candidates), reason=reason,
-        seed=int(seed), elapsed_s=time.perf_counter() - started)
-
-
-def certify_step_on_data(X, U, model, design_config):
-    """
-    Return ``certify_step(K)`` for :func:`check_gain`: a fixed gain certified on the data.
-
-    The gain is certified with its own Lyapunov matrix on the largest prefix of the recorded
-    points, ranked by closed-loop spectral radius, whose hull admits one
-    (:func:`dc_designer.core.scope.certify_gain_scope`, as for the ``soft`` relaxation).
-    """
-    A_all, B_all = model_vertices(model, X, U, design_config.formulation)
-    weights = design_config.weights(model)
-
-    def certify_step(K):
-        scope = certify_gain_scope(np.asarray(K, dtype=float), A_all, B_all, weights,
-                                   design_config)
-        if scope is None:
-            return False, 'none'
-        text = ('hull of %d of %d recorded points (the step certified with its own '
-                'Lyapunov matrix; %d vertices)'
-                % (scope.points.size, len(A_all), len(scope.vertices)))
-        return True, text
-
-    return certify_step
+        validation=validation, seed=int(seed), elapsed_s=time.perf_counter() - started)
 
 
 def fit_gain_in_force(X, U, min_pairs):

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 from dc_common.validation import check_psd
-from dc_designer.core.certificate import DEFAULT_REL_TOL
+from dc_designer.core.certificate import DEFAULT_DECREASE_MARGIN, DEFAULT_REL_TOL
 from dc_designer.core.relaxations import check_relaxation
 from dc_designer.core.sdp import check_backend, DEFAULT_BACKEND
 from dc_designer.core.sdp.spec import FORMULATIONS
@@ -41,7 +41,8 @@ class DesignConfig:
     relax : str
         ``'none'``: strict. Otherwise a relaxation of :mod:`dc_designer.core.relaxations`
         (``'soft'``, ``'scenario'``, ``'trim'``, ``'fixedpoint'``): it applies only when the
-        strict problem has no certified gain, and states what its gain is certified for.
+        strict problem has no certified gain; its gain is never certified unless the
+        certificate holds at every recorded point, and carries its Lyapunov coverage.
     normalisation : {'n_plus_1', 'n'} or None
         Override the variant's normalisation of the statistics (item 4).
     w_zero : bool or None
@@ -55,7 +56,15 @@ class DesignConfig:
     min_samples : int
         Fewer recorded pairs is ``bad_input``.
     cert_tol : float
-        Relative tolerance of the certificate's LMI check.
+        Relative tolerance of the certificate's cost bound.
+    cert_margin : float
+        Relative margin ``m > 0`` of the certificate's strict Lyapunov decrease.
+    coverage_min : float
+        Smallest fraction of the points a gain's Lyapunov coverage must reach to be
+        reported (``lyapunov_scope``); in ``[0, 1]``.
+    max_divergence : float
+        A validation is a basis for a gain when its upper bound on the divergence
+        probability is at most this (in ``(0, 1)``).
     solver_options : dict
         Clarabel settings by name (over the project's tolerances).
     soft_penalty : float or None
@@ -82,6 +91,9 @@ class DesignConfig:
     backend: str = DEFAULT_BACKEND
     min_samples: int = 1
     cert_tol: float = DEFAULT_REL_TOL
+    cert_margin: float = DEFAULT_DECREASE_MARGIN
+    coverage_min: float = 0.5
+    max_divergence: float = 0.02
     solver_options: dict = field(default_factory=dict)
     soft_penalty: Optional[float] = None
     seed: int = 0
@@ -118,6 +130,15 @@ class DesignConfig:
                              % (self.min_samples,))
         if not (np.isfinite(self.cert_tol) and self.cert_tol >= 0):
             raise ValueError('cert_tol: expected a finite number >= 0')
+        if not (np.isfinite(self.cert_margin) and self.cert_margin > 0):
+            raise ValueError('cert_margin: expected a finite number > 0 but found %r'
+                             % (self.cert_margin,))
+        if not (np.isfinite(self.coverage_min) and 0.0 <= self.coverage_min <= 1.0):
+            raise ValueError('coverage_min: expected a number in [0, 1] but found %r'
+                             % (self.coverage_min,))
+        if not (np.isfinite(self.max_divergence) and 0.0 < self.max_divergence < 1.0):
+            raise ValueError('max_divergence: expected a number in (0, 1) but found %r'
+                             % (self.max_divergence,))
         if self.soft_penalty is not None and not (
                 isinstance(self.soft_penalty, (int, float)) and not isinstance(
                     self.soft_penalty, bool) and np.isfinite(self.soft_penalty)

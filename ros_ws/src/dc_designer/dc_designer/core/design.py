@@ -19,19 +19,21 @@ import time
 
 from dc_designer.core.certificate import certify, spectral_radii
 from dc_designer.core.config import DesignConfig
+from dc_designer.core.evidence import coverage_if_reported
 from dc_designer.core.hull import hull_vertex_indices
 from dc_designer.core.moments import (check_data, data_statistics, design_covariance,
                                       jeffreys_divergence)
 from dc_designer.core.relaxations import load_relaxation, NONE
 from dc_designer.core.results import (DesignResult, failed_design, full_hull_scope, NO_SCOPE,
-                                      RELAXABLE_STATUSES, RelaxationReport, Timings)
+                                      ORIGIN_SCOPE, RELAXABLE_STATUSES, RelaxationReport,
+                                      Timings)
 from dc_designer.core.sdp import solve_spec
-from dc_designer.core.sdp.spec import SdpSpec
+from dc_designer.core.sdp.spec import dc_regulariser_value, SdpSpec
 import numpy as np
 
 __all__ = ['DesignConfig', 'DesignResult', 'RelaxationProblem', 'design_from_data',
-           'design_from_vertices', 'design_on_points', 'hull_of_models', 'model_vertices',
-           'relaxation_report', 'solve_vertices']
+           'design_from_vertices', 'design_on_points', 'hull_of_models', 'judged_on_points',
+           'model_vertices', 'relaxation_report', 'solve_vertices']
 
 
 @dataclass(frozen=True)
@@ -146,11 +148,13 @@ def design_from_data(X, U, model, config, X_next=None):
     indices = hull_of_models(A_all, B_all)
     t_hull = time.perf_counter()
     strict = design_from_vertices(A_all[indices], B_all[indices], stats, weights, config,
-                                  started=started)
+                                  started=started, check=(A_all, B_all))
     n_points = A_all.shape[0]
-    strict = replace(strict, n_points=n_points, vertex_indices=indices,
-                     scope=(full_hull_scope(strict.n_vertices, n_points) if strict.scope.full_hull
-                            else strict.scope))
+    if config.formulation == 'lqr':
+        scope = ORIGIN_SCOPE if strict.certified else NO_SCOPE
+    else:
+        scope = full_hull_scope(strict.n_vertices, len(X)) if strict.certified else NO_SCOPE
+    strict = replace(strict, n_points=n_points, vertex_indices=indices, scope=scope)
     if config.relax == NONE or config.formulation == 'lqr':
         return replace(strict, timings=replace(strict.timings, statistics_s=t_stats - started,
                                                vertices_hull_s=t_hull - t_stats))
@@ -188,15 +192,16 @@ def solve_vertices(A, B, stats, weights, config, slack_penalty=None):
 
 
 def unsolved_reason(solution, config, n_vertices):
-    """Return why a solve that was not ``optimal`` gives no gain."""
+    """Return why a solve that was not ``optimal`` gives no gain (naming the solver's status)."""
     if solution.status == 'infeasible':
-        return ('the %s SDP is infeasible on %d vertices: no gain makes every vertex '
-                'quadratically stable with one Lyapunov matrix' % (config.formulation,
-                                                                   n_vertices))
+        return ('the %s SDP is infeasible on %d vertices (solver status %s): no gain makes '
+                'every vertex quadratically stable with one Lyapunov matrix'
+                % (config.formulation, n_vertices, solution.solver_status))
     if solution.status == 'inaccurate':
-        return ('the solver stopped at reduced accuracy (%s); its iterate is not used'
-                % solution.solver_status)
-    return 'solver failed: %s' % (solution.message or solution.solver_status)
+        return ('the solver stopped at reduced accuracy (solver status %s); its iterate is '
+                'not used' % solution.solver_status)
+    return 'solver failed (solver status %s): %s' % (
+        solution.solver_status, solution.message or 'no further message')
 
 
 def _violation(worst_margin, tol):
@@ -204,7 +209,7 @@ def _violation(worst_margin, tol):
     return float(-worst_margin) if worst_margin < -tol else 0.0
 
 
-def design_from_vertices(A, B, stats, weights, config, started=None):
+def design_from_vertices(A, B, stats, weights, config, started=None, check=None):
     """
     Solve the strict SDP of ``config`` on the vertices ``A (m, n_x, n_x)``, ``B (m, n_x, n_u)``.
 
@@ -220,11 +225,14 @@ def design_from_vertices(A, B, stats, weights, config, started=None):
         Formulation, variant and solver settings.
     started : float, optional
         ``time.perf_counter()`` at the start of the enclosing design, for its total time.
+    check : tuple of ndarray, optional
+        ``(A, B)`` of the models to certify the gain at (the design passes every recorded
+        point's); default: the vertices.
 
     Returns
     -------
     DesignResult
-        With a gain certified on the full hull of the vertices, or none and the reason.
+        With a gain certified at every model of ``check``, or none and the reason.
 
     """
     started = time.perf_counter() if started is None else started
@@ -239,8 +247,14 @@ def design_from_vertices(A, B, stats, weights, config, started=None):
         return failed_design(config, solution.status,
                              unsolved_reason(solution, config, n_vertices), started, **common)
     K = solution.L @ np.linalg.inv(solution.Sigma)
-    certificate = certify(K, solution.Sigma, A, B, V, W, rel_tol=config.cert_tol)
+    A_check, B_check = (A, B) if check is None else check
+    certificate = certify(K, solution.Sigma, A_check, B_check, V, W, rel_tol=config.cert_tol,
+                          margin=config.cert_margin)
     Gamma_des = design_covariance(solution.Sigma, K, V)
+    # What the DC SDP minimises (the paper's surrogate), beside the exact divergence.
+    surrogate = (dc_regulariser_value(solution.Sigma, solution.L, stats, V,
+                                      config.resolved_z1_block)
+                 if config.formulation == 'dc' else None)
     return DesignResult(
         status='optimal' if certificate.certified else 'uncertified',
         formulation=config.formulation, variant=config.variant, relax=config.relax,
@@ -249,8 +263,9 @@ def design_from_vertices(A, B, stats, weights, config, started=None):
         scope=full_hull_scope(n_vertices) if certificate.certified else NO_SCOPE,
         reason=None if certificate.certified else 'certificate failed: ' + certificate.reason,
         Gamma_des=Gamma_des, divergence=jeffreys_divergence(stats.Gamma, Gamma_des),
-        max_spectral_radius=certificate.max_spectral_radius,
+        dc_regulariser=surrogate, max_spectral_radius=certificate.max_spectral_radius,
         worst_lmi_margin=certificate.worst_lmi_margin, cert_tol=config.cert_tol,
+        cert_margin=config.cert_margin, max_divergence=config.max_divergence,
         max_violation=_violation(certificate.worst_lmi_margin, config.cert_tol),
         **common).finished(started)
 
@@ -282,5 +297,48 @@ def design_on_points(problem, keep, stats=None):
         stats = data_statistics(problem.X[kept], problem.U[kept], config.resolved_normalisation)
     vertices = kept[local]
     result = design_from_vertices(problem.A_all[vertices], problem.B_all[vertices], stats,
-                                  problem.weights, config, started=problem.started)
+                                  problem.weights, config, started=problem.started,
+                                  check=(problem.A_all[kept], problem.B_all[kept]))
     return replace(result, vertex_indices=vertices), vertices
+
+
+def judged_on_points(result, K, Sigma, A, B, weights, config, data='recorded'):
+    """
+    Return ``result`` with the gain ``K``, judged with ``Sigma`` at every point's model.
+
+    Certified (scope: every point) only if the certificate holds at all of ``A, B``;
+    otherwise ``certified`` is false and ``lyapunov_scope`` is the coverage, when it reaches
+    ``config.coverage_min``. The gain is kept either way (``status`` optimal: it came from
+    an optimal solve).
+
+    Parameters
+    ----------
+    result : DesignResult
+        The relaxed design so far.
+    K, Sigma : ndarray
+        The gain and the Lyapunov matrix it is judged with.
+    A, B : ndarray
+        The models at every point, ``(N, n_x, n_x)``, ``(N, n_x, n_u)``.
+    weights : tuple
+        ``(Q, R, V, W)``.
+    config : DesignConfig
+        Tolerance, margin and the coverage minimum.
+    data : str
+        What the points are (:data:`dc_designer.core.evidence.COVERAGE_DATA`).
+
+    """
+    V, W = weights[2], weights[3]
+    certificate = certify(K, Sigma, A, B, V, W, rel_tol=config.cert_tol,
+                          margin=config.cert_margin)
+    whole = certificate.certified and data == 'recorded'
+    if whole:
+        scope = full_hull_scope(len(hull_of_models(A, B)), len(A))
+    else:
+        scope = NO_SCOPE
+    passed = certificate.passed if certificate.lmi_margin.size else np.zeros(len(A), bool)
+    return replace(
+        result, status='optimal', K=K, Sigma=Sigma, certified=whole, scope=scope,
+        lyapunov_scope=None if whole else coverage_if_reported(passed, data,
+                                                               config.coverage_min),
+        max_spectral_radius=certificate.max_spectral_radius,
+        worst_lmi_margin=certificate.worst_lmi_margin, reason=None)

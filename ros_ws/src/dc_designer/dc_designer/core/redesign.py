@@ -22,8 +22,7 @@ exploration noise. ``iterate`` fits it the same way, so its figures measure the 
 from dataclasses import dataclass
 from typing import Optional
 
-from dc_designer.core.acceptance import (AcceptanceConfig, certify_step_on_data, check_gain,
-                                         fit_gain_in_force)
+from dc_designer.core.acceptance import AcceptanceConfig, check_gain, fit_gain_in_force
 from dc_designer.core.design import design_from_data
 import numpy as np
 
@@ -66,15 +65,12 @@ class Acceptance:
     starts : ndarray or None
         The states the rollouts start from (drawn from the newest ``config.starts``);
         ``None``: the newest states recorded under the gain in force.
-    certify_steps : bool
-        A step ``alpha < 1`` must be certified on the data with its own Lyapunov matrix.
 
     """
 
     config: AcceptanceConfig
     rule: str = 'improve'
     starts: Optional[np.ndarray] = None
-    certify_steps: bool = True
 
 
 @dataclass(frozen=True)
@@ -114,6 +110,34 @@ class RedesignOutcome:
         """Tell whether there is a gain to apply."""
         return self.K is not None
 
+    @property
+    def validation(self):
+        """Return the applied gain's validation: the acceptance test's, else the design's."""
+        if self.acceptance is not None and self.acceptance.validation is not None:
+            return self.acceptance.validation
+        return self.design.validation if self.K is not None and not self.tested else None
+
+    @property
+    def basis(self):
+        """
+        Return what stands behind the gain to apply: ``'certificate'``, ``'validation'``.
+
+        ``'certificate'`` for the design's own certified gain (a trust-region step
+        ``alpha < 1`` is a different gain: the certificate does not carry over);
+        ``'validation'`` when its validation's bound is at most the design's
+        ``max_divergence``; else ``'none'``.
+        """
+        if self.K is None:
+            return 'none'
+        design_gain = self.design.K is not None and np.array_equal(
+            np.asarray(self.K, dtype=float), np.asarray(self.design.K, dtype=float))
+        if design_gain and self.design.certified:
+            return 'certificate'
+        validation = self.validation
+        if validation is not None and validation.passes(self.design.max_divergence):
+            return 'validation'
+        return 'none'
+
     def acceptance_record(self):
         """Return the ``accept`` object of the node's reply (``None`` without a test)."""
         if not self.tested:
@@ -134,6 +158,9 @@ class RedesignOutcome:
         ``None``) and, for a refusal, ``reason`` says so.
         """
         body = self.design.to_json_dict()
+        body['publish_basis'] = self.basis
+        validation = self.validation
+        body['publish_validation'] = None if validation is None else validation.to_json_dict()
         if not self.tested:
             return body
         if self.K is None:
@@ -192,10 +219,8 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0):
         starts = acceptance.starts
     else:
         starts = X if n_fit is None else X[len(X) - n_fit:]
-    certify = (certify_step_on_data(X, U, model, config) if acceptance.certify_steps
-               else None)
     check = check_gain(model, K_in_force, K, starts, acceptance.config, seed,
-                       certify_step=certify, rule=acceptance.rule)
+                       rule=acceptance.rule)
     return RedesignOutcome(design=design, K=None if not check.accepted else
                            np.asarray(check.K, dtype=float),
                            acceptance=check, fitted_pairs=n_fit,
@@ -203,12 +228,29 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0):
                            refusal=None if check.accepted else check.reason)
 
 
+def publish_decision(outcome, allow_unproven=False):
+    """
+    Return the basis on which the gain of ``outcome`` is published, or ``None``: not at all.
+
+    The rule of ``docs/interfaces.md``: a certified gain (``'certificate'``), or a gain
+    whose validation bounds the divergence probability by at most ``max_divergence``
+    (``'validation'``); any other gain only when the user asked for it
+    (``allow_unproven``: ``'user_override'``).
+    """
+    if outcome.K is None:
+        return None
+    basis = outcome.basis
+    if basis != 'none':
+        return basis
+    return 'user_override' if allow_unproven else None
+
+
 def designer_acceptance(rollouts, horizon):
     """
     Return the acceptance test of the designer node's ``accept: simulate``.
 
     ``rollouts`` rollouts of ``horizon`` steps from the newest 500 states recorded under the
-    gain in force, the ``'improve'`` rule, a certificate for every step ``alpha < 1``.
-    ``iterate --accept simulate`` runs the same.
+    gain in force, the ``'improve'`` rule, and the accepted gain validated on as many fresh
+    rollouts. ``iterate --accept simulate`` runs the same.
     """
     return Acceptance(config=AcceptanceConfig(rollouts=rollouts, horizon=horizon))

@@ -14,7 +14,8 @@ import time
 from typing import Optional
 
 from dc_common.jsonable import json_ready
-from dc_designer.core.certificate import DEFAULT_REL_TOL
+from dc_designer.core.certificate import DEFAULT_DECREASE_MARGIN, DEFAULT_REL_TOL
+from dc_designer.core.evidence import LyapunovCoverage, Validation
 from dc_designer.core.sdp.spec import SolverStats
 import numpy as np
 
@@ -22,23 +23,21 @@ import numpy as np
 STATUSES = ('optimal', 'infeasible', 'inaccurate', 'uncertified', 'bad_input', 'solver_error')
 # A strict design with one of these statuses lets a relaxation try.
 RELAXABLE_STATUSES = ('infeasible', 'inaccurate', 'uncertified')
-SCOPE_KINDS = ('none', 'full_hull', 'recorded_points', 'depth_core', 'scenario',
-               'closed_loop_samples')
+SCOPE_KINDS = ('none', 'full_hull', 'origin_linearisation')
 
 
 @dataclass(frozen=True)
 class CertificateScope:
     """
-    The set of models a gain is certified on: the hull of some data points' models.
+    The set of models a gain is certified on.
 
     Attributes
     ----------
     kind : str
-        One of :data:`SCOPE_KINDS`: ``'none'`` (no certificate), ``'full_hull'`` (every
-        recorded point), ``'recorded_points'`` (a subset of them, chosen by the gain's
-        closed-loop spectral radius), ``'depth_core'`` (the points within a data depth),
-        ``'scenario'`` (the points kept by sampling and discarding), ``'closed_loop_samples'``
-        (samples of the gain's own closed loop, not the recorded data).
+        One of :data:`SCOPE_KINDS`: ``'none'`` (no certificate), ``'full_hull'`` (the
+        models at every recorded point, hence their hull), ``'origin_linearisation'`` (the
+        one model of an LQR design). A gain certified on part of the data is not
+        certified: it carries a :class:`~dc_designer.core.evidence.LyapunovCoverage`.
     text : str
         The sentence of ``certified_scope``.
     points : int
@@ -76,10 +75,23 @@ NO_SCOPE = CertificateScope('none', 'none')
 
 
 def full_hull_scope(n_vertices, n_points=None):
-    """Return the scope ``full hull (m of m vertices)`` (of ``n_points`` recorded points)."""
-    text = 'full hull (%d of %d vertices)' % (n_vertices, n_vertices)
+    """
+    Return the scope of a certificate at every recorded point (``n_points``, if known).
+
+    The sentence says what is proven: quadratic stability of the difference inclusion of
+    the sampled Jacobians, not of the nonlinear plant.
+    """
+    points = '' if n_points is None else 'all %d recorded points, ' % n_points
+    text = ('full hull (%s%d of %d vertices): quadratic stability of the sampled-Jacobian '
+            'inclusion' % (points, n_vertices, n_vertices))
     return CertificateScope('full_hull', text, points=n_points or 0, of_points=n_points or 0,
                             vertices=n_vertices)
+
+
+ORIGIN_SCOPE = CertificateScope(
+    'origin_linearisation', 'the linearisation at the origin (1 model; not the recorded '
+    'data): local stability of the noise-free plant at x = 0', points=0, of_points=0,
+    vertices=1)
 
 
 @dataclass(frozen=True)
@@ -142,8 +154,12 @@ class DesignResult:
     """
     Outcome of a design with its provenance.
 
-    ``K`` is set only when :attr:`has_gain`: the solve was optimal and the certificate holds
-    over :attr:`scope`. ``Sigma``, ``objective`` and the certificate figures are kept for
+    ``K`` is set only for a finite gain from an optimal solve (:attr:`has_gain`), certified
+    or not: :attr:`basis` says what stands behind it. A strict design sets it only with its
+    certificate (a strict solve whose certificate fails is ``'uncertified'``, no gain);
+    a relaxed design sets it with ``certified`` false unless the certificate holds at every
+    recorded point, and carries its :attr:`lyapunov_scope` and, where rollouts judged it,
+    its :attr:`validation`. ``Sigma``, ``objective`` and the certificate figures are kept for
     failed designs too when the solver produced them, for diagnosis.
     """
 
@@ -165,9 +181,14 @@ class DesignResult:
     Gamma_des: Optional[np.ndarray] = None
     Gamma_data: Optional[np.ndarray] = None
     divergence: Optional[float] = None
+    dc_regulariser: Optional[float] = None
     max_spectral_radius: Optional[float] = None
     worst_lmi_margin: Optional[float] = None
     cert_tol: float = DEFAULT_REL_TOL
+    cert_margin: float = DEFAULT_DECREASE_MARGIN
+    lyapunov_scope: Optional[LyapunovCoverage] = None
+    validation: Optional[Validation] = None
+    max_divergence: float = 0.02
     discarded: int = 0
     max_violation: float = 0.0
     solver: Optional[SolverStats] = None
@@ -181,8 +202,31 @@ class DesignResult:
 
     @property
     def has_gain(self):
-        """Return whether a finite gain certified over its stated scope exists."""
-        return self.K is not None and self.certified and bool(np.all(np.isfinite(self.K)))
+        """Return whether a finite gain from an optimal solve exists (certified or not)."""
+        return self.K is not None and self.status == 'optimal' and \
+            bool(np.all(np.isfinite(self.K)))
+
+    @property
+    def basis(self):
+        """Return what stands behind the gain: ``'certificate'``, ``'validation'``, ``'none'``."""
+        if not self.has_gain:
+            return 'none'
+        if self.certified:
+            return 'certificate'
+        if self.validation is not None and self.validation.passes(self.max_divergence):
+            return 'validation'
+        return 'none'
+
+    def statement(self):
+        """Return the one-line claim the gain carries (what a user may say of it)."""
+        if not self.has_gain:
+            return 'no gain'
+        if self.certified:
+            return 'certified on ' + self.scope.text
+        parts = [self.validation.sentence()] if self.validation is not None else []
+        if self.lyapunov_scope is not None:
+            parts.append(self.lyapunov_scope.sentence())
+        return '; '.join(parts) or 'no certificate, no validation'
 
     @property
     def certified_scope(self):
@@ -213,7 +257,13 @@ class DesignResult:
         """Return the ``design --json`` object (JSON-serialisable, no NaN)."""
         return json_ready({
             'status': self.status,
+            'has_gain': bool(self.has_gain),
+            'basis': self.basis,
             'certified': bool(self.certified),
+            'statement': self.statement(),
+            'lyapunov_scope': (None if self.lyapunov_scope is None else
+                               self.lyapunov_scope.to_json_dict()),
+            'validation': None if self.validation is None else self.validation.to_json_dict(),
             'certified_scope': self.certified_scope,
             'full_hull_certified': bool(self.full_hull_certified),
             'scope': self.scope.to_json_dict(),
@@ -224,6 +274,7 @@ class DesignResult:
             'solve_time_s': float(self.solve_time_s),
             'total_time_s': float(self.total_time_s),
             'divergence': self.divergence,
+            'dc_regulariser': self.dc_regulariser,
             'reason': self.reason,
             'formulation': self.formulation,
             'variant': self.variant,
@@ -234,6 +285,7 @@ class DesignResult:
             'max_spectral_radius': self.max_spectral_radius,
             'worst_lmi_margin': self.worst_lmi_margin,
             'cert_tol': float(self.cert_tol),
+            'cert_margin': float(self.cert_margin),
             'Sigma': self.Sigma,
             'Gamma_des': self.Gamma_des,
             # The iterate of a failed solve is diagnostic, never a gain: not reported.
@@ -248,11 +300,13 @@ def failed_design(config, status, reason, started=None, **fields):
     """Return a result without a gain (the total time from ``started``, if given)."""
     result = DesignResult(status=status, formulation=config.formulation,
                           variant=config.variant, relax=config.relax, gamma=config.gamma,
-                          reason=reason, cert_tol=config.cert_tol, **fields)
+                          reason=reason, cert_tol=config.cert_tol,
+                          cert_margin=config.cert_margin,
+                          max_divergence=config.max_divergence, **fields)
     return result if started is None else result.finished(started)
 
 
 def without_gain(result, status, reason):
-    """Return ``result`` with no gain, no certificate and ``status``, ``reason``."""
+    """Return ``result`` with no gain, no certificate, no coverage and ``status``, ``reason``."""
     return replace(result, status=status, reason=reason, K=None, certified=False,
-                   scope=NO_SCOPE)
+                   scope=NO_SCOPE, lyapunov_scope=None)

@@ -1,12 +1,16 @@
 """
-The certificate of a fixed gain on part of the data, and the prefix search it rests on.
+A Lyapunov matrix for a fixed gain on as much of the data as it can cover.
 
 For a fixed gain ``K`` the quadratic-stability condition is an LMI in ``Sigma`` alone
 (:class:`~dc_designer.core.sdp.spec.FixedGainProblem`). :func:`certify_gain_scope` ranks the
-recorded points by the spectral radius of ``A_i + B_i K`` and finds by bisection
-(:func:`largest_feasible_prefix`) the longest prefix whose hull admits one ``Sigma``; the
-gain is then certified, with its own Lyapunov matrix, on the hull of that prefix. The soft
-and fixedpoint relaxations and the acceptance test's steps state their scopes this way; trim
+points by the spectral radius of ``A_i + B_i K`` and finds by bisection
+(:func:`largest_feasible_prefix`) the longest prefix whose hull admits one ``Sigma``, from
+the shortest prefix worth reporting (``config.coverage_min`` of the points): any single
+point with a Schur closed loop admits a Lyapunov matrix, so a search from one point would
+succeed for almost any gain (``K = [0, 3]`` on the paper example, which diverges in every
+closed loop, covers 6 of 2000 of its closed-loop Jacobians). The ``Sigma`` found is what
+the gain is then judged with at every point (:func:`dc_designer.core.design.judged_on_points`):
+a certificate only if that is all of them. The soft and fixedpoint relaxations use it; trim
 and scenario use the same bisection over their own orderings.
 """
 
@@ -51,21 +55,22 @@ class _Attempt:
     scope: object
 
 
-def fixed_gain_lyapunov(K, A, B, weights, cert_tol, backend='clarabel'):
+def fixed_gain_lyapunov(K, A, B, weights, cert_tol, backend='clarabel', margin=None):
     """
     Find the covariance bound of a fixed gain on vertices ``A, B``, if one exists.
 
     Minimise ``tr((Q + K'RK) Sigma)`` s.t. ``Sigma >= A_cl Sigma A_cl' + B V B' + W`` at
     every vertex (an LMI in ``Sigma`` alone, solved with ``backend``). Returns ``(Sigma,
-    certificate)`` when the solve is optimal and the independent certificate holds, else
-    ``None``.
+    certificate)`` when the solve is optimal and the independent certificate (tolerance
+    ``cert_tol``, decrease ``margin``, default the certificate's) holds, else ``None``.
     """
     Q, R, V, W = weights
     solution = solve_fixed_gain(FixedGainProblem(K=K, A=A, B=B, V=V, W=W, Q=Q, R=R),
                                 backend=backend)
     if solution.status != 'optimal':
         return None
-    certificate = certify(K, solution.Sigma, A, B, V, W, rel_tol=cert_tol)
+    settings = {} if margin is None else {'margin': margin}
+    certificate = certify(K, solution.Sigma, A, B, V, W, rel_tol=cert_tol, **settings)
     return (solution.Sigma, certificate) if certificate.certified else None
 
 
@@ -90,35 +95,43 @@ def largest_feasible_prefix(attempt, low, high):
     return best
 
 
+def shortest_reported_prefix(n_points, coverage_min):
+    """Return the fewest points a reported coverage has: ``ceil(coverage_min * N)``, >= 1."""
+    return max(1, int(np.ceil(coverage_min * n_points - 1e-9)))
+
+
 def certify_gain_scope(K, A_all, B_all, weights, config):
     """
-    Certify a fixed gain over the largest prefix of points it stabilises best.
+    Find a Lyapunov matrix of a fixed gain over the largest prefix of points it stabilises best.
 
-    Rank the recorded points by the spectral radius of ``A_i + B_i K`` (ascending; only
-    those below 1 are eligible) and find by bisection the longest prefix whose hull's
-    vertices admit a common Lyapunov matrix (nested prefixes: monotone).
+    Rank the points by the spectral radius of ``A_i + B_i K`` (ascending; only those below
+    1 are eligible) and find by bisection the longest prefix, of at least
+    :func:`shortest_reported_prefix` points, whose hull's vertices admit a common Lyapunov
+    matrix (nested prefixes: monotone).
 
     Returns
     -------
     GainScope or None
-        ``None`` when no prefix (not even one point) can be certified.
+        ``None`` when no prefix that long admits one.
 
     """
     radii = spectral_radii(K, A_all, B_all)
     order = np.argsort(radii, kind='stable')
     eligible = int(np.sum(radii < 1.0))
-    if eligible == 0:
+    shortest = shortest_reported_prefix(len(radii), config.coverage_min)
+    if eligible < shortest:
         return None
 
     def attempt(count):
         points = order[:count]
         vertices = points[hull_of_models(A_all[points], B_all[points])]
         found = fixed_gain_lyapunov(K, A_all[vertices], B_all[vertices], weights,
-                                    config.cert_tol, backend=config.backend)
+                                    config.cert_tol, backend=config.backend,
+                                    margin=config.cert_margin)
         if found is None:
             return _Attempt(False, None)
         return _Attempt(True, GainScope(points=points, vertices=vertices, Sigma=found[0],
                                         certificate=found[1]))
 
-    count, best = largest_feasible_prefix(attempt, 1, eligible)
+    count, best = largest_feasible_prefix(attempt, shortest, eligible)
     return None if count is None else best.scope

@@ -4,17 +4,23 @@
 Usage::
 
     ros2 run dc_designer design DATA.npz [--formulation dc] [--gamma 10] [--json]
+    ros2 run dc_designer design DATA.npz --gain K11,K12 [--rollouts 300] [--horizon 1000]
 
-Exit status: 0 when a gain certified over its stated scope was produced, 2 when there is
-no such gain (the reason is printed), 1 on bad input (file, options, weights, data).
+Exit status: 0 when a gain was returned (certified or not: ``basis`` says what stands
+behind it), 2 when none was (the reason is printed), 1 on bad input (file, options,
+weights, data). With ``--gain``, the given gain is judged instead of designed
+(:func:`dc_designer.core.judgement.judge_gain`): 0 when a certificate or a validation stands
+behind it, 2 when neither does.
 """
 
 import argparse
 import json
 import sys
 
+from dc_designer.core.acceptance import AcceptanceConfig
 from dc_designer.core.config import VARIANTS
 from dc_designer.core.design import design_from_data, DesignConfig
+from dc_designer.core.judgement import judge_gain
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.sdp.spec import FORMULATIONS
 from dc_designer.experiments.arguments import (add_model_arguments, integer,
@@ -55,6 +61,12 @@ def build_parser():
     for name in ('Q', 'R', 'V', 'W'):
         parser.add_argument('--' + name, help='%s, comma-separated row-major (default: the '
                             "model's)" % name)
+    parser.add_argument('--gain', help='judge this gain (comma-separated row-major n_u x n_x) '
+                        'instead of designing one: certificate, Lyapunov coverage, validation')
+    parser.add_argument('--rollouts', type=integer(1), default=AcceptanceConfig.rollouts,
+                        help='validation rollouts of --gain (default %(default)s)')
+    parser.add_argument('--horizon', type=integer(1), default=AcceptanceConfig.horizon,
+                        help='steps per validation rollout of --gain (default %(default)s)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     return parser
 
@@ -65,8 +77,8 @@ def summary(result, path):
              % (path, result.formulation, result.variant, result.relax, result.gamma),
              '  samples %d, candidate models %d, hull vertices %d'
              % (result.n_samples, result.n_points, result.n_vertices),
-             '  status %s, certified %s, scope: %s'
-             % (result.status, result.certified, result.certified_scope)]
+             '  status %s, basis %s: %s'
+             % (result.status, result.basis, result.statement())]
     if result.has_gain:
         lines.append('  K = %s   (u = K x + v)' % np.array2string(result.K, precision=5))
         figures = (result.objective, result.divergence, result.max_spectral_radius)
@@ -79,11 +91,41 @@ def summary(result, path):
     return '\n'.join(lines)
 
 
+def judgement_summary(judgement, path):
+    """Return a human-readable summary of a judged gain."""
+    lines = ['gain %s judged on %s (%d recorded points): basis %s'
+             % (np.array2string(judgement.K, precision=5), path, judgement.n_points,
+                judgement.basis),
+             '  certified %s%s' % (judgement.certified, '' if judgement.certified else
+                                   ' (%s)' % judgement.reason),
+             '  %s' % ('no Lyapunov coverage reported' if judgement.lyapunov_scope is None
+                       else judgement.lyapunov_scope.sentence()),
+             '  %s' % judgement.validation.sentence()]
+    return '\n'.join(lines)
+
+
+def _judge(args, model, config, data):
+    """Run ``--gain``: print the judgement, return the exit status."""
+    try:
+        K = parse_numbers(args.gain)
+        validation = AcceptanceConfig(rollouts=args.rollouts, horizon=args.horizon)
+        judgement = judge_gain(K, data['X'], data['U'], model, config, validation,
+                               seed=args.seed)
+    except ValueError as error:
+        print('design: bad input: --gain: %s' % error, file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.json:
+        print(json.dumps(judgement.to_json_dict(), allow_nan=False))
+    else:
+        print(judgement_summary(judgement, args.data))
+    return EXIT_GAIN if judgement.basis != 'none' else EXIT_NO_GAIN
+
+
 def main(argv=None):
     """Run the CLI; return the exit status."""
     parser = build_parser()
     args = parser.parse_args(join_negative_lists(sys.argv[1:] if argv is None else argv,
-                                                 MODEL_LIST_OPTIONS))
+                                                 MODEL_LIST_OPTIONS + ('--gain',)))
     try:
         model, _ = model_from_arguments(args)
         weights = {}
@@ -100,6 +142,8 @@ def main(argv=None):
     except (ValueError, DataFileError) as error:
         print('design: bad input: %s' % error, file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.gain is not None:
+        return _judge(args, model, config, data)
     result = design_from_data(data['X'], data['U'], model, config,
                               X_next=data.get('X_next'))
     if args.json:

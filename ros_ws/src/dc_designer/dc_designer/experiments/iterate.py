@@ -7,18 +7,22 @@ Usage::
         [--k0 0,0] [--gamma 10] [--relax trim] [--formulation dc] [--window 0]
         [--model paper_example | --model linear --A a11,a12,.. --B b11,..]
         [--seed 0] [--workers 1] [--json FILE] [--plot FILE.png]
-        [--accept none|simulate] [--accept-rollouts 64] [--accept-horizon 1000]
+        [--accept none|simulate] [--accept-rollouts 300] [--accept-horizon 1000]
+        [--max-divergence 0.02] [--publish-unproven]
         [--yardstick-k K] [--yardstick-cost C] [--no-progress]
 
 Each seed runs one closed loop from ``x0 = 0`` under ``K0``: a block of ``steps`` steps of
 the plant (with its ``W`` and ``V`` noise), then a redesign from the recorded ``(x_k, u_k)``
 (the newest ``window`` pairs, 0 = all) with the designer node's own redesign step
 (:func:`dc_designer.core.redesign.redesign_step`), and so on for ``redesigns`` redesigns;
-the plant never restarts. A new gain is applied only when the design returns one
-(``has_gain``) and, with ``--accept simulate``, only the step towards it that passes the
-node's acceptance test (the gain in force fitted to the pairs recorded under it, as the node
-does; rollouts on the model from the newest of those states, noise seeded apart from the
-plant's); a refusal of either kind keeps the gain in force and is counted. A seed whose
+the plant never restarts. A new gain is applied by the designer node's publish rule
+(:func:`dc_designer.core.redesign.publish_decision`): a certified design's gain, or a gain
+whose validation bounds its divergence probability by ``--max-divergence``, or, with
+``--publish-unproven``, any returned gain; with ``--accept simulate`` only the step towards
+it that passes the node's acceptance test (the gain in force fitted to the pairs recorded
+under it, as the node does; rollouts on the model from the newest of those states, noise
+seeded apart from the plant's) and is validated on fresh rollouts. A refusal keeps the gain
+in force and is counted; each redesign's record says the basis it was applied on. A seed whose
 state leaves ``|x|_inf < 100`` (or becomes non-finite) has diverged: it stops there and its
 remaining blocks cost ``inf``.
 
@@ -32,9 +36,10 @@ from dataclasses import asdict, dataclass, field
 import sys
 import time
 
-from dc_designer.core.acceptance import ACCEPT_MODES
+from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
 from dc_designer.core.config import DesignConfig, VARIANTS
-from dc_designer.core.redesign import designer_acceptance, FittedGain, redesign_step
+from dc_designer.core.redesign import (designer_acceptance, FittedGain, publish_decision,
+                                       redesign_step)
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.sdp import backend_names
 from dc_designer.core.sdp.spec import FORMULATIONS
@@ -90,6 +95,10 @@ class IterateSettings:
         seeded by ``SeedSequence([seed, i, 1, redesign])``, apart from the plant's noise).
     accept_rollouts, accept_horizon : int
         Its rollouts and their length.
+    max_divergence : float
+        The validation bound that makes a basis (the node's ``max_divergence``).
+    publish_unproven : bool
+        Apply a gain with no basis too (the node's ``publish_unproven``).
 
     """
 
@@ -107,13 +116,16 @@ class IterateSettings:
     window: int = 0
     seed: int = 0
     accept: str = 'none'
-    accept_rollouts: int = 64
-    accept_horizon: int = 1000
+    accept_rollouts: int = AcceptanceConfig.rollouts
+    accept_horizon: int = AcceptanceConfig.horizon
+    max_divergence: float = DesignConfig.max_divergence
+    publish_unproven: bool = False
 
     def design_config(self):
         """Return the design settings of every redesign."""
         return DesignConfig(formulation=self.formulation, gamma=self.gamma, relax=self.relax,
-                            variant=self.variant, backend=self.backend)
+                            variant=self.variant, backend=self.backend,
+                            max_divergence=self.max_divergence)
 
     def acceptance(self):
         """Return the acceptance test of every redesign (``None`` without one)."""
@@ -146,8 +158,9 @@ class SeedOutcome:
         Block in which the state left the bound.
     designs : list of dict
         Per redesign: ``status``, ``has_gain``, ``reason``, ``certified_scope``,
-        ``discarded``, ``n_samples``, ``applied`` and, with an acceptance test, ``accept``
-        (the test's record, with the fitted gain in force's pairs).
+        ``discarded``, ``n_samples``, ``applied``, ``basis`` (what it was applied on, or
+        ``'none'``) and, with an acceptance test, ``accept`` (the test's record, with the
+        fitted gain in force's pairs).
     design_times_s : list of float
         Wall time of each redesign (kept apart: it is the only non-reproducible output).
 
@@ -166,7 +179,7 @@ def seed_rng(base_seed, index):
     return np.random.default_rng(np.random.SeedSequence([int(base_seed), int(index)]))
 
 
-def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed):
+def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed, unproven=False):
     """
     Run one redesign step; a crash of the core is a refusal, never an escaping exception.
 
@@ -187,7 +200,7 @@ def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed):
         return None, {'status': 'solver_error', 'has_gain': False,
                       'reason': '%s: %s' % (type(error).__name__, error),
                       'certified_scope': 'none', 'discarded': 0, 'n_samples': len(X),
-                      'applied': False}, 0.0
+                      'applied': False, 'basis': 'none'}, 0.0
     design = outcome.design
     record = {'status': design.status, 'has_gain': bool(design.has_gain),
               'reason': design.reason, 'certified_scope': design.certified_scope,
@@ -196,8 +209,10 @@ def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed):
     if outcome.tested:
         record['accept'] = outcome.acceptance_record()
         elapsed += 0.0 if outcome.acceptance is None else outcome.acceptance.elapsed_s
-    record['applied'] = outcome.K is not None
-    return outcome.K, record, float(elapsed)
+    decision = publish_decision(outcome, unproven)
+    record['applied'] = decision is not None
+    record['basis'] = decision or 'none'
+    return (outcome.K if decision else None), record, float(elapsed)
 
 
 def run_seed(settings, index):
@@ -245,7 +260,8 @@ def run_seed(settings, index):
             seed = np.random.SeedSequence([settings.seed, index, 1, block]).generate_state(1)[0]
             K_new, record, elapsed = _redesign(
                 X_all, U_all, model, config, acceptance,
-                None if applied_at is None else recorded - applied_at, int(seed))
+                None if applied_at is None else recorded - applied_at, int(seed),
+                settings.publish_unproven)
             designs.append(record)
             times.append(elapsed)
             if K_new is not None:
@@ -312,9 +328,11 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
     by_redesign = [0] * settings.redesigns
     attempted = [0] * settings.redesigns
     by_acceptance = 0
-    status_counts = {}
+    status_counts, basis_counts = {}, {}
     for outcome in outcomes:
         for redesign, record in enumerate(outcome.designs):
+            basis = record.get('basis', 'none')
+            basis_counts[basis] = basis_counts.get(basis, 0) + 1
             attempted[redesign] += 1
             if not record['applied']:
                 by_redesign[redesign] += 1
@@ -331,6 +349,7 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
         'diverged_seeds': diverged,
         'divergence_blocks': {str(outcome.index): outcome.diverged_block
                               for outcome in outcomes if outcome.diverged_block is not None},
+        'applied_by_basis': dict(sorted(basis_counts.items())),
         'refusals': {'total': int(sum(by_redesign)), 'by_redesign': by_redesign,
                      'by_acceptance_test': by_acceptance,
                      'designs_by_redesign': attempted,
@@ -437,10 +456,17 @@ def build_parser():
     parser.add_argument('--accept', choices=ACCEPT_MODES, default='none',
                         help="'simulate': apply a design only through the designer node's "
                         'acceptance test on the model (default none)')
-    parser.add_argument('--accept-rollouts', type=integer(1), default=64,
-                        help='rollouts per candidate (default 64)')
-    parser.add_argument('--accept-horizon', type=integer(1), default=1000,
-                        help='steps per rollout (default 1000)')
+    parser.add_argument('--accept-rollouts', type=integer(1), default=AcceptanceConfig.rollouts,
+                        help='rollouts per candidate and of the validation (default '
+                        '%(default)s)')
+    parser.add_argument('--accept-horizon', type=integer(1), default=AcceptanceConfig.horizon,
+                        help='steps per rollout (default %(default)s)')
+    parser.add_argument('--max-divergence', type=float, default=DesignConfig.max_divergence,
+                        help='a validation is a basis when its 95 %% bound on the divergence '
+                        'probability is at most this (default %(default)s)')
+    parser.add_argument('--publish-unproven', action='store_true',
+                        help='apply a returned gain with no certificate and no passing '
+                        'validation too (the node: publish_unproven)')
     parser.add_argument('--evaluate-trials', type=integer(0), default=1000,
                         help='evaluate each final gain (and the yardstick gain) over this '
                         'many trials of the yardstick protocol, common noise (default 1000; '
@@ -472,7 +498,8 @@ def settings_from_args(args, parser):
         redesigns=args.redesigns, steps=args.steps, gamma=args.gamma,
         formulation=args.formulation, relax=args.relax, variant=args.variant,
         backend=args.backend, window=args.window, seed=args.seed, accept=args.accept,
-        accept_rollouts=args.accept_rollouts, accept_horizon=args.accept_horizon)
+        accept_rollouts=args.accept_rollouts, accept_horizon=args.accept_horizon,
+        max_divergence=args.max_divergence, publish_unproven=args.publish_unproven)
     try:
         settings.design_config()
         settings.acceptance()
@@ -547,12 +574,14 @@ def format_summary(summary):
         lines.append('%5d   %19s  %17s  %s'
                      % (b, cell(summary['cost_median_by_redesign'][b]),
                         cell(summary['cost_median_survivors_by_redesign'][b]), refused))
-    lines.append('divergences %d of %d seeds %s; refusals %d of %d designs (%d by the '
-                 'acceptance test); %.0f s'
+    lines.append('divergences %d of %d seeds %s; refusals %d of %d designs (%d with a gain, '
+                 'refused by the acceptance test or the publish rule); %.0f s'
                  % (summary['divergences'], summary['seeds'], summary['diverged_seeds'],
                     summary['refusals']['total'],
                     sum(summary['refusals']['designs_by_redesign']),
                     summary['refusals']['by_acceptance_test'], summary['elapsed_s']))
+    lines.append('redesigns by the basis they were applied on: %s'
+                 % ', '.join('%s %d' % item for item in summary['applied_by_basis'].items()))
     evaluation = summary.get('final_gain_evaluation')
     if evaluation:
         line = ('final gains in the yardstick protocol (%d trials from x0 = 0, common '

@@ -18,9 +18,11 @@ controllers.
 
 Modes. ``strict``: :class:`~dc_designer.core.config.DesignConfig` ``variant='paper'``,
 ``relax='none'``; a trial without a certified gain counts as *no design* (never stable).
-``soft``, ``scenario``, ``trim``, ``fixedpoint``: the same with ``relax=<mode>`` (a gain
-counts when ``has_gain``, whatever its certified scope; ``fixedpoint`` simulates the model
-while it designs, seeded by its own stream, apart from the evaluation noise).
+``soft``, ``scenario``, ``trim``, ``fixedpoint``: the same with ``relax=<mode>``: every
+returned gain (``has_gain``, certified or not) is simulated, and the summaries tabulate the
+trials by the gain's ``basis`` (``certificate``, ``validation``, ``none``); ``fixedpoint``
+simulates the model while it designs, seeded by its own stream, apart from the evaluation
+noise.
 ``published``: the authors' notebook, with its six departures from the paper each switchable
 (:data:`DEPARTURES`; ``docs/numerics.md`` describes them):
 
@@ -29,9 +31,11 @@ while it designs, seeded by its own stream, apart from the evaluation noise).
 ``z1_published``
     Their ``Z1`` block ``[Sigma_data; L]`` and ``Upsilon = blkdiag(V, 0)``.
 ``first_hull_dc``
-    The DC gain is designed once, on the hull of the *first* trial's sample, and reused in
-    every trial, while the robust gain is designed in each trial on all its Jacobians (no
-    hull). Off: both on each trial's hull, as in the paper.
+    The DC gain of every trial is designed on the hull of the *first* trial's sample, with
+    the trial's own moments ``Gamma_data`` (their notebook's 1000-trial loop passes the
+    first sample's ``ABs_hull`` and each trial's ``X_grid, U_grid``), while the robust gain
+    is designed in each trial on all its Jacobians (no hull). Off: both on each trial's
+    hull, as in the paper.
 ``normalise_n``
     ``Sigma_data``, ``Gamma_data`` divided by ``N`` instead of ``N + 1``.
 ``read_iterate``
@@ -48,8 +52,13 @@ while it designs, seeded by its own stream, apart from the evaluation noise).
     become NaN before any finite state reaches 100 counts as stable.
 
 Their margins ``Sigma >= 1e-5 I`` (LQR, robust) and ``1e-6 I`` (DC) come with
-``variant='published'``. Their solver ran with Clarabel's default tolerances
-(:data:`PUBLISHED_SOLVER_OPTIONS`); the project tightens them to ``1e-9`` elsewhere.
+``variant='published'``. The solver's path is theirs too (:data:`PUBLISHED_PATH`, each part
+switchable for the sensitivity table): the vertex LMI as the 2x2 block their code and the
+paper write (``assembly='reduced'``; ``'3x3'`` is the literal block with the ``B V^1/2``
+row), the cost unscaled and one solve (``scale_cost=False``), and Clarabel's default
+settings (:func:`published_solver_options`: tolerances ``1e-8``, 200 iterations,
+equilibration, presolve and chordal decomposition on; the same defaults in Clarabel.jl and
+the Python package); the project tightens the tolerances to ``1e-9`` elsewhere.
 """
 
 from dataclasses import dataclass, field
@@ -71,14 +80,17 @@ DEPARTURES = ('w_zero', 'z1_published', 'first_hull_dc', 'normalise_n', 'read_it
               'nan_stable')
 # Table 1 of the paper: percentages of stable simulations out of 1000.
 PAPER_TABLE1 = {'lqr': 0.0, 'robust': 64.9, 'dc': 94.8}
+PAPER_TRIALS = 1000
 SWEEP_GAMMAS = (0.0, 0.1, 1.0, 10.0, 100.0)
 MODEL_NAME = 'paper_example'
 GRID_POINTS = 500
 GRID_VARIANCE = 0.5
 STEPS = 500
 BOUND = 100.0
-# Clarabel's own defaults (Clarabel.jl as the authors ran it), replacing the project's 1e-9.
-PUBLISHED_SOLVER_OPTIONS = {'tol_gap_abs': 1e-8, 'tol_gap_rel': 1e-8, 'tol_feas': 1e-8}
+# The authors' solver path: the 2x2 vertex LMI, Clarabel's defaults (chordal decomposition
+# on, tolerances 1e-8); 'lmi' '3x3' is the literal block (docs/numerics.md §11).
+PUBLISHED_PATH = {'lmi': '2x2', 'chordal': True, 'tol': 1e-8}
+LMI_ASSEMBLIES = {'2x2': 'reduced', '3x3': 'literal'}
 _GRID_STREAM, _NOISE_STREAM, _DESIGN_STREAM = 0, 1, 2
 
 
@@ -99,12 +111,14 @@ class GainDesign:
     K : ndarray or None
         The gain simulated, ``None`` for *no design*.
     certified : bool
-        Certified over its stated scope (never in the published mode).
+        Certified (never in the published mode).
     full_hull : bool
-        Certified over the whole hull.
+        Certified at every recorded point (hence on their hull).
     source : str
         ``'solution'``, ``'iterate'`` (published ``read_iterate`` on an unsolved problem)
         or ``'none'``.
+    basis : str
+        What stands behind the gain (:data:`dc_designer.core.evidence.BASES`).
 
     """
 
@@ -113,6 +127,7 @@ class GainDesign:
     certified: bool = False
     full_hull: bool = False
     source: str = 'none'
+    basis: str = 'none'
 
     @property
     def designed(self):
@@ -137,9 +152,11 @@ class Protocol:
         ``{name: bool}`` over :data:`DEPARTURES`.
     lqr : GainDesign
         LQR about the origin (once per run).
-    fixed_dc : dict
-        ``{gamma: GainDesign}`` designed once on the first trial's sample
-        (``first_hull_dc``); empty otherwise.
+    first_hull : tuple or None
+        ``(A, B)`` of the hull vertices of the first trial's sample, on which every trial's
+        DC gain is designed (``first_hull_dc``); ``None`` otherwise.
+    path : dict
+        The published mode's solver path (:data:`PUBLISHED_PATH`).
     record_trial : int
         Trial whose grid and trajectories are kept (Figure 1).
 
@@ -150,7 +167,8 @@ class Protocol:
     gammas: tuple
     departures: dict
     lqr: GainDesign
-    fixed_dc: dict = field(default_factory=dict)
+    first_hull: Optional[tuple] = None
+    path: dict = field(default_factory=lambda: dict(PUBLISHED_PATH))
     record_trial: int = 0
 
     @property
@@ -175,6 +193,7 @@ class ControllerOutcome:
     certified: bool = False
     full_hull: bool = False
     nan_only: bool = False
+    basis: str = 'none'
 
 
 @dataclass
@@ -209,13 +228,31 @@ def sample_grid(model, seed, trial):
     return X, U
 
 
-def published_config(formulation, gamma, departures):
+def published_solver_options(path):
+    """Return Clarabel's default settings, as the authors ran them, with ``path``'s changes."""
+    tol = float(path['tol'])
+    return {'tol_gap_abs': tol, 'tol_gap_rel': tol, 'tol_feas': tol, 'max_iter': 200,
+            'equilibrate_enable': True, 'presolve_enable': True,
+            'chordal_decomposition_enable': bool(path['chordal'])}
+
+
+def check_path(path):
+    """Return ``path`` if it is a published solver path, else raise ``ValueError``."""
+    if set(path) != set(PUBLISHED_PATH) or path['lmi'] not in LMI_ASSEMBLIES \
+            or not isinstance(path['chordal'], bool) or not 0 < float(path['tol']) < 1:
+        raise ValueError('path: expected lmi in %s, chordal a bool and 0 < tol < 1 but found '
+                         '%r' % (sorted(LMI_ASSEMBLIES), path))
+    return dict(path)
+
+
+def published_config(formulation, gamma, departures, path=None):
     """Return the :class:`DesignConfig` of the published mode with ``departures``."""
     return DesignConfig(formulation=formulation, gamma=gamma, variant='published',
                         w_zero=departures['w_zero'],
                         z1_block='published' if departures['z1_published'] else 'paper',
                         normalisation='n' if departures['normalise_n'] else 'n_plus_1',
-                        backend='clarabel', solver_options=dict(PUBLISHED_SOLVER_OPTIONS))
+                        backend='clarabel',
+                        solver_options=published_solver_options(path or PUBLISHED_PATH))
 
 
 def project_config(mode, formulation, gamma, seed=0):
@@ -225,7 +262,8 @@ def project_config(mode, formulation, gamma, seed=0):
                         seed=seed)
 
 
-def published_design(model, X, U, formulation, gamma, departures, use_hull):
+def published_design(model, X, U, formulation, gamma, departures, use_hull, path=None,
+                     vertices=None):
     """
     Design as the authors' notebook does (docs/numerics.md); no certificate.
 
@@ -243,6 +281,11 @@ def published_design(model, X, U, formulation, gamma, departures, use_hull):
         Uses ``w_zero``, ``z1_published``, ``normalise_n`` and ``read_iterate``.
     use_hull : bool
         Pass only the hull's vertices (else every Jacobian) to the SDP.
+    path : dict, optional
+        The solver path (default :data:`PUBLISHED_PATH`).
+    vertices : tuple, optional
+        ``(A, B)`` to design on instead of the grid's models (``first_hull_dc``); the
+        moments are the grid's either way.
 
     Returns
     -------
@@ -252,17 +295,21 @@ def published_design(model, X, U, formulation, gamma, departures, use_hull):
         exactly singular); never certified.
 
     """
-    config = published_config(formulation, gamma, departures)
+    path = path or PUBLISHED_PATH
+    config = published_config(formulation, gamma, departures, path)
     Q, R, V, W = config.weights(model)
     stats = data_statistics(X, U, config.resolved_normalisation)
-    A, B = model_vertices(model, X, U, formulation)
-    if use_hull and formulation != 'lqr':
-        indices = hull_of_models(A, B)
-        A, B = A[indices], B[indices]
+    if vertices is not None:
+        A, B = vertices
+    else:
+        A, B = model_vertices(model, X, U, formulation)
+        if use_hull and formulation != 'lqr':
+            indices = hull_of_models(A, B)
+            A, B = A[indices], B[indices]
     spec = SdpSpec(formulation=formulation, A=A, B=B, Q=Q, R=R, V=V, W=W, gamma=config.gamma,
                    stats=stats, z1_block=config.resolved_z1_block, sigma_min=config.sigma_min,
-                   assembly='literal')
-    # The literal statement, as JuMP passes it: the gain comes from the solver's path.
+                   assembly=LMI_ASSEMBLIES[path['lmi']], scale_cost=False)
+    # The authors' statement and settings: the gain comes from the solver's path.
     solution = solve_spec(spec, backend='clarabel', solver_options=config.solver_options)
     Sigma, L, source = solution.Sigma, solution.L, 'solution'
     if solution.status != 'optimal':
@@ -285,18 +332,21 @@ def published_design(model, X, U, formulation, gamma, departures, use_hull):
 
 def project_design(model, X, U, mode, formulation, gamma, seed=0):
     """
-    Design with the project's rules (:func:`design_from_data`); a gain only if certified.
+    Design with the project's rules (:func:`design_from_data`); every returned gain.
 
+    Strict: a gain only if certified. A relaxation's gain comes with its ``basis``.
     ``seed`` seeds the model rollouts of the ``fixedpoint`` mode (unused by the others).
     """
     result = design_from_data(X, U, model, project_config(mode, formulation, gamma, seed))
     if not result.has_gain:
         return GainDesign(status=result.status)
-    return GainDesign(status=result.status, K=result.K, certified=True,
-                      full_hull=bool(result.full_hull_certified), source='solution')
+    return GainDesign(status=result.status, K=result.K, certified=bool(result.certified),
+                      full_hull=bool(result.full_hull_certified), source='solution',
+                      basis=result.basis)
 
 
-def design_gain(model, X, U, protocol, formulation, gamma=0.0, use_hull=True, trial=0):
+def design_gain(model, X, U, protocol, formulation, gamma=0.0, use_hull=True, trial=0,
+                vertices=None):
     """
     Design one gain under the protocol's mode.
 
@@ -305,7 +355,7 @@ def design_gain(model, X, U, protocol, formulation, gamma=0.0, use_hull=True, tr
     """
     if protocol.published:
         return published_design(model, X, U, formulation, gamma, protocol.departures,
-                                use_hull)
+                                use_hull, protocol.path, vertices)
     return project_design(model, X, U, protocol.mode, formulation, gamma,
                           design_seed(protocol.seed, trial))
 
@@ -316,14 +366,15 @@ def design_seed(seed, trial):
                .generate_state(1)[0])
 
 
-def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0):
+def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0, path=None):
     """
     Return the :class:`Protocol` of a run: the once-per-run designs done here.
 
     The LQR gain about the origin (formulation ``'lqr'``) is designed once, on the first
     trial's grid (only the moments are taken from it, for the record). In the published
-    mode with ``first_hull_dc`` the DC gains of every gamma are designed once on the hull
-    of the first trial's grid.
+    mode with ``first_hull_dc`` the hull of the first trial's grid is kept: every trial's
+    DC gain is designed on it (with that trial's moments). ``path`` is the published mode's
+    solver path (default :data:`PUBLISHED_PATH`).
     """
     if mode not in MODES:
         raise ValueError('mode: expected one of %s but found %r' % (MODES, mode))
@@ -338,11 +389,13 @@ def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0):
     X, U = sample_grid(model, seed, 0)
     protocol = Protocol(mode=mode, seed=int(seed), gammas=tuple(float(g) for g in gammas),
                         departures=departures, lqr=GainDesign(status='pending'),
+                        path=check_path(path or PUBLISHED_PATH),
                         record_trial=int(record_trial))
     protocol.lqr = design_gain(model, X, U, protocol, 'lqr')
     if protocol.published and departures['first_hull_dc']:
-        protocol.fixed_dc = {gamma: design_gain(model, X, U, protocol, 'dc', gamma)
-                             for gamma in protocol.gammas}
+        A, B = model_vertices(model, X, U, 'dc')
+        indices = hull_of_models(A, B)
+        protocol.first_hull = (A[indices], B[indices])
     return protocol
 
 
@@ -405,8 +458,8 @@ def run_trial(model, protocol, trial):
                'robust': design_gain(model, X, U, protocol, 'robust', use_hull=per_trial_hull,
                                      trial=trial)}
     for gamma in protocol.gammas:
-        designs[('dc', gamma)] = (protocol.fixed_dc[gamma] if protocol.fixed_dc else
-                                  design_gain(model, X, U, protocol, 'dc', gamma, trial=trial))
+        designs[('dc', gamma)] = design_gain(model, X, U, protocol, 'dc', gamma, trial=trial,
+                                             vertices=protocol.first_hull)
     names = [name for name, design in designs.items() if design.designed]
     outcomes = {name: ControllerOutcome(status=design.status, designed=False, stable=False,
                                         cost=float('nan'))
@@ -422,7 +475,8 @@ def run_trial(model, protocol, trial):
             outcomes[name] = ControllerOutcome(
                 status=design.status, designed=True, stable=bool(stable[row]),
                 cost=cost if np.isfinite(cost) else float('nan'), certified=design.certified,
-                full_hull=design.full_hull, nan_only=bool(stable[row] and not strictly[row]))
+                full_hull=design.full_hull, nan_only=bool(stable[row] and not strictly[row]),
+                basis=design.basis)
             trajectories[name] = (run.X[row], run.U[row])
     recorded = trial == protocol.record_trial
     return TrialOutcome(index=trial, lqr=outcomes['lqr'], robust=outcomes['robust'],
@@ -464,7 +518,8 @@ def summarise(outcomes):
         ``stable_pct``, ``no_design_pct``, ``certified_pct``, ``full_hull_pct`` (of all
         trials), ``median_cost`` over the stable trials with a finite cost (``None`` if
         none), ``cost_trials`` (how many), ``nan_only_stable`` (trials stable only by the
-        ``nan_stable`` rule) and ``design_status`` ``{status: count}``.
+        ``nan_stable`` rule), ``design_status`` ``{status: count}`` and ``by_basis``:
+        per basis of the returned gains, ``{trials, stable, stable_pct}`` (of those trials).
 
     """
     n = len(outcomes)
@@ -485,7 +540,28 @@ def summarise(outcomes):
         'cost_trials': len(costs),
         'nan_only_stable': int(sum(o.nan_only for o in outcomes)),
         'design_status': dict(sorted(status.items())),
+        'by_basis': by_basis(outcomes),
     }
+
+
+def by_basis(outcomes):
+    """Return, per basis of the designed gains, the trials, the stable ones and their %."""
+    table = {}
+    for outcome in outcomes:
+        if outcome.designed:
+            row = table.setdefault(outcome.basis, {'trials': 0, 'stable': 0})
+            row['trials'] += 1
+            row['stable'] += int(outcome.stable)
+    for row in table.values():
+        row['stable_pct'] = 100.0 * row['stable'] / row['trials']
+    return dict(sorted(table.items()))
+
+
+def difference_se_pct(pct, trials, other_pct, other_trials):
+    """Return the standard error of the difference of two independent proportions, in pp."""
+    first = binomial_se_pct(pct, trials)
+    second = binomial_se_pct(other_pct, other_trials)
+    return float(np.hypot(first, second))
 
 
 def binomial_se_pct(pct, trials):

@@ -71,8 +71,9 @@ def build_parser():
     helps = {
         'w_zero': 'use the model W in the design SDPs (theirs: W = 0)',
         'z1_published': "the paper's Z1 block [Sigma; L] and Upsilon = blkdiag(0, V)",
-        'first_hull_dc': "DC and robust on each trial's hull (theirs: DC once on the first "
-                         "trial's hull, robust on all 500 Jacobians)",
+        'first_hull_dc': "DC and robust on each trial's hull (theirs: DC on the first "
+                         "trial's hull with each trial's moments, robust on all 500 "
+                         'Jacobians)',
         'normalise_n': 'statistics divided by N + 1 (theirs: N)',
         'read_iterate': 'a gain only when the solver reports optimal (theirs: read the '
                         'iterate whatever the status)',
@@ -81,7 +82,28 @@ def build_parser():
     for name in DEPARTURES:
         group.add_argument('--' + DEPARTURE_FLAGS[name], dest='off_' + name,
                            action='store_true', help=helps[name])
+    path = paper_protocol.PUBLISHED_PATH
+    group.add_argument('--published-lmi', choices=sorted(paper_protocol.LMI_ASSEMBLIES),
+                       default=path['lmi'], help='vertex LMI statement (theirs: 2x2; 3x3 is '
+                       'the literal block with the B V^1/2 row)')
+    group.add_argument('--published-chordal', choices=('on', 'off'), default='on',
+                       help="Clarabel's chordal decomposition (theirs: on, the default)")
+    group.add_argument('--published-tol', type=float, default=path['tol'],
+                       help="Clarabel's tol_gap_abs, tol_gap_rel, tol_feas (theirs: 1e-8)")
     return parser
+
+
+def resolve_path(args, parser):
+    """Return the published mode's solver path; its options need ``--mode published``."""
+    path = {'lmi': args.published_lmi, 'chordal': args.published_chordal == 'on',
+            'tol': args.published_tol}
+    if args.mode != 'published' and path != paper_protocol.PUBLISHED_PATH:
+        parser.error('--published-lmi, --published-chordal, --published-tol: apply to --mode '
+                     'published only')
+    try:
+        return paper_protocol.check_path(path)
+    except ValueError as error:
+        parser.error(str(error))
 
 
 def resolve_departures(args, parser):
@@ -155,6 +177,7 @@ def build_report(args, protocol, outcomes, elapsed, workers):
         'full_hull_certified_pct': {name: summaries[name]['full_hull_pct']
                                     for name in ('robust', 'dc')},
         'nan_only_stable': {name: summaries[name]['nan_only_stable'] for name in CONTROLLERS},
+        'by_basis': {name: summaries[name]['by_basis'] for name in CONTROLLERS},
         'lqr_status': protocol.lqr.status,
         'gains': {'lqr': _gain_list(protocol.lqr)},
         'elapsed_s': elapsed,
@@ -169,21 +192,23 @@ def build_report(args, protocol, outcomes, elapsed, workers):
                                     "trial's mean x'Qx + u'Ru"},
         'notes': [],
     }
-    if protocol.fixed_dc:
-        fixed = protocol.fixed_dc[args.gamma]
-        report['gains']['dc_first_trial'] = _gain_list(fixed)
-        report['dc_first_trial_status'] = fixed.status
-        report['dc_first_trial_source'] = fixed.source
+    if protocol.first_hull is not None:
+        report['dc_first_hull_vertices'] = int(len(protocol.first_hull[0]))
     if args.mode == 'published':
+        report['solver_path'] = dict(protocol.path)
         report['notes'].append(
             'published mode: gains are read as the authors did and are never certified '
             '(certified_pct is 0 by construction)')
         report['distance_to_paper'] = {
             name: {'pp': report['stable_pct'][name] - PAPER_TABLE1[name],
-                   'se_pp': paper_protocol.binomial_se_pct(report['stable_pct'][name], n_trials)}
+                   'se_pp': paper_protocol.difference_se_pct(
+                       report['stable_pct'][name], n_trials, PAPER_TABLE1[name],
+                       paper_protocol.PAPER_TRIALS)}
             for name in CONTROLLERS}
         report['notes'].append('distance_to_paper: ours minus Table 1 in percentage points; '
-                               'se_pp = 100 sqrt(p (1 - p) / trials) with our p')
+                               'se_pp = 100 sqrt(p (1 - p) / n + q (1 - q) / 1000), the '
+                               'standard error of the difference of two proportions (ours '
+                               'p of n trials, the q of Table 1 over 1000)')
         report['iterate_gains'] = {
             'robust': sum(1 for o in outcomes if o.robust.designed
                           and o.robust.status != 'optimal'),
@@ -234,10 +259,17 @@ def format_table(report):
                           for name in CONTROLLERS)))
     lines.append('design status: robust %s; dc %s' % (report['design_status']['robust'],
                                                       report['design_status']['dc']))
+    for name in CONTROLLERS:
+        cells = ['%s %d trials, %s %% stable' % (basis, row['trials'], _fmt(row['stable_pct']))
+                 for basis, row in report.get('by_basis', {}).get(name, {}).items()]
+        lines.append('by basis, %s: %s' % (name, '; '.join(cells) or 'no gain'))
     if report['mode'] == 'published':
         off = [name for name, on in report['departures'].items() if not on]
         lines.append('departures off: %s' % (', '.join(off) if off else 'none')
                      + '; gains never certified in this mode')
+        path = report['solver_path']
+        lines.append('solver path: %s vertex LMI, chordal decomposition %s, tolerances %g'
+                     % (path['lmi'], 'on' if path['chordal'] else 'off', path['tol']))
     return '\n'.join(lines)
 
 
@@ -259,6 +291,7 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     departures = resolve_departures(args, parser)
+    path = resolve_path(args, parser)
     if args.sweep_json and not args.sweep or args.sweep_plot and not args.sweep:
         parser.error('--sweep-json and --sweep-plot need --sweep')
     for option in ('plot', 'sweep_plot'):
@@ -271,7 +304,8 @@ def main(argv=None):
     started = time.perf_counter()
     progress = Progress(args.trials, enabled=not args.no_progress)
     try:
-        protocol = paper_protocol.prepare_protocol(args.mode, args.seed, gammas, departures)
+        protocol = paper_protocol.prepare_protocol(args.mode, args.seed, gammas, departures,
+                                                   path=path)
         outcomes = run_trials(protocol, args.trials, workers, progress)
     except KeyboardInterrupt:
         print('\nreproduce: interrupted', file=sys.stderr)

@@ -21,6 +21,9 @@ Measures, and prints as a table (progress goes to stderr):
   by default with plant and controller pinned to the last CPU and the designer, its solver
   and this process to the others (``cpu_affinity``, :mod:`dc_common.affinity`), and the same
   pair again unpinned for comparison;
+- the acceptance test at the node's defaults (300 rollouts of 1000 steps):
+  :func:`dc_designer.harness.acceptance_timing.measure_acceptance`, one batch of rollouts,
+  a whole test, and the worst case (six batches) against its 1 s target;
 - scaling rows: redesign time against the number of samples and against the state dimension
   (synthetic vertices, :func:`dc_designer.core.design.design_from_vertices`), both backends where
   cvxpy fits in :data:`CVXPY_BUDGET_S`.
@@ -57,6 +60,7 @@ from dc_common.ros_env import confine_to_localhost, isolated_ros_env
 from dc_designer.core.certificate import lyapunov_margins
 from dc_designer.core.design import design_from_data, design_from_vertices, DesignConfig
 from dc_designer.core.moments import data_statistics
+from dc_designer.harness.acceptance_timing import measure_acceptance
 from dc_designer.harness.processes import (find_install_root, LoopStartError, start_loop,
                                            stop_all)
 from dc_designer.recording.datafiles import save_json
@@ -86,6 +90,7 @@ LOOP_PLANT = {'model': 'linear', 'linear.A': [0.98, 0.1, 0.0, 0.95], 'linear.B':
 
 REPEATS = 30
 QUICK_REPEATS = 5
+ACCEPTANCE_REPEATS = 10
 CVXPY_QUICK_REPEATS = 3
 SCALING_REPEATS = 5
 QUICK_SCALING_REPEATS = 2
@@ -113,6 +118,9 @@ TARGETS = {
     'loop_p99_ms': ('loop_p99_ms', '<=', 2.0, 'loop p99 <= 2 ms'),
     'loop_p99_during_redesign': ('loop_p99_ms_during_redesign', '<=', 1.2,
                                  'p99 during redesign <= 1.2 x p99'),
+    'acceptance_test_worst_case': ('acceptance_worst_case_ms', '<=', 1000.0,
+                                   'acceptance test (300 x 1000, incumbent + 4 steps + fresh '
+                                   'validation) <= 1 s'),
 }
 
 
@@ -767,6 +775,9 @@ TABLE_ROWS = (
     ('cvxpy_ms_median', 'redesign median, fresh cvxpy problem (ms)', 1),
     ('cvxpy_ms_p90', 'redesign p90, fresh cvxpy problem (ms)', 1),
     ('speedup_vs_cvxpy', 'speedup_vs_cvxpy (x)', 2),
+    ('acceptance_batch_ms', 'acceptance: one batch 300 x 1000 (ms)', 1),
+    ('acceptance_test_ms', 'acceptance: whole test, 2000 pairs (ms)', 1),
+    ('acceptance_worst_case_ms', 'acceptance: worst case, 6 batches (ms)', 1),
     ('loop_hz', 'lockstep loop rate (Hz)', 0),
     ('loop_p50_ms', 'step latency p50 (ms)', 3),
     ('loop_p99_ms', 'step latency p99 (ms)', 3),
@@ -981,6 +992,10 @@ def run_bench(quick=False, loop=True, steps=None, log_dir=None, executor='events
     results['cvxpy_ms_median'] = redesign['cvxpy']['median']
     results['cvxpy_ms_p90'] = redesign['cvxpy']['p90']
     results['speedup_vs_cvxpy'] = redesign['speedup_vs_cvxpy']
+    acceptance = measure_acceptance(QUICK_REPEATS if quick else ACCEPTANCE_REPEATS)
+    results['acceptance'] = acceptance
+    for key in ('batch_ms', 'test_ms', 'worst_case_ms'):
+        results['acceptance_' + key] = acceptance[key]
     if loop:
         steps = (QUICK_LOOP_STEPS if quick else LOOP_STEPS) if steps is None else steps
         results['loop_executor'] = executor

@@ -35,7 +35,8 @@ from dc_common.parameters import ParameterError
 from dc_common.runtime import declare_parameters, run_node
 from dc_designer.core.results import failed_design
 from dc_designer.node.settings import DESIGNER_PARAMETERS, designer_settings
-from dc_designer.node.worker import redesign_reply, RedesignRequest, start_solver
+from dc_designer.node.worker import (publish_statement, redesign_reply, RedesignRequest,
+                                     start_solver)
 from dc_designer.recording.datafiles import DataFileError, save_dataset, save_json
 from dc_designer.recording.recorder import PairRecorder
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -253,7 +254,8 @@ class DesignerNode(Node):
         """Run the redesign step in the solver process; return ``(body, K or None)``."""
         request = RedesignRequest(X=snapshot.X, U=snapshot.U, model=settings.model,
                                   config=settings.config, accept=settings.accept,
-                                  pairs_under_gain=pairs_under_gain, seed=self.iteration)
+                                  pairs_under_gain=pairs_under_gain, seed=self.iteration,
+                                  publish_unproven=settings.publish_unproven)
         try:
             reply = self._pool.submit(redesign_reply, request).result()
             return reply.body, reply.K
@@ -323,10 +325,11 @@ class DesignerNode(Node):
         self.last_result = body
         accept = body.get('accept')
         self.get_logger().info(
-            'redesign %d (%s): samples %d (used %d), status %s, K %s, scope %s, %.0f ms%s%s'
+            'redesign %d (%s): samples %d (used %d), status %s, K %s, basis %s: %s, %.0f ms%s%s'
             % (iteration, trigger, samples, n, body['status'],
                np.array2string(np.asarray(K), precision=4) if publish else 'none',
-               body.get('certified_scope'), 1000 * (time.perf_counter() - started),
+               body.get('publish_basis', 'none'), publish_statement(body),
+               1000 * (time.perf_counter() - started),
                '' if body.get('reason') is None else ', reason: %s' % body['reason'],
                ', acceptance test: %s' % accept['reason']
                if accept is not None and accept['accepted'] else ''))
@@ -346,6 +349,7 @@ class DesignerNode(Node):
             'last_status': str(last.get('status', 'none')),
             'last_solve_ms': '%.1f' % (1000 * solve_s) if solve_s is not None else 'nan',
             'last_certified_scope': str(last.get('certified_scope', 'none')),
+            'last_publish_basis': str(last.get('publish_basis', 'none')),
             'refused_messages': str(counts['refused']),
             'redesigns': str(self.redesigns),
             'published_gains': str(self.published_gains),

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import os
 from typing import Optional
 
-from dc_common.parameters import (check_values, choice, floats, integer, number,
+from dc_common.parameters import (check_values, choice, flag, floats, integer, number,
                                   ParameterError, text)
 from dc_common.validation import check_psd
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
@@ -54,8 +54,15 @@ DESIGNER_PARAMETERS = (
            'a positive finite number'),
     choice('accept', 'none', "'none', or 'simulate': publish a design only through the "
            'trust-region acceptance test on the model', ACCEPT_MODES),
-    integer('accept_rollouts', 64, 'rollouts per candidate of the acceptance test', minimum=1),
-    integer('accept_horizon', 1000, 'steps per rollout of the acceptance test', minimum=1),
+    integer('accept_rollouts', AcceptanceConfig.rollouts, 'rollouts per candidate of the '
+            'acceptance test, and of the fresh validation of the accepted gain', minimum=1),
+    integer('accept_horizon', AcceptanceConfig.horizon, 'steps per rollout of the acceptance '
+            'test', minimum=1),
+    number('max_divergence', DesignConfig.max_divergence, 'publish an uncertified gain only '
+           'when its validation bounds the divergence probability by at most this (95 % '
+           'Clopper-Pearson)', 'a probability in (0, 1)', high=1.0 - 1e-12),
+    flag('publish_unproven', False, 'also publish a gain that has neither a certificate nor '
+         'a passing validation (last_publish_basis: user_override)'),
 )
 WEIGHTS = (('Q', False), ('R', True), ('V', True), ('W', False))
 
@@ -79,6 +86,7 @@ class DesignerSettings:
     state_bound: float = DEFAULT_BOUND
     input_bound: float = DEFAULT_BOUND
     accept: Optional[tuple] = None
+    publish_unproven: bool = False
     warnings: tuple = field(default_factory=tuple)
 
     def describe(self):
@@ -89,6 +97,9 @@ class DesignerSettings:
                  'min_samples=%d' % config.min_samples]
         items.append('accept=%s' % ('none' if self.accept is None else
                                     'simulate (%d rollouts x %d steps)' % self.accept))
+        items.append('publish: certified, or validated with divergence <= %g%s'
+                     % (config.max_divergence,
+                        ', or unproven (publish_unproven)' if self.publish_unproven else ''))
         return ', '.join(items)
 
 
@@ -169,7 +180,8 @@ def designer_settings(values):
     try:
         config = DesignConfig(formulation=p['formulation'], gamma=p['gamma'],
                               variant=p['variant'], relax=p['relax'],
-                              min_samples=p['min_samples'], **_weights(p, model))
+                              min_samples=p['min_samples'],
+                              max_divergence=p['max_divergence'], **_weights(p, model))
         config.weights(model)
     except ValueError as error:
         message = str(error)
@@ -183,4 +195,4 @@ def designer_settings(values):
         min_samples=p['min_samples'], output_dir=_output_dir(p['output_dir']),
         persist_every=p['persist_every'], auto_redesign_period_s=p['auto_redesign_period_s'],
         state_bound=p['state_bound'], input_bound=p['input_bound'], accept=accept,
-        warnings=warnings)
+        publish_unproven=p['publish_unproven'], warnings=warnings)

@@ -16,7 +16,8 @@ import os
 from typing import Optional
 
 from dc_common.affinity import pin_process
-from dc_designer.core.redesign import designer_acceptance, FittedGain, redesign_step
+from dc_designer.core.redesign import (designer_acceptance, FittedGain, publish_decision,
+                                       redesign_step)
 from dc_designer.experiments.parallel import spawn_pool
 import numpy as np
 
@@ -43,6 +44,8 @@ class RedesignRequest:
     seed : int
         Seed of the acceptance test and of a ``fixedpoint`` design's rollouts (the node
         passes the redesign's iteration number).
+    publish_unproven : bool
+        Publish a gain with no certificate and no passing validation too.
 
     """
 
@@ -53,6 +56,7 @@ class RedesignRequest:
     accept: Optional[tuple] = None
     pairs_under_gain: Optional[int] = None
     seed: int = 0
+    publish_unproven: bool = False
 
 
 @dataclass(frozen=True)
@@ -60,7 +64,9 @@ class RedesignReply:
     """
     The solver process's answer: ``body`` (the reply's JSON object) and ``K``.
 
-    ``K`` is the gain to publish (``None``: none).
+    ``K`` is the gain to publish (``None``: none), by the rule of
+    :func:`~dc_designer.core.redesign.publish_decision`; ``body['publish_basis']`` says on
+    what basis (``'certificate'``, ``'validation'``, ``'user_override'``) or ``'none'``.
     """
 
     body: dict
@@ -103,4 +109,26 @@ def redesign(request):
 def redesign_reply(request):
     """Run :func:`redesign`; return its :class:`RedesignReply`."""
     outcome = redesign(request)
-    return RedesignReply(body=outcome.to_json_dict(), K=outcome.K)
+    decision = publish_decision(outcome, request.publish_unproven)
+    body = outcome.to_json_dict()
+    body['publish_basis'] = decision or 'none'
+    if outcome.K is not None and decision is None:
+        body['not_published'] = ('the gain has no certificate and no validation with a '
+                                 'divergence bound <= %g (publish_unproven is false)'
+                                 % outcome.design.max_divergence)
+    return RedesignReply(body=body, K=None if decision is None else outcome.K)
+
+
+def publish_statement(body):
+    """Return the one-line basis of a reply ``body``: the claim its published gain carries."""
+    basis = body.get('publish_basis', 'none')
+    if basis == 'certificate':
+        return 'certified on %s' % body.get('certified_scope')
+    validation = body.get('publish_validation')
+    if basis == 'validation' and validation:
+        return ('validated: %d of %d rollouts diverged, divergence probability <= %.3g at '
+                '%g %%' % (validation['diverged'], validation['rollouts'],
+                           validation['divergence_upper'], 100 * validation['confidence']))
+    if basis == 'user_override':
+        return 'published on request (publish_unproven): no certificate, no passing validation'
+    return body.get('not_published') or body.get('statement') or 'no gain'

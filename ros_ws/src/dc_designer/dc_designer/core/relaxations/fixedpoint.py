@@ -31,11 +31,14 @@ gain-scheduling case: ``f`` is known, its Jacobians are the candidate models):
    stop, otherwise the next round redesigns from 16 fresh closed loops of the gain in
    force (new noise). Stop also after ``fixedpoint_rounds`` rounds (10) or when the gain
    moves by less than ``FIXEDPOINT_K_TOLERANCE`` (relative).
-4. The last accepted gain must have had no divergent acceptance rollout; it is then
-   certified with its own Lyapunov matrix (:func:`dc_designer.core.scope.certify_gain_scope`)
-   on the longest prefix, ranked by closed-loop spectral radius, of the Jacobians at its
-   own closed-loop samples: the scope is a region the gain itself visits, not the
-   open-loop grid. ``full_hull_certified`` is false.
+4. The last accepted gain is validated on fresh rollouts of the model
+   (:func:`dc_designer.core.acceptance.validate_gain`: 300 rollouts of 1000 steps from
+   ``x0 = 0``, a Clopper-Pearson bound at 95 %), drawn after the rounds chose it: that bound
+   is what the gain carries (``basis: validation`` when it is at most ``max_divergence``).
+   Its Lyapunov coverage is searched for on the Jacobians at its own closed-loop samples
+   (:func:`dc_designer.core.scope.certify_gain_scope`) and reported when it reaches
+   ``coverage_min``. It is never certified: on the paper example no Lyapunov function
+   covers the closed loop's Jacobians (``docs/numerics.md``).
 
 The penalty, the rollout counts and the refusal rules of step 3 are measured choices
 (``docs/results/relaxations.md``, with ``tools/probe_fixedpoint.py``).
@@ -46,19 +49,18 @@ outcomes travel in the ``fixedpoint`` entry of the result's details.
 
 What this costs and what it is not: it simulates the model (``rounds`` times ``rollouts *
 steps`` steps plus the acceptance rollouts), so it needs the dynamics, not only data; a
-model-based design, valid as far as the model is. Its certificate says nothing about
-states outside the stated scope; the acceptance test is statistical.
+model-based design, valid as far as the model is, and its statement is statistical.
 """
 
 from dataclasses import dataclass, replace
 from typing import Optional
 
-from dc_designer.core.acceptance import AcceptanceConfig, fit_gain_in_force
+from dc_designer.core.acceptance import AcceptanceConfig, fit_gain_in_force, validate_gain
 from dc_designer.core.certificate import lyapunov_margins
-from dc_designer.core.design import hull_of_models, model_vertices
+from dc_designer.core.design import hull_of_models, judged_on_points, model_vertices
 from dc_designer.core.moments import data_statistics, design_covariance, jeffreys_divergence
 from dc_designer.core.redesign import Acceptance, KnownGain, redesign_step
-from dc_designer.core.results import CertificateScope, without_gain
+from dc_designer.core.results import without_gain
 from dc_designer.core.scope import certify_gain_scope
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
@@ -73,8 +75,10 @@ FIXEDPOINT_STEPS = 500
 FIXEDPOINT_ACCEPT_ROLLOUTS = 64
 FIXEDPOINT_K_TOLERANCE = 1e-3
 FIXEDPOINT_BOUND = 100.0
+# The final gain's fresh validation: the acceptance test's defaults, from x0 = 0.
+FIXEDPOINT_VALIDATION = AcceptanceConfig(bound=FIXEDPOINT_BOUND, starts=1)
 _STREAM = 0xF1
-_DATA_STREAM, _ACCEPT_STREAM, _FRESH_STREAM = 0, 1, 2
+_DATA_STREAM, _ACCEPT_STREAM, _FRESH_STREAM, _VALIDATION_STREAM = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -187,7 +191,7 @@ def _round(model, soft_config, data, K, config, index):
                                 bound=FIXEDPOINT_BOUND, starts=1),
         # From x0 = 0, where every data rollout starts: the test compares the gains on the
         # closed loops they will produce, not from the open-loop grid's states.
-        rule='fewer_divergences', starts=np.zeros((1, model.n_x)), certify_steps=False)
+        rule='fewer_divergences', starts=np.zeros((1, model.n_x)))
     step = redesign_step(data[0], data[1], model, soft_config, incumbent=KnownGain(K),
                          acceptance=acceptance, seed=_seed(config, index, _ACCEPT_STREAM))
     result = step.design
@@ -254,55 +258,48 @@ def _run_rounds(problem, soft_config):
                   K_diverged=K_diverged, accepted=accepted, last=last)
 
 
-def _certified(problem, base, rounds, K, report):
-    """Return the design of ``K`` certified on its own closed-loop samples (or refused)."""
+def _judged(problem, base, rounds, K, report):
+    """Return the design of ``K``: validated afresh, judged on its own closed-loop samples."""
     config, model = problem.config, problem.model
     data_X, data_U = rounds.data
     A_all, B_all = model_vertices(model, data_X, data_U, config.formulation)
     scope = certify_gain_scope(K, A_all, B_all, problem.weights, config)
-    if scope is None:
-        return without_gain(base, 'uncertified', 'fixedpoint: the final gain stabilises no '
-                            'set of its own closed-loop samples quadratically')
-    points, vertices, certificate = scope.points, scope.vertices, scope.certificate
+    # Without a Lyapunov matrix of its own, the gain is judged with the last soft one.
+    Sigma = base.Sigma if scope is None else scope.Sigma
     V, W = problem.weights[2], problem.weights[3]
     n_points = len(A_all)
-    # How far the gain's own closed loop leaves its certificate: the LMI violation of
+    # How far the gain's own closed loop is from a certificate: the LMI violation of
     # (K, Sigma) at the hull vertices of all its closed-loop samples.
     all_vertices = hull_of_models(A_all, B_all)
-    margins = lyapunov_margins(K, scope.Sigma, A_all[all_vertices], B_all[all_vertices], V, W)
-    max_violation = (float(-np.min(margins)) if np.min(margins) < -config.cert_tol else 0.0)
-    violated = int(np.sum(margins < -config.cert_tol))
-    text = ('hull of %d of %d closed-loop model samples under the gain itself (fixedpoint: '
-            '%d rounds, %s; the gain certified with its own Lyapunov matrix; %d discarded; %d '
-            'of %d vertices of all its samples violated by up to %.3g; the recorded data are '
-            'not in the scope)' % (points.size, n_points, len(rounds.records), rounds.stopped,
-                                   n_points - points.size, violated, len(all_vertices),
-                                   max_violation))
     Gamma_data = data_statistics(data_X, data_U, config.resolved_normalisation).Gamma
-    Gamma_des = design_covariance(scope.Sigma, K, V)
+    if Sigma is None:  # the last round's soft solve failed: nothing to judge with
+        margins, Gamma_des, divergence = np.zeros(0), None, None
+    else:
+        margins = lyapunov_margins(K, Sigma, A_all[all_vertices], B_all[all_vertices], V, W)
+        Gamma_des = design_covariance(Sigma, K, V)
+        divergence = jeffreys_divergence(Gamma_data, Gamma_des)
+    failing = margins < -config.cert_tol
+    max_violation = float(-np.min(margins)) if np.any(failing) else 0.0
+    violated = int(np.sum(failing))
     own = {'violated_vertices': violated, 'closed_loop_hull_vertices': int(len(all_vertices)),
-           'scope_point_count': int(points.size),
-           # The scope's hull vertices as data points, so that anyone can re-derive the
-           # models and re-check the certificate (the closed-loop samples are not kept).
-           'scope_vertex_points': {'X': data_X[vertices].tolist(),
-                                   'U': data_U[vertices].tolist()},
+           'scope_point_count': None if scope is None else int(scope.points.size),
            'closed_loop_samples': int(n_points)}
+    if scope is not None:
+        # The prefix's hull vertices as data points, so that anyone can re-derive the
+        # models and re-check the coverage (the closed-loop samples are not kept).
+        own['scope_vertex_points'] = {'X': data_X[scope.vertices].tolist(),
+                                      'U': data_U[scope.vertices].tolist()}
+    validation = validate_gain(model, K, np.zeros((1, model.n_x)), FIXEDPOINT_VALIDATION,
+                               _seed(config, len(rounds.records), _VALIDATION_STREAM))
+    judged = judged_on_points(base, K, Sigma, A_all, B_all, problem.weights, config,
+                              data='closed_loop_model_samples')
     return replace(
-        base, status='optimal' if certificate.certified else 'uncertified',
-        K=K if certificate.certified else None, Sigma=scope.Sigma,
-        certified=certificate.certified,
-        scope=CertificateScope('closed_loop_samples', text, points=int(points.size),
-                               of_points=n_points, vertices=int(len(vertices))),
-        n_vertices=int(len(vertices)), vertex_indices=vertices,
-        discarded=int(n_points - points.size),
-        max_spectral_radius=certificate.max_spectral_radius,
-        worst_lmi_margin=certificate.worst_lmi_margin, max_violation=max_violation,
-        reason=None if certificate.certified else 'certificate failed: ' + certificate.reason,
+        judged, validation=validation, n_vertices=int(len(all_vertices)),
+        vertex_indices=all_vertices, max_violation=max_violation,
         # The figures of the last soft problem do not describe the returned gain: restate
         # them for the gain and its own closed-loop samples.
         objective=None, n_samples=int(len(problem.X)), Gamma_data=Gamma_data,
-        Gamma_des=Gamma_des, divergence=jeffreys_divergence(Gamma_data, Gamma_des),
-        relaxation_report=replace(report, own=own))
+        Gamma_des=Gamma_des, divergence=divergence, relaxation_report=replace(report, own=own))
 
 
 def design(problem, strict):
@@ -324,8 +321,4 @@ def design(problem, strict):
     if not rounds.accepted:
         return without_gain(base, 'uncertified', 'fixedpoint: no step was accepted (%s)'
                             % rounds.stopped)
-    if rounds.K_diverged:
-        return without_gain(base, 'uncertified', 'fixedpoint: the last accepted gain still '
-                            'diverged in %d of %d model rollouts (%s)'
-                            % (rounds.K_diverged, FIXEDPOINT_ACCEPT_ROLLOUTS, rounds.stopped))
-    return _certified(problem, base, rounds, rounds.K, report)
+    return _judged(problem, base, rounds, rounds.K, report)

@@ -4,17 +4,23 @@ The ``scenario`` relaxation: sampling and discarding, with a violation-probabili
 The recorded points are the scenarios. Starting from the ``trim`` core, grow the set of kept
 points greedily (rank the others by their Lyapunov margin under the current solution, add
 the longest feasible prefix by bisection, repeat) until no point can be added; the rest are
-discarded. The DC regulariser uses the moments of the kept points.
+discarded. The DC regulariser uses the moments of *all* the data, fixed before any point is
+discarded, so the objective does not depend on which points are kept (the theorem below
+assumes one objective for every sample).
 
 With ``k`` discarded points that the final gain violates, ``d`` decision variables and
 confidence ``1 - beta``, the probability that a new point drawn from the same distribution
 violates the gain's LMI is at most ``epsilon`` (Campi and Garatti, "A sampling-and-discarding
 approach to chance-constrained optimization: feasibility and optimality", J. Optim. Theory
 Appl. 148(2), 2011, Theorem 2.1):
-``binom(k + d - 1, k) * sum_{i < k + d} binom(N, i) eps^i (1 - eps)^(N - i) <= beta``.
-Discarded points that the final gain happens to satisfy do not count in ``k`` (adding a
-satisfied constraint back does not change the optimum). The bound presumes independent
-samples; closed-loop data are not, so it is reported as a bound under that assumption.
+``binom(k + d - 1, k) * sum_{i < k + d} binom(N, i) eps^i (1 - eps)^(N - i) <= beta_k``.
+The theorem holds for a ``k`` fixed in advance; here ``k`` is found after the fact (the
+discarded points the final gain violates), so the bound is a union over every ``k`` in
+``0..N``: each at ``beta_k = beta / (N + 1)``, so that the one reported holds with
+confidence ``1 - beta`` whatever ``k`` turned out to be. Discarded points that the final
+gain happens to satisfy do not count in ``k``. The bound presumes independent samples;
+closed-loop data are not, so it is reported as a bound under that assumption, and the gain
+is not certified (:func:`dc_designer.core.design.judged_on_points`).
 """
 
 from dataclasses import dataclass, replace
@@ -22,10 +28,9 @@ import math
 from typing import Optional
 
 from dc_designer.core.certificate import lyapunov_margins
-from dc_designer.core.design import design_on_points, relaxation_report
+from dc_designer.core.design import design_on_points, judged_on_points, relaxation_report
 from dc_designer.core.moments import mahalanobis_depth
 from dc_designer.core.relaxations.trim import trim_core, TrimDetails
-from dc_designer.core.results import CertificateScope
 from dc_designer.core.scope import largest_feasible_prefix
 import numpy as np
 from scipy.special import gammaln
@@ -34,7 +39,8 @@ from scipy.stats import binom
 NAME = 'scenario'
 SCENARIO_BETA = 1e-6
 SCENARIO_MAX_ROUNDS = 20
-THEOREM = 'Campi and Garatti 2011, JOTA 148(2), Thm 2.1'
+THEOREM = ('Campi and Garatti 2011, JOTA 148(2), Thm 2.1, union over k = 0..N '
+           '(beta / (N + 1) each)')
 
 
 def decision_variable_count(formulation, n_x, n_u):
@@ -48,7 +54,7 @@ def decision_variable_count(formulation, n_x, n_u):
 
 def campi_garatti_epsilon(n_samples, n_discarded, n_decision, beta=SCENARIO_BETA):
     """
-    Return the violation-probability bound of sampling and discarding.
+    Return the violation-probability bound of sampling and discarding for a fixed ``k``.
 
     The smallest ``eps`` with ``binom(k+d-1, k) * BinomCDF(k+d-1; N, eps) <= beta``
     (Campi and Garatti 2011, Theorem 2.1), found by bisection; 1 when no ``eps < 1`` works.
@@ -116,6 +122,12 @@ class ScenarioDetails:
         return out
 
 
+def union_epsilon(n_samples, n_discarded, n_decision, beta=SCENARIO_BETA):
+    """Return the bound for a ``k`` chosen after the fact: ``beta / (N + 1)`` for each ``k``."""
+    return campi_garatti_epsilon(n_samples, n_discarded, n_decision,
+                                 beta=beta / (int(n_samples) + 1))
+
+
 def _grow(problem, core, keep):
     """Grow the kept set from the core; return ``(result, keep, rounds, grew)``."""
     V, W = problem.weights[2], problem.weights[3]
@@ -130,7 +142,7 @@ def _grow(problem, core, keep):
         def attempt(count):
             trial = keep.copy()
             trial[ranking[:count]] = True
-            return design_on_points(problem, trial)[0]
+            return design_on_points(problem, trial, problem.stats)[0]
 
         added, grown = largest_feasible_prefix(attempt, 1, ranking.size)
         if added is None:
@@ -160,17 +172,13 @@ def design(problem, strict):
     violated = int(np.sum(margins < -problem.config.cert_tol))
     n_decision = decision_variable_count(problem.config.formulation, problem.X.shape[1],
                                          problem.U.shape[1])
-    epsilon = campi_garatti_epsilon(n_points, violated, n_decision)
-    text = ('hull of %d of %d recorded points (scenario: %d discarded, %d of them violated; '
-            'violation probability <= %.3g at confidence 1-%.0e if the points are i.i.d.)'
-            % (n_points - discarded.size, n_points, discarded.size, violated, epsilon,
-               SCENARIO_BETA))
+    epsilon = union_epsilon(n_points, violated, n_decision)
     details = ScenarioDetails(rounds=rounds, discarded_violated=violated, epsilon=epsilon,
                               beta=SCENARIO_BETA, n_decision=n_decision, n_points=n_points,
                               discarded_point_indices=tuple(int(i) for i in discarded),
                               core=None if grew else core_details)
-    scope = CertificateScope('scenario', text, points=int(n_points - discarded.size),
-                             of_points=n_points, vertices=len(result.vertex_indices))
-    return replace(result, discarded=int(discarded.size), scope=scope,
+    result = judged_on_points(result, result.K, result.Sigma, problem.A_all, problem.B_all,
+                              problem.weights, problem.config)
+    return replace(result, discarded=int(discarded.size),
                    max_violation=float(max(0.0, -np.min(margins))) if violated else 0.0,
                    relaxation_report=relaxation_report(problem, strict, result.K, details))

@@ -1,5 +1,5 @@
 """
-The ``soft`` relaxation: soft vertex LMIs for the gain, then a certificate on what it can.
+The ``soft`` relaxation: soft vertex LMIs for the gain, then its Lyapunov coverage.
 
 One slack ``s_i >= 0`` per hull vertex, added as ``s_i I`` to the ``Sigma - W`` block of its
 LMI (with ``Sigma >= W``, which every strictly feasible ``Sigma`` meets), and the
@@ -17,10 +17,10 @@ from dataclasses import dataclass, replace
 from typing import Optional
 
 from dc_designer.core.certificate import lyapunov_margins
-from dc_designer.core.design import relaxation_report, solve_vertices, unsolved_reason
+from dc_designer.core.design import (judged_on_points, relaxation_report, solve_vertices,
+                                     unsolved_reason)
 from dc_designer.core.moments import design_covariance, jeffreys_divergence
-from dc_designer.core.results import (CertificateScope, DesignResult, failed_design,
-                                      full_hull_scope, Timings, without_gain)
+from dc_designer.core.results import DesignResult, failed_design, Timings
 from dc_designer.core.scope import certify_gain_scope
 import numpy as np
 
@@ -42,7 +42,7 @@ class SoftDetails:
     slack_rel : list of float
         Per vertex, the slack relative to ``||Sigma||``.
     scope_point_count : int or None
-        Points of the certified scope (``None`` without a certificate).
+        Points of the prefix the gain's Lyapunov matrix was found on (``None``: none was).
 
     """
 
@@ -101,18 +101,6 @@ def solve_soft(A, B, stats, weights, config, started):
     return SoftSolution(result, K, solution.slacks / np.linalg.norm(solution.Sigma, 2))
 
 
-def _scope(points, vertices, n_points, n_hull, violated, max_violation):
-    """Return the scope of a soft gain certified on the hull of ``points``."""
-    if points.size == n_points:
-        return full_hull_scope(n_hull, n_points)
-    text = ('hull of %d of %d recorded points (soft: the soft gain certified with its own '
-            'Lyapunov matrix; %d discarded; %d of %d soft-problem vertices violated by %.3g)'
-            % (points.size, n_points, n_points - points.size, violated, n_hull,
-               max_violation))
-    return CertificateScope('recorded_points', text, points=int(points.size),
-                            of_points=n_points, vertices=int(len(vertices)))
-
-
 def design(problem, strict):
     """Relax ``problem`` with soft LMIs on the full hull (the relaxation protocol)."""
     indices = problem.hull_indices
@@ -132,19 +120,12 @@ def design(problem, strict):
     result = replace(result, max_violation=max_violation)
     gain_scope = certify_gain_scope(soft.K, problem.A_all, problem.B_all, problem.weights,
                                     problem.config)
-    if gain_scope is None:
-        result = without_gain(result, 'uncertified', 'soft: the soft gain stabilises no set '
-                              'of recorded points quadratically')
-        return replace(result, relaxation_report=relaxation_report(problem, strict, None,
-                                                                   details))
-    points, vertices = gain_scope.points, gain_scope.vertices
-    certificate = gain_scope.certificate
-    n_points = problem.n_points
-    return replace(
-        result, K=soft.K, Sigma=gain_scope.Sigma, certified=certificate.certified,
-        scope=_scope(points, vertices, n_points, len(indices), violated, max_violation),
-        discarded=int(n_points - points.size), vertex_indices=vertices,
-        max_spectral_radius=certificate.max_spectral_radius,
-        worst_lmi_margin=certificate.worst_lmi_margin, reason=None,
-        relaxation_report=relaxation_report(problem, strict, soft.K, replace(
-            details, scope_point_count=int(points.size))))
+    # Without a prefix of its own, the gain is judged with the soft problem's Sigma.
+    Sigma = result.Sigma if gain_scope is None else gain_scope.Sigma
+    judged = judged_on_points(result, soft.K, Sigma, problem.A_all, problem.B_all,
+                              problem.weights, problem.config)
+    if gain_scope is not None:
+        details = replace(details, scope_point_count=int(gain_scope.points.size))
+    # Soft LMIs keep every vertex: nothing is discarded.
+    return replace(judged, discarded=0,
+                   relaxation_report=relaxation_report(problem, strict, soft.K, details))

@@ -3,17 +3,18 @@ The ``trim`` relaxation: keep the data's core, the shallowest points that admit 
 
 Trimming by data depth: keep the ``m`` points of smallest Mahalanobis depth
 ``z' Gamma_data^-1 z`` (``z = [x; u]``) and find by bisection the largest ``m`` for which the
-strict problem on their hull is feasible (nested sets: feasibility is monotone). The gain is
-strictly certified on the hull of the kept points. The DC regulariser uses the moments of
-all the data, so the design conforms to the distribution the current gain produced while it
-is certified on the data's core.
+strict problem on their hull is feasible (nested sets: feasibility is monotone). The gain and
+its ``Sigma`` pass the certificate at the kept points; judged at every recorded point
+(:func:`dc_designer.core.design.judged_on_points`) the gain is not certified (it was designed
+on part of the data) and carries its Lyapunov coverage. The DC regulariser uses the moments
+of all the data, so the design conforms to the distribution the current gain produced.
 """
 
 from dataclasses import dataclass, replace
 
-from dc_designer.core.design import design_on_points, relaxation_report
+from dc_designer.core.design import design_on_points, judged_on_points, relaxation_report
 from dc_designer.core.moments import mahalanobis_depth
-from dc_designer.core.results import CertificateScope, without_gain
+from dc_designer.core.results import without_gain
 from dc_designer.core.scope import largest_feasible_prefix
 import numpy as np
 
@@ -39,7 +40,8 @@ def trim_core(problem):
     Returns
     -------
     result : DesignResult
-        With a gain certified on the core's hull, or without one (the reason says why).
+        The strict design on the core (its gain passes the certificate at the core's
+        points), or without a gain (the reason says why).
     details : TrimDetails or None
         ``None`` when even the smallest core admits no strict gain.
 
@@ -59,16 +61,15 @@ def trim_core(problem):
         return without_gain(result, result.status, 'trim: even the %d shallowest points admit '
                             'no strict gain (%s)' % (minimum, result.reason)), None
     radius = float(np.sqrt(depth[order[kept - 1]]))
-    text = ('hull of the %d of %d points within Mahalanobis depth %.3g (trim: %d discarded)'
-            % (kept, n_points, radius, n_points - kept))
-    scope = CertificateScope('depth_core', text, points=kept, of_points=n_points,
-                             vertices=len(result.vertex_indices))
-    return (replace(result, discarded=n_points - kept, scope=scope),
+    return (replace(result, discarded=n_points - kept),
             TrimDetails(depth_radius=radius, kept_points=kept))
 
 
 def design(problem, strict):
     """Relax ``problem`` by trimming to its core (the relaxation protocol)."""
     result, details = trim_core(problem)
+    if result.has_gain:
+        result = judged_on_points(result, result.K, result.Sigma, problem.A_all,
+                                  problem.B_all, problem.weights, problem.config)
     return replace(result, relaxation_report=relaxation_report(problem, strict, result.K,
                                                                details))

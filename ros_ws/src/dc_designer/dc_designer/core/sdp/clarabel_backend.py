@@ -50,13 +50,20 @@ REDUCED_SOLVER_OPTIONS = {'chordal_decomposition_enable': False}
 # stalled short of the tolerances, not a verdict about the problem.
 FALLBACK_SOLVER_STATUSES = ('AlmostSolved', 'InsufficientProgress', 'NumericalError')
 
+# Only PrimalInfeasible is a verdict of infeasibility. AlmostPrimalInfeasible is one at
+# reduced accuracy; DualInfeasible (and its Almost) would mean an unbounded objective, which
+# tr((Q + K'RK) Sigma) >= 0 excludes: a numerical failure. Every other status (MaxIterations,
+# NumericalError, InsufficientProgress, ...) is a solver_error naming it.
 _STATUS = {
     'Solved': 'optimal',
     'AlmostSolved': 'inaccurate',
     'PrimalInfeasible': 'infeasible',
-    'DualInfeasible': 'infeasible',
-    'AlmostPrimalInfeasible': 'infeasible',
+    'AlmostPrimalInfeasible': 'inaccurate',
+    'DualInfeasible': 'solver_error',
+    'AlmostDualInfeasible': 'solver_error',
 }
+# The statuses whose variables are a (possibly inaccurate) solution, not a last iterate.
+_SOLUTION_STATUSES = ('Solved', 'AlmostSolved')
 
 
 @dataclass(frozen=True)
@@ -268,7 +275,7 @@ def _solve_once(spec, solver_options):
     conic = build_conic(spec)
     settings = _settings(solver_options, spec.assembly)
     q_solver, cost_scale = conic.q, 1.0
-    if spec.assembly == 'reduced':
+    if spec.assembly == 'reduced' and spec.scale_cost:
         q_solver, cost_scale = unit_max_norm(q_solver)
     setup_time = time.perf_counter() - start
     start = time.perf_counter()
@@ -288,15 +295,15 @@ def _solve_once(spec, solver_options):
                         cost_scale=cost_scale)
     x = np.asarray(result.x, dtype=float)
     Sigma, L, slacks = _variables(x, conic.layout, spec.n_x, spec.n_u)
-    if status in ('optimal', 'inaccurate') and np.all(np.isfinite(x)):
+    if solver_status in _SOLUTION_STATUSES and np.all(np.isfinite(x)):
         return SdpSolution(status=status, Sigma=Sigma, L=L, objective=float(conic.q @ x),
                            setup_time_s=setup_time, solve_time_s=elapsed, stats=stats,
                            slacks=None if slacks is None else np.clip(slacks, 0.0, None))
-    if status in ('optimal', 'inaccurate'):
+    if solver_status in _SOLUTION_STATUSES:
         status = 'solver_error'
     return SdpSolution(status=status, Sigma=None, L=None, objective=None,
                        setup_time_s=setup_time, solve_time_s=elapsed, stats=stats,
-                       message=None if status != 'solver_error' else
+                       message=None if status == 'infeasible' else
                        'Clarabel stopped with status %s' % solver_status,
                        iterate=Iterate(Sigma=Sigma, L=L, slacks=slacks))
 
@@ -305,11 +312,11 @@ def solve(spec, solver_options=None):
     """
     Build and solve ``spec`` with Clarabel's own API (the backend protocol).
 
-    With ``spec.assembly == 'reduced'``, a solve that stalls short of the tolerances
-    (:data:`FALLBACK_SOLVER_STATUSES`) is repeated in the literal statement, and that answer
-    is returned with ``stats.fallback`` naming the first outcome; its times include both
-    solves. The fallback is there because each statement stalls on problems the other
-    solves (of 300 random problems, the reduced one on 3, the literal one on 4 others).
+    With ``spec.assembly == 'reduced'`` (and ``spec.scale_cost``), a solve that stalls short
+    of the tolerances (:data:`FALLBACK_SOLVER_STATUSES`) is repeated in the literal statement,
+    and that answer is returned with ``stats.fallback`` naming the first outcome; its times
+    include both solves. The fallback is there because each statement stalls on problems the
+    other solves (of 300 random problems, the reduced one on 3, the literal one on 4 others).
 
     Parameters
     ----------
@@ -329,7 +336,8 @@ def solve(spec, solver_options=None):
 
     """
     solution = _solve_once(spec, solver_options)
-    if spec.assembly != 'reduced' or solution.solver_status not in FALLBACK_SOLVER_STATUSES:
+    if spec.assembly != 'reduced' or not spec.scale_cost or \
+            solution.solver_status not in FALLBACK_SOLVER_STATUSES:
         return solution
     literal = _solve_once(replace(spec, assembly='literal'), solver_options)
     fallback = Fallback(from_assembly='reduced', solver_status=solution.solver_status,

@@ -21,11 +21,13 @@ import numpy as np
 
 NAME = 'cvxpy'
 
+# As the Clarabel backend: infeasibility at reduced accuracy is 'inaccurate', an unbounded
+# objective (excluded by tr((Q + K'RK) Sigma) >= 0) a solver_error.
 _STATUS = {
     cp.OPTIMAL: 'optimal',
     cp.OPTIMAL_INACCURATE: 'inaccurate',
     cp.INFEASIBLE: 'infeasible',
-    cp.INFEASIBLE_INACCURATE: 'infeasible',
+    cp.INFEASIBLE_INACCURATE: 'inaccurate',
 }
 
 

@@ -91,8 +91,13 @@ class SdpSpec:
         n_u``, with ``B V B'`` moved into the constant, and the cost scaled to unit
         max-norm. ``'literal'``: each vertex LMI as the ``2 n_x + n_u`` block with the
         ``B_i V^1/2`` row and the cost unscaled, what a modelling layer hands the solver;
-        the published mode uses it, because its gains are read from the iterates of
-        infeasible solves, which depend on the solver's path.
+        ``reduced`` is also the authors' statement (their Julia code and the paper write the
+        2x2 block).
+    scale_cost : bool
+        The reduced assembly scales the cost to unit max-norm and, when it stalls, solves
+        the literal one (the project's path). ``False``: neither, the cost as stated and one
+        solve: the authors' path, for the published mode, whose gains are read from the
+        iterates of infeasible solves, which depend on the solver's path.
 
     """
 
@@ -109,6 +114,7 @@ class SdpSpec:
     sigma_min: float = 1e-6
     slack_penalty: Optional[float] = None
     assembly: str = 'reduced'
+    scale_cost: bool = True
 
     @property
     def n_x(self):
