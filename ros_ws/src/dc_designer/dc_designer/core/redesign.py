@@ -245,6 +245,21 @@ def publish_decision(outcome, allow_unproven=False):
     return 'user_override' if allow_unproven else None
 
 
+def publish_statement(body):
+    """Return the one-line basis of a reply ``body``: the claim its published gain carries."""
+    basis = body.get('publish_basis', 'none')
+    if basis == 'certificate':
+        return 'certified on %s' % body.get('certified_scope')
+    validation = body.get('publish_validation')
+    if basis == 'validation' and validation:
+        return ('validated: %d of %d rollouts diverged, divergence probability <= %.3g at '
+                '%g %%' % (validation['diverged'], validation['rollouts'],
+                           validation['divergence_upper'], 100 * validation['confidence']))
+    if basis == 'user_override':
+        return 'published on request (publish_unproven): no certificate, no passing validation'
+    return body.get('not_published') or body.get('statement') or 'no gain'
+
+
 def designer_acceptance(rollouts, horizon):
     """
     Return the acceptance test of the designer node's ``accept: simulate``.

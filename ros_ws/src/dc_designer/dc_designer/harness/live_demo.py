@@ -28,6 +28,7 @@ import time
 
 from dc_common.contract import CONTROLLER_NODE, DESIGNER_NODE, PLANT_NODE
 from dc_designer.core.acceptance import ACCEPT_MODES
+from dc_designer.core.redesign import publish_statement
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.experiments.plots import plot_live_run
 from dc_designer.harness.observer import LoopError, observe_quiet_domain
@@ -326,7 +327,9 @@ class Demo:
             row.update(redesign_wall_s=solve_s, success=success,
                        **{key: body.get(key) for key in (
                            'status', 'certified', 'certified_scope', 'K', 'n_samples',
-                           'n_vertices', 'divergence', 'reason', 'samples', 'published')})
+                           'n_vertices', 'divergence', 'reason', 'samples', 'published',
+                           'publish_basis', 'not_published')})
+            row['statement'] = publish_statement(body)
             # With the acceptance test, the gain published is the step it took (K_published).
             row['K_published'] = body.get('K_published', body.get('K') if success else None)
             row['accept_alpha'] = (body.get('accept') or {}).get('alpha')
@@ -367,14 +370,15 @@ class Demo:
                    if row['plant_restarts'] else '',
                    row['samples'], row['n_samples'], row['n_vertices'], row['status']))
         if row['success']:
-            text += ', K=%s, divergence %s, certified on %s' % (
-                format_gain(row['K']), _number(row['divergence']), row['certified_scope'])
+            text += ', K=%s, divergence %s' % (format_gain(row['K']),
+                                               _number(row['divergence']))
             if row.get('accept_alpha') is not None:
-                text += '; acceptance test took alpha %g: K=%s published' % (
+                text += '; acceptance test took alpha %g: K=%s' % (
                     row['accept_alpha'], format_gain(row['K_published']))
+            text += '; published on %s: %s' % (row.get('publish_basis'), row.get('statement'))
         else:
             text += ' -- REFUSED, no gain published, K stays %s; reason: %s' % (
-                format_gain(row['gain_in_force']), row['reason'])
+                format_gain(row['gain_in_force']), row.get('not_published') or row['reason'])
         return text
 
     def summary(self):

@@ -33,10 +33,10 @@ from dc_common.jsonable import json_ready
 from dc_common.node_parameters import accepted, changes, refused
 from dc_common.parameters import ParameterError
 from dc_common.runtime import declare_parameters, run_node
+from dc_designer.core.redesign import publish_statement
 from dc_designer.core.results import failed_design
 from dc_designer.node.settings import DESIGNER_PARAMETERS, designer_settings
-from dc_designer.node.worker import (publish_statement, redesign_reply, RedesignRequest,
-                                     start_solver)
+from dc_designer.node.worker import redesign_reply, RedesignRequest, start_solver
 from dc_designer.recording.datafiles import DataFileError, save_dataset, save_json
 from dc_designer.recording.recorder import PairRecorder
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue

@@ -1,0 +1,38 @@
+"""The live demo's lines say on what basis each gain went out, and the bound behind it."""
+
+from dc_designer.core.redesign import publish_statement
+from dc_designer.harness.live_demo import Demo
+
+VALIDATION = {'rollouts': 300, 'horizon': 1000, 'diverged': 0, 'divergence_upper': 0.00994,
+              'confidence': 0.95, 'model': 'paper_example model', 'starts': 'x0', 'bound': 100}
+
+
+def row(**fields):
+    base = dict(iteration=2, first_step=500, stop_step=1000, gain_in_force=[[0.0, 0.0]],
+                cost=9.5, max_abs_x=4.0, plant_restarts=0, samples=1000, n_samples=1000,
+                n_vertices=30, status='optimal', success=True, K=[[-0.1, -1.5]],
+                divergence=2.5, K_published=[[-0.1, -1.5]], accept_alpha=1.0,
+                reason=None, not_published=None)
+    base.update(fields)
+    return base
+
+
+def test_a_validated_gain_prints_its_bound():
+    body = {'publish_basis': 'validation', 'publish_validation': VALIDATION}
+    statement = publish_statement(body)
+    assert statement == ('validated: 0 of 300 rollouts diverged, divergence probability <= '
+                         '0.00994 at 95 %')
+    text = Demo.format_row(row(publish_basis='validation', statement=statement))
+    assert 'acceptance test took alpha 1' in text
+    assert text.endswith('published on validation: ' + statement)
+
+
+def test_a_certified_gain_names_its_scope_and_a_held_back_gain_says_why():
+    body = {'publish_basis': 'certificate', 'certified_scope': 'full hull (all 500 points)'}
+    assert publish_statement(body) == 'certified on full hull (all 500 points)'
+    held = {'publish_basis': 'none', 'not_published': 'the gain has no certificate'}
+    assert publish_statement(held) == 'the gain has no certificate'
+    text = Demo.format_row(row(success=False, not_published=held['not_published']))
+    assert 'REFUSED, no gain published' in text and 'the gain has no certificate' in text
+    assert publish_statement({'publish_basis': 'user_override'}).startswith(
+        'published on request (publish_unproven)')
