@@ -77,6 +77,8 @@ class LiveLoop:
         self.env, self.observer = observe_quiet_domain(self.install_root,
                                                        node_name='dc_system_test', dt=dt)
         self.env['ROS_LOG_DIR'] = os.path.join(self.log_dir, 'ros_log')
+        # A node started without an output_dir must not touch the user's ~/.ros.
+        self.env['ROS_HOME'] = os.path.join(self.log_dir, 'ros_home')
         self.domain_id = int(self.env['ROS_DOMAIN_ID'])
         if self._make_probe is not None:
             self.probe = self._make_probe(self.domain_id, dt)

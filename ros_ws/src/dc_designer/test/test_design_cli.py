@@ -7,6 +7,8 @@ import subprocess
 import sys
 
 from dc_designer.experiments.design_cli import main
+from dc_designer.recording.datafiles import save_dataset
+from dc_designer.recording.provenance import Provenance, PROVENANCE_KEY
 import numpy as np
 import pytest
 
@@ -97,3 +99,20 @@ def test_a_bad_command_line_exits_1_not_the_no_gain_status(paper_protocol_data, 
     with pytest.raises(SystemExit) as raised:
         main(data + arguments)
     assert raised.value.code == 1
+
+
+def test_a_designer_data_file_names_its_recording_runs(tmp_path, capsys):
+    record = Provenance(identity={'model': 'linear'})
+    record.start_run('t1', {})
+    record.note_pairs(0, 100, 30)
+    record.start_run('t2', {})
+    record.note_pairs(200, 500, 30)
+    rng = np.random.default_rng(0)
+    path = tmp_path / 'dataset.npz'
+    save_dataset(path, rng.normal(size=(60, 2)), rng.normal(size=(60, 1)),
+                 **{PROVENANCE_KEY: record.to_json()})
+    assert main([str(path), '--formulation', 'robust', '--json'] + LINEAR) == 0
+    assert json.loads(capsys.readouterr().out)['data_runs'] == [1, 2]
+    write_foreign_npz(path, rng.normal(size=(60, 2)), rng.normal(size=(60, 1)))
+    assert main([str(path), '--formulation', 'robust', '--json'] + LINEAR) == 0
+    assert json.loads(capsys.readouterr().out)['data_runs'] is None

@@ -424,17 +424,25 @@ def test_data_survive_a_restart(make_designer, driver, tmp_path):
     assert restarted.recorder.samples == 28
 
 
-def test_restart_with_another_model_refuses_the_old_data(make_designer, driver, tmp_path,
-                                                         ros_context):
+def test_restart_with_another_model_sets_the_old_data_aside(make_designer, driver, tmp_path,
+                                                            ros_context):
     designer = make_designer()
     X, U = linear_data(3)
     driver.feed(designer, X, U)
     make_designer.stop(designer)
     overrides = linear_overrides(**{'linear.A': [0.5], 'linear.B': [1.0],
                                     'output_dir': str(tmp_path / 'out'), 'W': [0.01]})
+    # resume: always takes any data set, but these pairs do not fit a 1-state model.
+    always = dict(overrides, resume='always')
     with pytest.raises(ParameterError, match='output_dir: .* does not fit model linear'):
         DesignerNode(context=ros_context,
-                     parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+                     parameter_overrides=[Parameter(k, value=v) for k, v in always.items()])
+    # resume: auto (the default) sees another experiment: the old data set is moved aside.
+    restarted = make_designer(**overrides)
+    assert restarted.recorder.samples == 0
+    kept = list((tmp_path / 'out').glob('dataset.set-aside-*.npz'))
+    assert len(kept) == 1 and len(load_dataset(kept[0])['X']) == 3
+    assert restarted.provenance.runs[-1]['run'] == 1
 
 
 def test_run_time_parameters_are_validated(make_designer):

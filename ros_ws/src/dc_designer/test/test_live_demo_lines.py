@@ -8,11 +8,12 @@ VALIDATION = {'rollouts': 300, 'horizon': 1000, 'diverged': 0, 'divergence_upper
 
 
 def row(**fields):
-    base = dict(iteration=2, first_step=500, stop_step=1000, gain_in_force=[[0.0, 0.0]],
-                cost=9.5, max_abs_x=4.0, plant_restarts=0, samples=1000, n_samples=1000,
-                n_vertices=30, status='optimal', success=True, K=[[-0.1, -1.5]],
-                divergence=2.5, K_published=[[-0.1, -1.5]], accept_alpha=1.0,
-                reason=None, not_published=None)
+    base = {'iteration': 2, 'first_step': 500, 'stop_step': 1000,
+            'gain_in_force': [[0.0, 0.0]], 'cost': 9.5, 'max_abs_x': 4.0, 'plant_restarts': 0,
+            'samples': 1000, 'n_samples': 1000, 'n_vertices': 30, 'status': 'optimal',
+            'success': True, 'K': [[-0.1, -1.5]], 'divergence': 2.5,
+            'K_published': [[-0.1, -1.5]], 'accept_alpha': 1.0, 'reason': None,
+            'not_published': None}
     base.update(fields)
     return base
 

@@ -27,6 +27,7 @@ from dc_designer.experiments.arguments import (add_model_arguments, integer,
                                                join_negative_lists, model_from_arguments,
                                                MODEL_LIST_OPTIONS, number, parse_numbers)
 from dc_designer.recording.datafiles import DataFileError, load_dataset
+from dc_designer.recording.provenance import Provenance
 import numpy as np
 
 EXIT_GAIN, EXIT_BAD_INPUT, EXIT_NO_GAIN = 0, 1, 2
@@ -91,6 +92,17 @@ def summary(result, path):
     return '\n'.join(lines)
 
 
+def data_runs(data):
+    """Return the recording runs a designer's data file holds (``None``: no provenance)."""
+    try:
+        record = Provenance.from_dataset(data)
+    except ValueError as error:
+        print('design: warning: the provenance of the data file is unreadable (%s)' % error,
+              file=sys.stderr)
+        return None
+    return None if record is None else record.runs_of_newest(len(data['X']))
+
+
 def judgement_summary(judgement, path):
     """Return a human-readable summary of a judged gain."""
     lines = ['gain %s judged on %s (%d recorded points): basis %s'
@@ -146,10 +158,15 @@ def main(argv=None):
         return _judge(args, model, config, data)
     result = design_from_data(data['X'], data['U'], model, config,
                               X_next=data.get('X_next'))
+    runs = data_runs(data)
     if args.json:
-        print(json.dumps(result.to_json_dict(), allow_nan=False))
+        payload = result.to_json_dict()
+        payload['data_runs'] = runs
+        print(json.dumps(payload, allow_nan=False))
     else:
         print(summary(result, args.data))
+        if runs is not None:
+            print('  data from recording runs %s' % ', '.join(str(run) for run in runs))
     if result.status == 'bad_input':
         print('design: bad input: %s' % result.reason, file=sys.stderr)
         return EXIT_BAD_INPUT

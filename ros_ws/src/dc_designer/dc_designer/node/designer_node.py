@@ -18,6 +18,7 @@ start-up), ``design_NNNN.json`` (one per redesign, numbering continues after a r
 """
 
 from concurrent.futures.process import BrokenProcessPool
+import datetime
 import json
 import os
 import re
@@ -37,7 +38,9 @@ from dc_designer.core.redesign import publish_statement
 from dc_designer.core.results import failed_design
 from dc_designer.node.settings import DESIGNER_PARAMETERS, designer_settings
 from dc_designer.node.worker import redesign_reply, RedesignRequest, start_solver
-from dc_designer.recording.datafiles import DataFileError, save_dataset, save_json
+from dc_designer.recording.datafiles import (DataFileError, load_dataset, save_dataset,
+                                             save_json, set_aside)
+from dc_designer.recording.provenance import Provenance, PROVENANCE_KEY, resume_decision
 from dc_designer.recording.recorder import PairRecorder
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
@@ -112,15 +115,7 @@ class DesignerNode(Node):
                                      input_bound=settings.input_bound,
                                      late_horizon=RECORDER_QOS.depth,
                                      max_pending=2 * RECORDER_QOS.depth)
-        if os.path.exists(self.dataset_path):
-            try:
-                restored = self.recorder.restore(self.dataset_path)
-            except DataFileError as error:
-                raise ParameterError('output_dir', '%s does not fit model %s (%s); move it '
-                                     'away or choose another output_dir'
-                                     % (self.dataset_path, settings.model_name, error)) from None
-            self.get_logger().info('restored %d pairs (%d recorded in all) from %s'
-                                   % (restored, self.recorder.samples, self.dataset_path))
+        self.provenance = self._open_dataset(settings)
         self._settings_lock = threading.Lock()
         self._redesign_lock = threading.Lock()
         self._persist_lock = threading.Lock()
@@ -187,6 +182,41 @@ class DesignerNode(Node):
         self.recorder.set_bounds(settings.state_bound, settings.input_bound)
         return accepted()
 
+    def _open_dataset(self, settings):
+        """Restore ``dataset.npz`` or set it aside (the ``resume`` rule); return the record."""
+        stored, restored = None, 0
+        if os.path.exists(self.dataset_path):
+            try:
+                data = load_dataset(self.dataset_path)
+                stored = Provenance.from_dataset(data)
+            except (DataFileError, ValueError) as error:
+                raise ParameterError('output_dir', '%s cannot be read (%s); move it away or '
+                                     'choose another output_dir'
+                                     % (self.dataset_path, error)) from None
+            resume, why = resume_decision(settings.resume, stored, settings.identity())
+            if resume:
+                try:
+                    restored = self.recorder.restore(data)
+                except DataFileError as error:
+                    raise ParameterError('output_dir', '%s does not fit model %s (%s); move '
+                                         'it away, choose another output_dir or set resume '
+                                         'to never' % (self.dataset_path, settings.model_name,
+                                                       error)) from None
+                self.get_logger().info('restored %d pairs (%d recorded in all) from %s: %s'
+                                       % (restored, self.recorder.samples, self.dataset_path,
+                                          why))
+            else:
+                aside = set_aside(self.dataset_path)
+                self.get_logger().warning('not resuming %s (%s): set aside as %s; recording '
+                                          'afresh' % (self.dataset_path, why, aside))
+                stored = None
+        provenance = stored or Provenance(identity=settings.identity())
+        unknown = self.recorder.samples if stored is None and restored else 0
+        run = provenance.start_run(datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                                   settings.configuration(), unknown_pairs=unknown)
+        self.get_logger().info('recording run %d' % run)
+        return provenance
+
     @property
     def settings(self):
         """Return the validated settings in force."""
@@ -223,9 +253,12 @@ class DesignerNode(Node):
     # -- persistence ----------------------------------------------------------------------
 
     def persist(self):
-        """Write ``output_dir/dataset.npz`` atomically from the recorder; return the path."""
+        """Write ``output_dir/dataset.npz`` atomically, with its provenance; return the path."""
         with self._persist_lock:
-            save_dataset(self.dataset_path, **self.recorder.dataset_arrays())
+            arrays = self.recorder.dataset_arrays()
+            self.provenance.note_pairs(*self.recorder.recorded_range())
+            arrays[PROVENANCE_KEY] = self.provenance.to_json()
+            save_dataset(self.dataset_path, **arrays)
         return self.dataset_path
 
     def _persist_loop(self):
@@ -308,8 +341,14 @@ class DesignerNode(Node):
                 samples - self._published_at
             result, K = self._solve(snapshot, settings, under_gain)
         publish = bool(K is not None and np.shape(K) == (self.n_u, self.n_x)
-                       and np.all(np.isfinite(K)))
-        body = json_ready(dict(result, iteration=iteration, samples=samples,
+                       and np.all(np.isfinite(K)) and not self._closing)
+        with self._persist_lock:
+            self.provenance.note_pairs(*self.recorder.recorded_range())
+            # The n pairs of the snapshot, counted from the newest pair recorded now.
+            runs = self.provenance.runs_of_newest(n + self.recorder.samples - samples)
+            if publish:
+                self.provenance.note_gain(K, result.get('publish_basis', 'none'), samples)
+        body = json_ready(dict(result, iteration=iteration, samples=samples, data_runs=runs,
                                published=publish, trigger=trigger))
         try:
             self.persist()
@@ -318,7 +357,7 @@ class DesignerNode(Node):
         except OSError as error:
             self.get_logger().error('cannot write the results of redesign %d to %s: %s'
                                     % (iteration, self.output_dir, error))
-        if publish and not self._closing:
+        if publish:
             self.gain_publisher.publish(gain_message(K))
             self.published_gains += 1
             self._published_at = self.recorder.samples

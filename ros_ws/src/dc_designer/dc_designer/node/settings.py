@@ -20,6 +20,7 @@ from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
 from dc_designer.core.config import DesignConfig, VARIANTS
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.sdp.spec import FORMULATIONS
+from dc_designer.recording.provenance import identity, RESUME_MODES
 from dc_designer.recording.recorder import DEFAULT_BOUND
 from dc_plant.model.models import make_model, MODELS
 
@@ -43,6 +44,10 @@ DESIGNER_PARAMETERS = (
     integer('min_samples', 20, 'fewer recorded pairs than this is bad_input', minimum=1),
     text('output_dir', '', "data set and results directory ('': $ROS_HOME/dc_designer)",
          read_only=True),
+    choice('resume', 'auto', "at start-up, restore output_dir's dataset.npz: 'auto' only when "
+           'its provenance matches (model and parameters, dimensions, weights), '
+           "'always', 'never'; one not restored is set aside, never deleted", RESUME_MODES,
+           read_only=True),
     integer('persist_every', 500, 'persist the data set every this many new pairs (0: only at '
             'redesign and shutdown)'),
     number('auto_redesign_period_s', 0.0, 'redesign this long after the previous one ended '
@@ -87,6 +92,7 @@ class DesignerSettings:
     input_bound: float = DEFAULT_BOUND
     accept: Optional[tuple] = None
     publish_unproven: bool = False
+    resume: str = 'auto'
     warnings: tuple = field(default_factory=tuple)
 
     def describe(self):
@@ -101,6 +107,20 @@ class DesignerSettings:
                      % (config.max_divergence,
                         ', or unproven (publish_unproven)' if self.publish_unproven else ''))
         return ', '.join(items)
+
+    def identity(self):
+        """Return what the recorded pairs mean (``recording.provenance.identity``)."""
+        return identity(self.model_name, self.model, self.config.weights(self.model))
+
+    def configuration(self):
+        """Return the other settings, as a provenance record keeps them."""
+        config = self.config
+        return {'formulation': config.formulation, 'gamma': config.gamma,
+                'variant': config.variant, 'relax': config.relax, 'window': self.window,
+                'min_samples': self.min_samples,
+                'accept': None if self.accept is None else list(self.accept),
+                'max_divergence': config.max_divergence,
+                'publish_unproven': self.publish_unproven, 'resume': self.resume}
 
 
 def default_output_dir(env=None):
@@ -195,4 +215,4 @@ def designer_settings(values):
         min_samples=p['min_samples'], output_dir=_output_dir(p['output_dir']),
         persist_every=p['persist_every'], auto_redesign_period_s=p['auto_redesign_period_s'],
         state_bound=p['state_bound'], input_bound=p['input_bound'], accept=accept,
-        publish_unproven=p['publish_unproven'], warnings=warnings)
+        publish_unproven=p['publish_unproven'], resume=p['resume'], warnings=warnings)

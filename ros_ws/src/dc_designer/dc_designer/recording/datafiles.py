@@ -7,6 +7,7 @@ optionally, ``X_next`` of shape ``(N, n_x)`` (the successor of each state) and `
 reads it.
 """
 
+import datetime
 import json
 import os
 import secrets
@@ -100,6 +101,20 @@ def load_dataset(path):
         raise DataFileError('data file %s: X_next: expected shape %s but found %s'
                             % (path, data['X'].shape, data['X_next'].shape))
     return data
+
+
+def set_aside(path):
+    """
+    Move a data file aside beside itself, never deleting it; return the new path.
+
+    ``dataset.npz`` becomes ``dataset.set-aside-<UTC time>-<token>.npz``.
+    """
+    path = os.fspath(path)
+    stem, extension = os.path.splitext(path)
+    when = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%dT%H%M%SZ')
+    target = '%s.set-aside-%s-%s%s' % (stem, when, secrets.token_hex(3), extension)
+    os.replace(path, target)
+    return target
 
 
 def save_json(path, obj):

@@ -202,6 +202,8 @@ class PairRecorder:
         self._unconfirmed_stamp = None
         self._newest_state_stamp = None
         self._last_pair_stamp = None
+        # Stamps of the first and the newest pair recorded here (restored pairs aside).
+        self._recorded_range = (None, None)
         self._counts = dict.fromkeys(COUNTER_NAMES, 0)
         self._counts.update(unpaired_states=0, unpaired_inputs=0, restored=0, epochs=0,
                             reordered=0)
@@ -311,6 +313,8 @@ class PairRecorder:
         self._stamps.append(stamp)
         self._counts['samples'] += 1
         self._last_pair_stamp = stamp
+        first = self._recorded_range[0]
+        self._recorded_range = (stamp if first is None else first, stamp)
         self._unconfirmed_stamp = None
         return Outcome('paired', None)
 
@@ -337,6 +341,10 @@ class PairRecorder:
             rows.pop_last()
         self._counts['samples'] -= 1
         self._last_pair_stamp = None
+        if self._counts['samples'] == 0:
+            self._recorded_range = (None, None)
+        elif len(self._stamps):
+            self._recorded_range = (self._recorded_range[0], int(self._stamps.view()[-1]))
         self._drop(self._unconfirmed_stamp, 'was not applied', state_too=True)
         self._unconfirmed_stamp = None
 
@@ -495,6 +503,11 @@ class PairRecorder:
             self._window = window
             for rows in (self._X, self._U, self._X_next, self._stamps):
                 rows.set_window(window)
+
+    def recorded_range(self):
+        """Return ``(first stamp, newest stamp, pairs)`` of the pairs recorded here."""
+        with self._lock:
+            return self._recorded_range + (self._counts['samples'],)
 
     def dataset_arrays(self):
         """
