@@ -4,7 +4,8 @@ Probe the ``fixedpoint`` relaxation on the first trials of the paper's protocol.
 For each slack penalty given, runs the first ``--trials`` trials of ``reproduce --mode
 fixedpoint`` (the same grids, design seeds and evaluation noise, one formulation) in
 ``--workers`` processes and prints a row: stable trials, trials without a design, median
-cost of the stable ones, the certified scopes' sizes, the rounds run, and the time. The
+cost of the stable ones, the final gains' validations (rollouts diverged, how many are a
+basis at ``max_divergence``), the rounds run, and the time. The
 measurement behind the constants of ``dc_designer.core.relaxations.fixedpoint`` (the
 penalty is the design's ``soft_penalty``); the 1000-trial figures come from ``reproduce``.
 
@@ -24,14 +25,15 @@ import numpy as np
 
 def run_trials(penalty, formulation, trials):
     """
-    Return ``(stable, no_design, costs, scopes, rounds)`` of the protocol's ``trials``.
+    Return ``(stable, no_design, costs, diverged, rounds, validated)`` of ``trials``.
 
     The design is ``reproduce``'s (same grid, same design seed, same evaluation noise);
-    ``scopes`` are the certified scopes' point counts, ``rounds`` the rounds run.
+    ``diverged`` are the final gains' validation rollouts that diverged (of 300), ``rounds``
+    the rounds run, ``validated`` how many gains have ``basis: validation``.
     """
     model = make_model('paper_example')
     gamma = 10.0 if formulation == 'dc' else 0.0
-    stable, no_design, costs, scopes, rounds = 0, 0, [], [], []
+    stable, no_design, costs, scopes, rounds, validated = 0, 0, [], [], [], 0
     for trial in trials:
         X, U = protocol.sample_grid(model, 0, trial)
         config = dataclasses.replace(protocol.project_config(
@@ -44,14 +46,15 @@ def run_trials(penalty, formulation, trials):
         if not result.has_gain:
             no_design += 1
             continue
-        scopes.append(result.scope.points)
+        scopes.append(result.validation.diverged if result.validation is not None else -1)
+        validated += int(result.basis == 'validation')
         run = protocol.simulate_gains(model, np.asarray(result.K)[None],
                                       protocol.trial_rng(0, trial, 1))
         verdict, strictly = protocol.closed_loop_verdicts(run)
         stable += int(verdict[0])
         if strictly[0]:
             costs.append(float(run.cost[0]))
-    return stable, no_design, costs, scopes, rounds
+    return stable, no_design, costs, scopes, rounds, validated
 
 
 def main():
@@ -62,8 +65,8 @@ def main():
     parser.add_argument('--formulation', choices=('robust', 'dc'), default='dc')
     parser.add_argument('--workers', type=int, default=2)
     args = parser.parse_args()
-    print('penalty  stable  no design  median cost  scope points (median, min-max)  '
-          'rounds (median, max)  time')
+    print('penalty  stable  no design  median cost  validation diverged (median, max)  '
+          'a basis  rounds (median, max)  time')
     for penalty in [float(text) for text in args.penalties.split(',')]:
         started = time.perf_counter()
         chunks = [range(start, args.trials, args.workers) for start in range(args.workers)]
@@ -73,11 +76,12 @@ def main():
         no_design = sum(part[1] for part in parts)
         costs = [cost for part in parts for cost in part[2]]
         scopes = [count for part in parts for count in part[3]] or [0]
+        validated = sum(part[5] for part in parts)
         rounds = [count for part in parts for count in part[4]]
-        print('%7g  %3d/%d  %9d  %11.3f  %14d (%d-%d)  %13d (%d)  %4.0f s'
+        print('%7g  %3d/%d  %9d  %11.3f  %25d (%d)  %7d  %13d (%d)  %4.0f s'
               % (penalty, stable, args.trials, no_design,
                  np.median(costs) if costs else float('nan'), np.median(scopes),
-                 min(scopes), max(scopes), np.median(rounds), max(rounds),
+                 max(scopes), validated, np.median(rounds), max(rounds),
                  time.perf_counter() - started), flush=True)
 
 

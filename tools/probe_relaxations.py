@@ -40,7 +40,8 @@ def main():
                 result = design_from_data(X, U, model, DesignConfig(
                     formulation=formulation, gamma=10.0, relax=relax))
                 row = rows.setdefault((relax, formulation), {'designs': 0, 'stable': [],
-                                                             'cost': [], 'discarded': []})
+                                                             'cost': [], 'discarded': [],
+                                                             'basis': {}})
                 if result.has_gain:
                     run = simulate_closed_loop(model, result.K, 500,
                                                np.random.default_rng(1000 + seed),
@@ -49,17 +50,20 @@ def main():
                     row['stable'].append(run.stable.mean())
                     row['cost'].extend(run.cost[run.stable].tolist())
                     row['discarded'].append(result.discarded)
+                    row['basis'][result.basis] = row['basis'].get(result.basis, 0) + 1
         print('seed %d/%d done (%.0f s)'
               % (seed + 1, args.seeds, time.perf_counter() - started), flush=True)
     print('| relax | formulation | designs | stable closed loops | median cost | '
-          'discarded |')
-    print('|---|---|---|---|---|---|')
+          'discarded | basis |')
+    print('|---|---|---|---|---|---|---|')
     for (relax, formulation), row in rows.items():
         stable = '%.1f %%' % (100 * np.mean(row['stable'])) if row['stable'] else '-'
         cost = '%.2f' % np.median(row['cost']) if row['cost'] else '-'
         discarded = '%.0f' % np.mean(row['discarded']) if row['discarded'] else '-'
-        print('| %s | %s | %d/%d | %s | %s | %s |' % (relax, formulation, row['designs'],
-                                                      args.seeds, stable, cost, discarded))
+        basis = ', '.join('%s %d' % item for item in sorted(row['basis'].items())) or '-'
+        print('| %s | %s | %d/%d | %s | %s | %s | %s |'
+              % (relax, formulation, row['designs'], args.seeds, stable, cost, discarded,
+                 basis))
 
 
 if __name__ == '__main__':

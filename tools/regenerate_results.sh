@@ -99,11 +99,14 @@ iterate() {
     iterate_run soft_accept_gamma0 --relax soft --window 2000 --accept simulate --gamma 0
     iterate_run soft_accept_gamma100 --relax soft --window 2000 --accept simulate --gamma 100
     iterate_run trim_accept --relax trim --window 2000 --accept simulate
-    iterate_run trim --relax trim
-    iterate_run trim_gamma0 --relax trim --gamma 0
-    iterate_run trim_gamma100 --relax trim --gamma 100
-    iterate_run soft_k0 --relax soft --k0=-0.1,-1
-    iterate_run scenario_k0 --relax scenario --k0=-0.1,-1
+    # Without the acceptance test no relaxed gain has a basis: these rows apply every returned
+    # gain (--publish-unproven), to show what the loop does without the safeguard.
+    iterate_run trim --relax trim --publish-unproven
+    iterate_run trim_gamma0 --relax trim --gamma 0 --publish-unproven
+    iterate_run trim_gamma100 --relax trim --gamma 100 --publish-unproven
+    iterate_run soft_k0 --relax soft --k0=-0.1,-1 --publish-unproven
+    iterate_run scenario_k0 --relax scenario --k0=-0.1,-1 --publish-unproven
+    iterate_run soft_k0_rule --relax soft --k0=-0.1,-1
     iterate_run yardstick_fixed --relax none --k0=-0.1026,-1.7815
 }
 
