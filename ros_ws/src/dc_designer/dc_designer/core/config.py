@@ -11,6 +11,7 @@ from typing import Optional
 
 from dc_common.validation import check_psd
 from dc_designer.core.certificate import DEFAULT_DECREASE_MARGIN, DEFAULT_REL_TOL
+from dc_designer.core.evidence import DEFAULT_MAX_DIVERGENCE
 from dc_designer.core.relaxations import check_relaxation
 from dc_designer.core.sdp import check_backend, DEFAULT_BACKEND
 from dc_designer.core.sdp.spec import FORMULATIONS
@@ -93,7 +94,7 @@ class DesignConfig:
     cert_tol: float = DEFAULT_REL_TOL
     cert_margin: float = DEFAULT_DECREASE_MARGIN
     coverage_min: float = 0.5
-    max_divergence: float = 0.02
+    max_divergence: float = DEFAULT_MAX_DIVERGENCE
     solver_options: dict = field(default_factory=dict)
     soft_penalty: Optional[float] = None
     seed: int = 0

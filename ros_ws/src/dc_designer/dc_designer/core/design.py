@@ -33,7 +33,7 @@ import numpy as np
 
 __all__ = ['DesignConfig', 'DesignResult', 'RelaxationProblem', 'design_from_data',
            'design_from_vertices', 'design_on_points', 'hull_of_models', 'judged_on_points',
-           'model_vertices', 'relaxation_report', 'solve_vertices']
+           'model_vertices', 'relaxation_report', 'solve_vertices', 'verdict_at_points']
 
 
 @dataclass(frozen=True)
@@ -327,18 +327,29 @@ def judged_on_points(result, K, Sigma, A, B, weights, config, data='recorded'):
         What the points are (:data:`dc_designer.core.evidence.COVERAGE_DATA`).
 
     """
+    certificate, whole, coverage = verdict_at_points(K, Sigma, A, B, weights, config, data)
+    scope = full_hull_scope(len(hull_of_models(A, B)), len(A)) if whole else NO_SCOPE
+    return replace(
+        result, status='optimal', K=K, Sigma=Sigma, certified=whole, scope=scope,
+        lyapunov_scope=coverage, max_spectral_radius=certificate.max_spectral_radius,
+        worst_lmi_margin=certificate.worst_lmi_margin, reason=None)
+
+
+def verdict_at_points(K, Sigma, A, B, weights, config, data='recorded'):
+    """
+    Judge ``(K, Sigma)`` at every point's model; return ``(certificate, certified, coverage)``.
+
+    ``certified``: the certificate holds at all of them and they are the recorded data (a
+    gain is never certified on model samples). ``coverage``: otherwise, the
+    :class:`~dc_designer.core.evidence.LyapunovCoverage` of the points it passes at, when it
+    reaches ``config.coverage_min`` (else ``None``). :func:`judged_on_points` and
+    :func:`dc_designer.core.judgement.judge_gain` both judge this way.
+    """
     V, W = weights[2], weights[3]
     certificate = certify(K, Sigma, A, B, V, W, rel_tol=config.cert_tol,
                           margin=config.cert_margin)
     whole = certificate.certified and data == 'recorded'
-    if whole:
-        scope = full_hull_scope(len(hull_of_models(A, B)), len(A))
-    else:
-        scope = NO_SCOPE
+    # A certificate refused before any model was checked (K or Sigma unusable) passes none.
     passed = certificate.passed if certificate.lmi_margin.size else np.zeros(len(A), bool)
-    return replace(
-        result, status='optimal', K=K, Sigma=Sigma, certified=whole, scope=scope,
-        lyapunov_scope=None if whole else coverage_if_reported(passed, data,
-                                                               config.coverage_min),
-        max_spectral_radius=certificate.max_spectral_radius,
-        worst_lmi_margin=certificate.worst_lmi_margin, reason=None)
+    coverage = None if whole else coverage_if_reported(passed, data, config.coverage_min)
+    return certificate, whole, coverage

@@ -30,6 +30,8 @@ from scipy.stats import beta as beta_distribution
 BASES = ('certificate', 'validation', 'none')
 COVERAGE_DATA = ('recorded', 'closed_loop_model_samples')
 DEFAULT_CONFIDENCE = 0.95
+# The largest divergence bound a validation may have to be a basis (DesignConfig, node).
+DEFAULT_MAX_DIVERGENCE = 0.02
 
 
 def clopper_pearson_upper(diverged, rollouts, confidence=DEFAULT_CONFIDENCE):

@@ -14,8 +14,8 @@ from typing import Optional
 
 from dc_common.jsonable import json_ready
 from dc_designer.core.acceptance import AcceptanceConfig, validate_gain
-from dc_designer.core.certificate import certify
-from dc_designer.core.evidence import coverage_if_reported, LyapunovCoverage, Validation
+from dc_designer.core.design import verdict_at_points
+from dc_designer.core.evidence import LyapunovCoverage, Validation
 from dc_designer.core.moments import check_data
 from dc_designer.core.scope import certify_gain_scope
 import numpy as np
@@ -119,12 +119,9 @@ def judge_gain(K, X, U, model, config, validation=None, seed=0):
         reason = ('no common Lyapunov matrix at %.0f %% of the recorded points (the fewest '
                   'reported)' % (100 * config.coverage_min))
     else:
-        certificate = certify(K, scope.Sigma, A_all, B_all, weights[2], weights[3],
-                              rel_tol=config.cert_tol, margin=config.cert_margin)
-        certified = certificate.certified
+        certificate, certified, coverage = verdict_at_points(K, scope.Sigma, A_all, B_all,
+                                                             weights, config)
         reason = certificate.reason
-        coverage = None if certified else coverage_if_reported(
-            certificate.passed, 'recorded', config.coverage_min)
     checked = validate_gain(model, K, X, validation or AcceptanceConfig(), seed)
     return GainJudgement(K=K, certified=certified, reason=reason, lyapunov_scope=coverage,
                          validation=checked, max_divergence=config.max_divergence,

@@ -150,17 +150,28 @@ class RedesignOutcome:
                           fit_residual_std=np.asarray(self.fit_residual_std).tolist())
         return record
 
-    def to_json_dict(self):
-        """
-        Return the design's JSON object, with the test's record when the test ran.
+    def published_gain(self, allow_unproven=False):
+        """Return the gain the publish rule lets out (:func:`publish_decision`), or ``None``."""
+        return None if publish_decision(self, allow_unproven) is None else self.K
 
-        With a test: ``accept`` (its record), ``K_published`` (the gain to apply, or
-        ``None``) and, for a refusal, ``reason`` says so.
+    def to_json_dict(self, allow_unproven=False):
+        """
+        Return the design's JSON object, with the publish rule's verdict and the test's record.
+
+        ``publish_basis`` (:func:`publish_decision` with ``allow_unproven``, ``'none'`` when
+        nothing is published), ``publish_validation`` and, for a gain the rule holds back,
+        ``not_published``. With a test: ``accept`` (its record), ``K_published`` (the gain the
+        test took, or ``None``) and, for a refusal, ``reason`` says so.
         """
         body = self.design.to_json_dict()
-        body['publish_basis'] = self.basis
+        decision = publish_decision(self, allow_unproven)
+        body['publish_basis'] = decision or 'none'
         validation = self.validation
         body['publish_validation'] = None if validation is None else validation.to_json_dict()
+        if self.K is not None and decision is None:
+            body['not_published'] = ('the gain has no certificate and no validation with a '
+                                     'divergence bound <= %g (publish_unproven is false)'
+                                     % self.design.max_divergence)
         if not self.tested:
             return body
         if self.K is None:

@@ -15,7 +15,7 @@ from typing import Optional
 
 from dc_common.jsonable import json_ready
 from dc_designer.core.certificate import DEFAULT_DECREASE_MARGIN, DEFAULT_REL_TOL
-from dc_designer.core.evidence import LyapunovCoverage, Validation
+from dc_designer.core.evidence import DEFAULT_MAX_DIVERGENCE, LyapunovCoverage, Validation
 from dc_designer.core.sdp.spec import SolverStats
 import numpy as np
 
@@ -188,7 +188,7 @@ class DesignResult:
     cert_margin: float = DEFAULT_DECREASE_MARGIN
     lyapunov_scope: Optional[LyapunovCoverage] = None
     validation: Optional[Validation] = None
-    max_divergence: float = 0.02
+    max_divergence: float = DEFAULT_MAX_DIVERGENCE
     discarded: int = 0
     max_violation: float = 0.0
     solver: Optional[SolverStats] = None

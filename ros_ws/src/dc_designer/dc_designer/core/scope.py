@@ -8,15 +8,17 @@ points by the spectral radius of ``A_i + B_i K`` and finds by bisection
 the shortest prefix worth reporting (``config.coverage_min`` of the points): any single
 point with a Schur closed loop admits a Lyapunov matrix, so a search from one point would
 succeed for almost any gain (``K = [0, 3]`` on the paper example, which diverges in every
-closed loop, covers 6 of 2000 of its closed-loop Jacobians). The ``Sigma`` found is what
-the gain is then judged with at every point (:func:`dc_designer.core.design.judged_on_points`):
-a certificate only if that is all of them. The soft and fixedpoint relaxations use it; trim
+closed loop, has one on its closed-loop Jacobians: ``test/test_claims.py``). The ``Sigma``
+found is what the gain is then judged with at every point
+(:func:`dc_designer.core.design.judged_on_points`): a certificate only if that is all of
+them. The soft and fixedpoint relaxations use it; trim
 and scenario use the same bisection over their own orderings.
 """
 
 from dataclasses import dataclass
 
-from dc_designer.core.certificate import Certificate, certify, spectral_radii
+from dc_designer.core.certificate import (Certificate, certify, DEFAULT_DECREASE_MARGIN,
+                                          spectral_radii)
 from dc_designer.core.design import hull_of_models
 from dc_designer.core.sdp import solve_fixed_gain
 from dc_designer.core.sdp.spec import FixedGainProblem
@@ -55,22 +57,22 @@ class _Attempt:
     scope: object
 
 
-def fixed_gain_lyapunov(K, A, B, weights, cert_tol, backend='clarabel', margin=None):
+def fixed_gain_lyapunov(K, A, B, weights, cert_tol, backend='clarabel',
+                        margin=DEFAULT_DECREASE_MARGIN):
     """
     Find the covariance bound of a fixed gain on vertices ``A, B``, if one exists.
 
     Minimise ``tr((Q + K'RK) Sigma)`` s.t. ``Sigma >= A_cl Sigma A_cl' + B V B' + W`` at
     every vertex (an LMI in ``Sigma`` alone, solved with ``backend``). Returns ``(Sigma,
     certificate)`` when the solve is optimal and the independent certificate (tolerance
-    ``cert_tol``, decrease ``margin``, default the certificate's) holds, else ``None``.
+    ``cert_tol``, decrease ``margin``) holds, else ``None``.
     """
     Q, R, V, W = weights
     solution = solve_fixed_gain(FixedGainProblem(K=K, A=A, B=B, V=V, W=W, Q=Q, R=R),
                                 backend=backend)
     if solution.status != 'optimal':
         return None
-    settings = {} if margin is None else {'margin': margin}
-    certificate = certify(K, solution.Sigma, A, B, V, W, rel_tol=cert_tol, **settings)
+    certificate = certify(K, solution.Sigma, A, B, V, W, rel_tol=cert_tol, margin=margin)
     return (solution.Sigma, certificate) if certificate.certified else None
 
 

@@ -1,5 +1,5 @@
 """
-The designer node: record ``(x_k, u_k)`` pairs, redesign on request, publish certified gains.
+The designer node: record ``(x_k, u_k)`` pairs, redesign on request, publish by one rule.
 
 Node ``dc_designer`` declares the parameters (:mod:`dc_designer.node.settings`, and the
 common ``executor`` and ``cpu_affinity``), subscribes ``/dc/input`` and ``/dc/state`` (into a
@@ -64,7 +64,7 @@ def _existing_iterations(output_dir):
 
 class DesignerNode(Node):
     """
-    Record pairs, redesign on ``/dc_designer/redesign``, publish certified gains.
+    Record pairs, redesign on ``/dc_designer/redesign``, publish certified or validated gains.
 
     Parameters
     ----------
@@ -74,8 +74,9 @@ class DesignerNode(Node):
     Raises
     ------
     dc_common.parameters.ParameterError
-        A parameter is invalid at start-up, or ``output_dir/dataset.npz`` exists but does
-        not fit the model (the node is destroyed before raising).
+        A parameter is invalid at start-up, or ``output_dir/dataset.npz`` exists but cannot
+        be read or (``resume: always``) does not fit the model (the node is destroyed before
+        raising).
 
     """
 
@@ -304,7 +305,10 @@ class DesignerNode(Node):
 
     def redesign(self, trigger='call'):
         """
-        Design from the recorded pairs, save the results, publish a certified gain.
+        Design from the recorded pairs, save the results, publish by the rule of the reply.
+
+        The rule (:func:`dc_designer.core.redesign.publish_decision`): a certified gain, a
+        validated one, or with ``publish_unproven`` any.
 
         Returns
         -------

@@ -16,8 +16,7 @@ import os
 from typing import Optional
 
 from dc_common.affinity import pin_process
-from dc_designer.core.redesign import (designer_acceptance, FittedGain, publish_decision,
-                                       redesign_step)
+from dc_designer.core.redesign import designer_acceptance, FittedGain, redesign_step
 from dc_designer.experiments.parallel import spawn_pool
 import numpy as np
 
@@ -109,11 +108,5 @@ def redesign(request):
 def redesign_reply(request):
     """Run :func:`redesign`; return its :class:`RedesignReply`."""
     outcome = redesign(request)
-    decision = publish_decision(outcome, request.publish_unproven)
-    body = outcome.to_json_dict()
-    body['publish_basis'] = decision or 'none'
-    if outcome.K is not None and decision is None:
-        body['not_published'] = ('the gain has no certificate and no validation with a '
-                                 'divergence bound <= %g (publish_unproven is false)'
-                                 % outcome.design.max_divergence)
-    return RedesignReply(body=body, K=None if decision is None else outcome.K)
+    return RedesignReply(body=outcome.to_json_dict(request.publish_unproven),
+                         K=outcome.published_gain(request.publish_unproven))

@@ -137,7 +137,6 @@ class Rounds:
     records: list
     converged: bool
     stopped: str
-    K_diverged: Optional[int]
     accepted: int
     last: object
 
@@ -255,7 +254,7 @@ def _run_rounds(problem, soft_config):
             break
         data = fresh
     return Rounds(K=K, data=data, records=records, converged=converged, stopped=stopped,
-                  K_diverged=K_diverged, accepted=accepted, last=last)
+                  accepted=accepted, last=last)
 
 
 def _judged(problem, base, rounds, K, report):

@@ -7,10 +7,13 @@ exact-penalty term ``rho * sum(s_i)`` in the objective, ``rho = SOFT_PENALTY * (
 R)``: the slack has the units of a covariance, and one unit of it costs 100 times the scale
 of the LQR objective (``docs/results/relaxations.md`` has the measurements behind the
 number). The soft solution's own ``Sigma`` then violates every vertex when the hull is far
-from quadratically stabilisable (the slack is spread over all of them), so the gain is
-certified afresh with its own Lyapunov matrix on the longest prefix of the recorded points,
-ranked by closed-loop spectral radius, whose hull admits one
-(:func:`dc_designer.core.scope.certify_gain_scope`). The scope is the hull of those points.
+from quadratically stabilisable (the slack is spread over all of them), so the gain's own
+Lyapunov matrix is searched for on the longest prefix of the recorded points, ranked by
+closed-loop spectral radius, whose hull admits one
+(:func:`dc_designer.core.scope.certify_gain_scope`), and the gain is judged with it at every
+recorded point (:func:`dc_designer.core.design.judged_on_points`): certified only if that
+holds at all of them; otherwise it is returned uncertified with its coverage (shown from
+``coverage_min`` up), and only a validation can stand behind it.
 """
 
 from dataclasses import dataclass, replace
