@@ -27,7 +27,7 @@ CORE_FORBIDDEN = ('matplotlib', 'os', 'sys', 'io', 'pathlib', 'shutil', 'tempfil
 # The layers of the design core, lowest first: a module imports its own layer or lower.
 CORE_LAYERS = (
     ('dc_designer.core.moments', 'dc_designer.core.hull', 'dc_designer.core.certificate',
-     'dc_designer.core.evidence'),
+     'dc_designer.core.evidence', 'dc_designer.core.identification'),
     ('dc_designer.core.sdp',),
     ('dc_designer.core.config', 'dc_designer.core.results', 'dc_designer.core.design',
      'dc_designer.core.relaxations'),
