@@ -1,11 +1,13 @@
 """Models learned from transitions (``dc_designer.core.identification``)."""
 
-from dc_designer.core.identification import (bootstrap_jacobians, fit_transitions,
-                                             monomial_exponents, PolynomialLibrary,
-                                             select_degree)
+from dc_designer.core.identification import (bootstrap_jacobians,
+                                             certainty_equivalence_gain, fit_transitions,
+                                             LearnedModel, monomial_exponents,
+                                             PolynomialLibrary, select_degree)
 from dc_plant.model.models import make_model
 import numpy as np
 import pytest
+import scipy.linalg
 
 
 def polynomial_system(X, U):
@@ -131,3 +133,35 @@ def test_bad_transitions_are_refused_saying_why(change, words):
     with pytest.raises(ValueError) as raised:
         fit_transitions(X, U, X_next, degree=1 if change == 'few' else 2)
     assert words in str(raised.value)
+
+
+def test_the_learned_model_is_a_plant_model_with_the_residual_noise():
+    X, U = grid()
+    rng = np.random.default_rng(7)
+    noisy = polynomial_system(X, U) + 0.05 * rng.normal(size=X.shape)
+    fitted = fit_transitions(X, U, noisy, degree=2)
+    model = LearnedModel(fitted, Q=np.eye(2), R=[1.0], V=[0.05])
+    assert (model.n_x, model.n_u) == (2, 1)
+    np.testing.assert_allclose(model.W, fitted.residual_covariance)
+    np.testing.assert_allclose(np.diag(model.W), [0.0025, 0.0025], rtol=0.25)
+    cube = X[:6].reshape(2, 3, 2), U[:6].reshape(2, 3, 1)
+    assert model.drift(*cube).shape == (2, 3, 2)
+    A, B = model.jacobians(*cube)
+    assert A.shape == (2, 3, 2, 2) and B.shape == (2, 3, 2, 1)
+    np.testing.assert_allclose(model.step(X[0], U[0]), fitted.predict(X[:1], U[:1])[0])
+
+
+def test_certainty_equivalence_recovers_the_riccati_gain_of_a_linear_plant():
+    A = np.array([[1.02, 0.1], [0.0, 0.95]])
+    B = np.array([[0.0], [0.5]])
+    Q, R = np.eye(2), np.eye(1)
+    rng = np.random.default_rng(8)
+    X = rng.normal(size=(4000, 2))
+    U = rng.normal(size=(4000, 1))
+    X_next = X @ A.T + U @ B.T + 0.01 * rng.normal(size=X.shape)
+    K, A_fit, B_fit = certainty_equivalence_gain(X, U, X_next, Q, R)
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    K_true = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    # 4000 transitions with noise 0.01: the fitted entries within 1e-3, the gain within 1e-2.
+    np.testing.assert_allclose(A_fit, A, atol=1e-3)
+    np.testing.assert_allclose(K, K_true, atol=1e-2)

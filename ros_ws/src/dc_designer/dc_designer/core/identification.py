@@ -20,12 +20,19 @@ gain-scheduling case. The residual covariance of the fit estimates the process n
 one-step error); :func:`bootstrap_jacobians` refits on resampled transitions and returns the
 Jacobians of every refit at the given points, so that a hull over them covers the estimation
 error as well as the variation along the data.
+
+:class:`LearnedModel` is a fit in the plant-model interface (``drift``, ``jacobians``,
+``step``, weights), with the residual covariance as its ``W``, so that rollouts and designs
+use it where the gain-scheduling case uses ``f``. :func:`certainty_equivalence_gain` is the
+naive baseline: one global linear model and its Riccati gain.
 """
 
 from dataclasses import dataclass
 import itertools
 
+from dc_plant.model.models import PlantModel
 import numpy as np
+import scipy.linalg
 
 
 def monomial_exponents(n_z, degree):
@@ -275,3 +282,71 @@ def bootstrap_jacobians(X, U, X_next, degree, at_X, at_U, refits=20, seed=0):
         A_parts.append(A)
         B_parts.append(B)
     return np.concatenate(A_parts), np.concatenate(B_parts)
+
+
+class LearnedModel(PlantModel):
+    """
+    A :class:`FittedModel` as a plant model: its map, its Jacobians, its residual noise.
+
+    Parameters
+    ----------
+    fitted : FittedModel
+        The fit.
+    Q, R, V : array_like
+        The design weights (the data carry no cost: they are the user's).
+
+    """
+
+    name = 'learned'
+
+    def __init__(self, fitted, Q, R, V):
+        self.fitted = fitted
+        self.n_x, self.n_u = fitted.n_x, fitted.n_u
+        self.Q = np.asarray(Q, dtype=float).reshape(self.n_x, self.n_x)
+        self.R = np.asarray(R, dtype=float).reshape(self.n_u, self.n_u)
+        self.V = np.asarray(V, dtype=float).reshape(self.n_u, self.n_u)
+        self.W = fitted.residual_covariance.copy()
+
+    def drift(self, x, u):
+        """Return the fitted successor of ``x`` under ``u`` (any leading axes)."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        lead = x.shape[:-1]
+        out = self.fitted.predict(x.reshape(-1, self.n_x), u.reshape(-1, self.n_u))
+        return out.reshape(lead + (self.n_x,))
+
+    def jacobians(self, x, u):
+        """Return the fitted ``(A, B)`` at ``(x, u)`` (any leading axes)."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        lead = x.shape[:-1]
+        A, B = self.fitted.jacobians(x.reshape(-1, self.n_x), u.reshape(-1, self.n_u))
+        return (A.reshape(lead + (self.n_x, self.n_x)),
+                B.reshape(lead + (self.n_x, self.n_u)))
+
+
+def certainty_equivalence_gain(X, U, X_next, Q, R):
+    """
+    Return the naive baseline: the Riccati gain of one global linear least-squares model.
+
+    Fits ``x+ = A x + B u + c`` (degree 1) and returns ``(K, A, B)`` with
+    ``K = -(R + B'PB)^-1 B'PA`` from ``scipy.linalg.solve_discrete_are`` (``u = K x``).
+
+    Raises
+    ------
+    ValueError
+        The fit fails (see :func:`fit_transitions`) or the fitted pair is not stabilisable.
+
+    """
+    model = fit_transitions(X, U, X_next, degree=1)
+    A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
+    A, B = A[0], B[0]
+    Q = np.asarray(Q, dtype=float)
+    R = np.asarray(R, dtype=float)
+    try:
+        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    except (ValueError, np.linalg.LinAlgError) as error:
+        raise ValueError('certainty equivalence: the fitted (A, B) has no stabilising '
+                         'Riccati solution (%s)' % error) from None
+    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    return K, A, B
