@@ -140,7 +140,7 @@ def test_the_learned_model_is_a_plant_model_with_the_residual_noise():
     rng = np.random.default_rng(7)
     noisy = polynomial_system(X, U) + 0.05 * rng.normal(size=X.shape)
     fitted = fit_transitions(X, U, noisy, degree=2)
-    model = LearnedModel(fitted, Q=np.eye(2), R=[1.0], V=[0.05])
+    model = LearnedModel([fitted], Q=np.eye(2), R=[1.0], V=[0.05])
     assert (model.n_x, model.n_u) == (2, 1)
     np.testing.assert_allclose(model.W, fitted.residual_covariance)
     np.testing.assert_allclose(np.diag(model.W), [0.0025, 0.0025], rtol=0.25)
@@ -149,6 +149,41 @@ def test_the_learned_model_is_a_plant_model_with_the_residual_noise():
     A, B = model.jacobians(*cube)
     assert A.shape == (2, 3, 2, 2) and B.shape == (2, 3, 2, 1)
     np.testing.assert_allclose(model.step(X[0], U[0]), fitted.predict(X[:1], U[:1])[0])
+
+
+def test_the_fit_is_extended_by_its_tangent_beyond_the_box_of_the_data():
+    X, U = grid()
+    fitted = fit_transitions(X, U, polynomial_system(X, U), degree=2)
+    inside_X, inside_U = X[:20], U[:20]
+    np.testing.assert_allclose(fitted.extended_predict(inside_X, inside_U),
+                               fitted.predict(inside_X, inside_U), atol=1e-12)
+    edge = np.array([[0.0, fitted.z_high[1]]])
+    far = edge + [[0.0, 3.0]]
+    u = np.zeros((1, 1))
+    A_edge, B_edge = fitted.jacobians(edge, u)
+    # Linear growth at the boundary's rate, not the quadratic growth of the polynomial.
+    expected = fitted.predict(edge, u) + (far - edge) @ A_edge[0].T
+    np.testing.assert_allclose(fitted.extended_predict(far, u), expected, atol=1e-12)
+    A_far, B_far = fitted.boundary_jacobians(far, u)
+    np.testing.assert_allclose(A_far, A_edge, atol=1e-12)
+    assert fitted.predict(far, u)[0, 0] > fitted.extended_predict(far, u)[0, 0] + 1.0
+
+
+def test_rollouts_of_a_learned_model_spread_over_its_members():
+    X, U = grid()
+    rng = np.random.default_rng(9)
+    fits = [fit_transitions(X, U, polynomial_system(X, U) + 0.1 * rng.normal(size=X.shape),
+                            degree=2) for _ in range(3)]
+    model = LearnedModel(fits, Q=np.eye(2), R=[1.0], V=[0.05])
+    batch_X, batch_U = X[:7], U[:7]
+    out = model.drift(batch_X, batch_U)
+    for row in range(7):
+        member = fits[row % 3]
+        np.testing.assert_allclose(out[row], member.predict(batch_X[row:row + 1],
+                                                            batch_U[row:row + 1])[0])
+    A, B = model.candidate_models(X[:4], U[:4])
+    assert A.shape == (12, 2, 2) and B.shape == (12, 2, 1)
+    np.testing.assert_allclose(A[4:8], fits[1].jacobians(X[:4], U[:4])[0])
 
 
 def test_certainty_equivalence_recovers_the_riccati_gain_of_a_linear_plant():

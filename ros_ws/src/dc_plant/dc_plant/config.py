@@ -12,9 +12,10 @@ from dataclasses import dataclass, replace
 import math
 
 from dc_common.parameters import (check_values, choice, flag, floats, integer, number,
-                                  ParameterError)
+                                  ParameterError, ParameterSpec)
 from dc_common.validation import check_psd
-from dc_plant.model.models import make_model, MODELS
+from dc_plant.model.models import (check_model_name, is_user_model, make_model,
+                                   MODEL_NAMES_TEXT, parse_model_params)
 import numpy as np
 
 NS_PER_S = 1_000_000_000
@@ -22,9 +23,56 @@ MODES = ('lockstep', 'realtime')
 DIVERGENCE_POLICIES = ('halt', 'reset')
 MAX_RATE_HZ = 100_000.0
 
-PLANT_PARAMETERS = (
-    choice('model', 'paper_example', 'plant model', sorted(MODELS, reverse=True),
-           read_only=True),
+
+PARAMS_DESCRIPTION = ('constructor arguments of a user model class, a YAML mapping as a '
+                      "string (e.g. '{mass: 2.0}')")
+
+
+def model_parameters(description):
+    """
+    Return the specs of ``model`` and ``model_params`` (plant node and designer).
+
+    ``model`` is a built-in name or a user class ``'package.module:ClassName'``;
+    ``model_params`` the keyword arguments of the user class's constructor, a YAML mapping
+    as a string (``docs/plant_models.md``).
+    """
+    def check_params(value):
+        if not isinstance(value, str):
+            raise ValueError('expected a YAML mapping as a string but found %r' % (value,))
+        parse_model_params(value)
+        return value
+    return (ParameterSpec('model', 'paper_example', '%s: %s' % (description, MODEL_NAMES_TEXT),
+                          'string', check_model_name, True),
+            ParameterSpec('model_params', '', PARAMS_DESCRIPTION, 'string', check_params, True))
+
+
+def user_model(name, params_text, linear_A, linear_B):
+    """
+    Return the model of ``model`` and ``model_params``, or ``None`` for a built-in name.
+
+    Raises
+    ------
+    ParameterError
+        ``model_params`` with a built-in model, ``linear.*`` with a user model, or a user
+        class that does not load, construct or keep the contract.
+
+    """
+    if not is_user_model(name):
+        if str(params_text).strip():
+            raise ParameterError('model_params', 'only used with a user model class; '
+                                 'expected it empty with model %r' % name)
+        return None
+    for parameter, array in (('linear.A', linear_A), ('linear.B', linear_B)):
+        if np.asarray(array).size:
+            raise ParameterError(parameter, "only used with model 'linear'; expected it "
+                                 'empty with model %r' % name)
+    try:
+        return make_model(name, **parse_model_params(params_text))
+    except ValueError as error:
+        raise ParameterError('model', str(error)) from None
+
+
+PLANT_PARAMETERS = model_parameters('plant model') + (
     floats('linear.A', "model 'linear': A, n_x*n_x values row-major", read_only=True),
     floats('linear.B', "model 'linear': B, n_x*n_u values row-major", read_only=True),
     floats('x0', 'initial state, n_x values (empty: zeros)', read_only=True),
@@ -58,6 +106,7 @@ class PlantConfig:
     """Validated parameters of the plant node (see :func:`plant_config`)."""
 
     model: str
+    model_params: str
     linear_A: np.ndarray
     linear_B: np.ndarray
     x0: np.ndarray
@@ -77,7 +126,7 @@ class PlantConfig:
         """Return the plant model these parameters name."""
         if self.model == 'linear':
             return make_model('linear', A=self.linear_A, B=self.linear_B, W=self.W)
-        return make_model(self.model)
+        return make_model(self.model, **parse_model_params(self.model_params))
 
     def with_runtime(self, name, value):
         """Return a copy with the run-time parameter ``name`` set to its checked ``value``."""
@@ -130,10 +179,11 @@ def plant_config(values):
     """
     p = check_values(PLANT_PARAMETERS, values)
     A, B = p['linear.A'], p['linear.B']
-    if p['model'] == 'linear':
+    model = user_model(p['model'], p['model_params'], A, B)
+    if model is None and p['model'] == 'linear':
         model = _linear_model(A, B)
         A, B = model.A, model.B
-    else:
+    elif model is None:
         for name, array in (('linear.A', A), ('linear.B', B)):
             if array.size:
                 raise ParameterError(name, "only used with model 'linear'; expected it empty "
@@ -160,7 +210,8 @@ def plant_config(values):
     if np.max(np.abs(x0)) >= p['divergence_bound']:
         raise ParameterError('x0', 'expected |x0|_inf below divergence_bound=%g but found %g'
                              % (p['divergence_bound'], np.max(np.abs(x0))))
-    return PlantConfig(model=p['model'], linear_A=A, linear_B=B, x0=x0, W=W, seed=p['seed'],
+    return PlantConfig(model=p['model'], model_params=p['model_params'], linear_A=A,
+                       linear_B=B, x0=x0, W=W, seed=p['seed'],
                        dt=p['dt'], mode=p['mode'], rate_hz=p['rate_hz'],
                        input_timeout_s=p['input_timeout_s'],
                        divergence_bound=p['divergence_bound'],

@@ -18,6 +18,7 @@ from dc_designer.core.sdp.spec import FORMULATIONS
 import numpy as np
 
 VARIANTS = ('paper', 'published')
+VERTICES = ('jacobians', 'learned')
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,13 @@ class DesignConfig:
         Seed of the model rollouts of ``relax='fixedpoint'`` (unused otherwise).
     fixedpoint_rounds : int
         Most design rounds of ``relax='fixedpoint'``.
+    vertices : {'jacobians', 'learned'}
+        Where the candidate models come from: the model's Jacobians at the recorded points
+        (the gain-scheduling case), or a model learned from the recorded transitions
+        (:mod:`dc_designer.core.identification`; no equation of the plant is used, ``Q``,
+        ``R``, ``V`` must be given and ``W`` is the fit's residual covariance).
+    learn_refits : int
+        Bootstrap refits of a learned model (its uncertainty).
 
     """
 
@@ -99,6 +107,8 @@ class DesignConfig:
     soft_penalty: Optional[float] = None
     seed: int = 0
     fixedpoint_rounds: int = 10
+    vertices: str = 'jacobians'
+    learn_refits: int = 20
 
     def __post_init__(self):
         """Check the fields that do not need the model."""
@@ -153,6 +163,27 @@ class DesignConfig:
                 or self.fixedpoint_rounds < 1):
             raise ValueError('fixedpoint_rounds: expected an integer >= 1 but found %r'
                              % (self.fixedpoint_rounds,))
+        self.check_learned()
+
+    def check_learned(self):
+        """Raise ``ValueError`` unless the settings suit ``vertices``."""
+        if self.vertices not in VERTICES:
+            raise ValueError('vertices: expected one of %s but found %r'
+                             % (VERTICES, self.vertices))
+        if (isinstance(self.learn_refits, bool) or int(self.learn_refits) != self.learn_refits
+                or self.learn_refits < 0):
+            raise ValueError('learn_refits: expected an integer >= 0 but found %r'
+                             % (self.learn_refits,))
+        if self.vertices != 'learned':
+            return
+        missing = [name for name in ('Q', 'R', 'V') if getattr(self, name) is None]
+        if missing:
+            raise ValueError('%s: learned vertices take the weights from the settings (the '
+                             'data carry no cost); expected %s' % (', '.join(missing),
+                                                                   ', '.join(missing)))
+        if self.W is not None:
+            raise ValueError('W: with learned vertices W is the residual covariance of the '
+                             'fit; expected it unset')
 
     def weights(self, model):
         """

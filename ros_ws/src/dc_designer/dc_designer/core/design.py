@@ -17,10 +17,12 @@ gain and ``config.relax`` names a relaxation, that relaxation
 from dataclasses import dataclass, replace
 import time
 
+from dc_common.validation import check_psd
 from dc_designer.core.certificate import certify, spectral_radii
 from dc_designer.core.config import DesignConfig
 from dc_designer.core.evidence import coverage_if_reported
 from dc_designer.core.hull import hull_vertex_indices
+from dc_designer.core.identification import learn_model, LearnedModel
 from dc_designer.core.moments import (check_data, data_statistics, design_covariance,
                                       jeffreys_divergence)
 from dc_designer.core.relaxations import load_relaxation, NONE
@@ -75,8 +77,18 @@ class RelaxationProblem:
 
     @property
     def n_points(self):
-        """Return the number of recorded points."""
+        """Return the number of candidate models (``M N`` for ``M`` learned members)."""
         return self.A_all.shape[0]
+
+    @property
+    def points_X(self):
+        """Return the state of each candidate model's point: ``X`` once per member."""
+        return np.tile(self.X, (self.n_points // len(self.X), 1))
+
+    @property
+    def points_U(self):
+        """Return the input of each candidate model's point: ``U`` once per member."""
+        return np.tile(self.U, (self.n_points // len(self.U), 1))
 
 
 def model_vertices(model, X, U, formulation):
@@ -84,18 +96,37 @@ def model_vertices(model, X, U, formulation):
     Return the candidate linear models ``(A (N, n, n), B (N, n, m))`` for a design.
 
     ``'lqr'``: the single Jacobian at the origin. Otherwise the Jacobians at the recorded
-    points (the gain-scheduling case, paper eq. "samples2vertex").
+    points (the gain-scheduling case, paper eq. "samples2vertex"); for a model with
+    ``candidate_models`` (a learned model, :class:`~dc_designer.core.identification.
+    LearnedModel`) the models it names at the points: ``M N`` of them, member-major.
     """
     if formulation == 'lqr':
         A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
         return A, B
-    return model.jacobians(X, U)
+    candidates = getattr(model, 'candidate_models', None)
+    return model.jacobians(X, U) if candidates is None else candidates(X, U)
 
 
-def hull_of_models(A, B):
-    """Return the indices of the models that are vertices of the hull of ``[A_i B_i]``."""
+def hull_of_models(A, B, blocks=1):
+    """
+    Return the indices of the models that are vertices of the hull of ``[A_i B_i]``.
+
+    ``blocks > 1``: the models are ``blocks`` equal consecutive parts (a learned model's
+    members); the hull of their union is that of the union of each part's vertices, found
+    part by part (a part's models span fewer dimensions, so each hull is cheap).
+    """
     points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
-    return hull_vertex_indices(points)
+    if blocks <= 1 or len(points) % blocks:
+        return hull_vertex_indices(points)
+    size = len(points) // blocks
+    parts = np.concatenate([start + hull_vertex_indices(points[start:start + size])
+                            for start in range(0, len(points), size)])
+    return parts[hull_vertex_indices(points[parts])]
+
+
+def model_blocks(model, formulation):
+    """Return how many members' models :func:`model_vertices` stacks (1 but for learned)."""
+    return 1 if formulation == 'lqr' else int(getattr(model, 'n_members', 1))
 
 
 def _checked(X, U, model, config):
@@ -113,6 +144,46 @@ def _checked(X, U, model, config):
     return X, U, stats, weights
 
 
+def learned_model_for(X, U, X_next, config):
+    """
+    Return the :class:`~dc_designer.core.identification.LearnedModel` of the transitions.
+
+    The transitions are the pairs whose successor is known (a NaN row of ``X_next`` is a
+    pair without one: the recorder's mark for a lost state, a reset or a gap). The weights
+    ``Q``, ``R``, ``V`` are the settings'; ``W`` is the fit's residual covariance.
+
+    Raises
+    ------
+    ValueError
+        ``X_next`` missing, of the wrong shape or with infinite values; too few transitions
+        or rank-deficient data (from :func:`~dc_designer.core.identification.learn_model`).
+
+    """
+    if X_next is None:
+        raise ValueError('X_next: learned vertices need the successor state of each pair '
+                         '(a data file with X_next); found none')
+    X = np.asarray(X, dtype=float)
+    U = np.asarray(U, dtype=float)
+    X_next = np.asarray(X_next, dtype=float)
+    if X_next.shape != X.shape:
+        raise ValueError('X_next: expected the shape of X %s but found %s'
+                         % (X.shape, X_next.shape))
+    if np.any(np.isinf(X_next)):
+        raise ValueError('X_next: expected finite values or NaN rows (no successor) but '
+                         'found Inf in %d rows' % int(np.sum(np.any(np.isinf(X_next), axis=1))))
+    known = np.all(np.isfinite(X_next), axis=1)
+    partial = np.any(np.isnan(X_next), axis=1) & ~np.all(np.isnan(X_next), axis=1)
+    if np.any(partial):
+        raise ValueError('X_next: expected whole NaN rows (no successor) but found %d rows '
+                         'NaN in part' % int(np.sum(partial)))
+    n_x, n_u = X.shape[1], U.shape[1]
+    Q = check_psd('Q', config.Q, n_x)
+    R = check_psd('R', config.R, n_u, strict=True)
+    V = check_psd('V', config.V, n_u, strict=True)
+    return learn_model(X[known], U[known], X_next[known], Q, R, V,
+                       refits=int(config.learn_refits), seed=int(config.seed))
+
+
 def design_from_data(X, U, model, config, X_next=None):
     """
     Design a gain from recorded data.
@@ -123,12 +194,14 @@ def design_from_data(X, U, model, config, X_next=None):
         Recorded states.
     U : array_like, shape (N, n_u)
         The inputs applied at them.
-    model : dc_plant.model.models.PlantModel
-        Supplies the Jacobians (gain-scheduling case) and default weights.
+    model : dc_plant.model.models.PlantModel or None
+        Supplies the Jacobians (gain-scheduling case) and default weights; not used (may be
+        ``None``) with ``config.vertices == 'learned'``, unless it is the learned model.
     config : DesignConfig
         Formulation, weights, variant, relaxation and solver settings.
     X_next : array_like, optional
-        Successor states; not used (the candidate models are the model's Jacobians).
+        Successor states (NaN rows: not known). Learned vertices fit their model to the
+        transitions (:func:`learned_model_for`); the Jacobian vertices do not use them.
 
     Returns
     -------
@@ -138,6 +211,16 @@ def design_from_data(X, U, model, config, X_next=None):
 
     """
     started = time.perf_counter()
+    learned = None
+    if config.vertices == 'learned' and not isinstance(model, LearnedModel):
+        try:
+            X, U = check_data(X, U, min_samples=config.min_samples)
+            model = learned_model_for(X, U, X_next, config)
+        except ValueError as error:
+            return failed_design(config, 'bad_input', 'learned vertices: %s' % error, started,
+                                 n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
+    if isinstance(model, LearnedModel):
+        learned = model.report
     try:
         X, U, stats, weights = _checked(X, U, model, config)
     except ValueError as error:
@@ -145,16 +228,19 @@ def design_from_data(X, U, model, config, X_next=None):
                              n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
     t_stats = time.perf_counter()
     A_all, B_all = model_vertices(model, X, U, config.formulation)
-    indices = hull_of_models(A_all, B_all)
+    indices = hull_of_models(A_all, B_all, model_blocks(model, config.formulation))
     t_hull = time.perf_counter()
     strict = design_from_vertices(A_all[indices], B_all[indices], stats, weights, config,
                                   started=started, check=(A_all, B_all))
     n_points = A_all.shape[0]
     if config.formulation == 'lqr':
         scope = ORIGIN_SCOPE if strict.certified else NO_SCOPE
+    elif strict.certified:
+        scope = full_hull_scope(strict.n_vertices, len(X), inclusion_of(model))
     else:
-        scope = full_hull_scope(strict.n_vertices, len(X)) if strict.certified else NO_SCOPE
-    strict = replace(strict, n_points=n_points, vertex_indices=indices, scope=scope)
+        scope = NO_SCOPE
+    strict = replace(strict, n_points=n_points, vertex_indices=indices, scope=scope,
+                     learned_model=learned)
     if config.relax == NONE or config.formulation == 'lqr':
         return replace(strict, timings=replace(strict.timings, statistics_s=t_stats - started,
                                                vertices_hull_s=t_hull - t_stats))
@@ -165,8 +251,16 @@ def design_from_data(X, U, model, config, X_next=None):
                                 weights=weights, A_all=A_all, B_all=B_all,
                                 hull_indices=indices, started=started)
     result = load_relaxation(config.relax).design(problem, strict)
-    return replace(result, n_points=problem.n_points).finished(started,
-                                                               statistics_s=t_stats - started)
+    return replace(result, n_points=problem.n_points, learned_model=learned).finished(
+        started, statistics_s=t_stats - started)
+
+
+def inclusion_of(model):
+    """Return the name of the difference inclusion the candidate models of ``model`` form."""
+    if isinstance(model, LearnedModel):
+        return ('learned inclusion: the Jacobians of the fit and of its %d bootstrap refits '
+                'at the recorded points' % (model.n_members - 1))
+    return 'sampled-Jacobian inclusion'
 
 
 def relaxation_report(problem, strict, K, details):
@@ -294,7 +388,8 @@ def design_on_points(problem, keep, stats=None):
     local = hull_of_models(problem.A_all[kept], problem.B_all[kept])
     config = problem.config
     if stats is None:
-        stats = data_statistics(problem.X[kept], problem.U[kept], config.resolved_normalisation)
+        stats = data_statistics(problem.points_X[kept], problem.points_U[kept],
+                                config.resolved_normalisation)
     vertices = kept[local]
     result = design_from_vertices(problem.A_all[vertices], problem.B_all[vertices], stats,
                                   problem.weights, config, started=problem.started,

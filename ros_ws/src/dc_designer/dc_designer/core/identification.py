@@ -27,9 +27,11 @@ use it where the gain-scheduling case uses ``f``. :func:`certainty_equivalence_g
 naive baseline: one global linear model and its Riccati gain.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import itertools
+import time
 
+from dc_common.validation import check_psd
 from dc_plant.model.models import PlantModel
 import numpy as np
 import scipy.linalg
@@ -119,6 +121,8 @@ class FittedModel:
         ``N - F``): the estimate of the process noise ``W``.
     n_transitions : int
         Transitions fitted.
+    z_low, z_high : ndarray, shape (n_x + n_u,)
+        The box of the fitted ``z = [x; u]``, per coordinate: where the data are.
 
     """
 
@@ -126,6 +130,8 @@ class FittedModel:
     coefficients: np.ndarray
     residual_covariance: np.ndarray
     n_transitions: int
+    z_low: np.ndarray
+    z_high: np.ndarray
 
     @property
     def n_x(self):
@@ -145,7 +151,31 @@ class FittedModel:
     def jacobians(self, X, U):
         """Return ``(A (N, n_x, n_x), B (N, n_x, n_u))`` of the fitted map at ``(X, U)``."""
         Z = np.concatenate([np.atleast_2d(X), np.atleast_2d(U)], axis=1)
-        J = np.einsum('fi,nfk->nik', self.coefficients, self.library.gradients(Z))
+        J = self._jacobian(Z)
+        return J[:, :, :self.n_x], J[:, :, self.n_x:]
+
+    def _jacobian(self, Z):
+        return np.einsum('fi,nfk->nik', self.coefficients, self.library.gradients(Z))
+
+    def extended_predict(self, X, U):
+        r"""
+        Return the successors of the fit's first-order extension beyond the data's box.
+
+        With :math:`z_c` the projection of ``z`` on the box ``[z_low, z_high]``:
+        :math:`\hat f(z_c) + J(z_c)(z - z_c)`, the polynomial inside the box and its
+        tangent at the boundary outside it. A polynomial fitted on a box says nothing of
+        the plant outside it and grows as its degree there; the extension grows at most
+        linearly, at the rate of the box's boundary.
+        """
+        Z = np.concatenate([np.atleast_2d(X), np.atleast_2d(U)], axis=1)
+        Z_box = np.clip(Z, self.z_low, self.z_high)
+        inside = self.library.features(Z_box) @ self.coefficients
+        return inside + np.einsum('nik,nk->ni', self._jacobian(Z_box), Z - Z_box)
+
+    def boundary_jacobians(self, X, U):
+        """Return the Jacobians at the projections of ``(X, U)`` on the data's box."""
+        Z = np.concatenate([np.atleast_2d(X), np.atleast_2d(U)], axis=1)
+        J = self._jacobian(np.clip(Z, self.z_low, self.z_high))
         return J[:, :, :self.n_x], J[:, :, self.n_x:]
 
 
@@ -209,8 +239,10 @@ def fit_transitions(X, U, X_next, degree, ridge=0.0):
         Theta = np.linalg.solve(Phi.T @ Phi + ridge * np.eye(size), Phi.T @ X_next)
     residual = X_next - Phi @ Theta
     covariance = residual.T @ residual / (n - size)
+    Z = np.concatenate([X, U], axis=1)
     return FittedModel(library=library, coefficients=Theta,
-                       residual_covariance=0.5 * (covariance + covariance.T), n_transitions=n)
+                       residual_covariance=0.5 * (covariance + covariance.T), n_transitions=n,
+                       z_low=Z.min(axis=0), z_high=Z.max(axis=0))
 
 
 def cross_validation_error(X, U, X_next, degree, folds=5, seed=0):
@@ -238,26 +270,69 @@ def select_degree(X, U, X_next, degrees=(1, 2, 3), folds=5, seed=0):
     Raises
     ------
     ValueError
-        No degree could be fitted (the reasons of each).
+        Too few transitions for every degree (the number needed), or a rank-deficient fit.
 
     """
-    errors, reasons = {}, []
+    X, U, X_next = _checked_transitions(X, U, X_next)
+    n = X.shape[0]
+    errors, needs = {}, {}
     for degree in degrees:
-        try:
-            errors[int(degree)] = cross_validation_error(X, U, X_next, degree, folds, seed)
-        except ValueError as error:
-            reasons.append('degree %d: %s' % (degree, error))
+        size = PolynomialLibrary.of(X.shape[1], U.shape[1], degree).size
+        # Every training part (folds - 1 of folds) must hold more than F transitions.
+        needs[int(degree)] = -(-(size + 1) * folds // (folds - 1))
+        if n < needs[int(degree)]:
+            continue
+        errors[int(degree)] = cross_validation_error(X, U, X_next, degree, folds, seed)
     if not errors:
-        raise ValueError('; '.join(reasons))
+        degree = min(needs, key=needs.get)
+        raise ValueError('transitions: the smallest model tried (degree %d, %d states, %d '
+                         'inputs) needs at least %d transitions for its %d-fold '
+                         'cross-validation but found %d'
+                         % (degree, X.shape[1], U.shape[1], needs[degree], folds, n))
     return min(errors, key=errors.get), errors
 
 
-def bootstrap_jacobians(X, U, X_next, degree, at_X, at_U, refits=20, seed=0):
+# The model classes tried by cross-validation, and the bootstrap refits covering the fit's
+# estimation error (docs/numerics.md, "Learned mode").
+DEFAULT_DEGREES = (1, 2, 3)
+DEFAULT_REFITS = 20
+DEFAULT_FOLDS = 5
+LEARNED_W_STATEMENT = ('W is the residual covariance of the fit (the process noise as the data '
+                       'show it), not a parameter')
+
+
+def bootstrap_fits(X, U, X_next, degree, refits=DEFAULT_REFITS, seed=0):
     """
-    Return the Jacobians of ``refits`` bootstrap refits at ``(at_X, at_U)``.
+    Return ``refits`` :class:`FittedModel` refitted on resampled transitions.
 
     Each refit draws ``N`` transitions with replacement; a draw whose features are rank
     deficient is drawn again (at most ``10 refits`` draws in all).
+
+    Raises
+    ------
+    ValueError
+        Too few identifiable draws.
+
+    """
+    X, U, X_next = _checked_transitions(X, U, X_next)
+    rng = np.random.default_rng(seed)
+    fits, draws = [], 0
+    while len(fits) < refits:
+        draws += 1
+        if draws > 10 * refits:
+            raise ValueError('bootstrap: only %d of %d refits were identifiable in %d draws'
+                             % (len(fits), refits, draws - 1))
+        rows = rng.integers(0, X.shape[0], X.shape[0])
+        try:
+            fits.append(fit_transitions(X[rows], U[rows], X_next[rows], degree))
+        except ValueError:
+            continue
+    return fits
+
+
+def bootstrap_jacobians(X, U, X_next, degree, at_X, at_U, refits=DEFAULT_REFITS, seed=0):
+    """
+    Return the Jacobians of ``refits`` bootstrap refits at ``(at_X, at_U)``.
 
     Returns
     -------
@@ -265,64 +340,134 @@ def bootstrap_jacobians(X, U, X_next, degree, at_X, at_U, refits=20, seed=0):
     B : ndarray, shape (refits * M, n_x, n_u)
 
     """
-    X, U, X_next = _checked_transitions(X, U, X_next)
-    rng = np.random.default_rng(seed)
-    A_parts, B_parts, draws = [], [], 0
-    while len(A_parts) < refits:
-        draws += 1
-        if draws > 10 * refits:
-            raise ValueError('bootstrap: only %d of %d refits were identifiable in %d draws'
-                             % (len(A_parts), refits, draws - 1))
-        rows = rng.integers(0, X.shape[0], X.shape[0])
-        try:
-            model = fit_transitions(X[rows], U[rows], X_next[rows], degree)
-        except ValueError:
-            continue
-        A, B = model.jacobians(at_X, at_U)
-        A_parts.append(A)
-        B_parts.append(B)
-    return np.concatenate(A_parts), np.concatenate(B_parts)
+    fits = bootstrap_fits(X, U, X_next, degree, refits, seed)
+    parts = [fit.jacobians(at_X, at_U) for fit in fits]
+    return np.concatenate([A for A, _ in parts]), np.concatenate([B for _, B in parts])
 
 
 class LearnedModel(PlantModel):
-    """
-    A :class:`FittedModel` as a plant model: its map, its Jacobians, its residual noise.
+    r"""
+    A learned plant: the fit on all transitions and its bootstrap refits, as a plant model.
+
+    The *members* are the fit on every transition (member 0, the nominal model) and the
+    bootstrap refits. What each part of the designer takes from them:
+
+    Each member is the polynomial inside the box of the data and its tangent outside it
+    (:meth:`FittedModel.extended_predict`); its Jacobian at a point outside the box is the
+    one at the point's projection on the box.
+
+    - :meth:`candidate_models` (the design's vertices): every member's Jacobians at the
+      given points, so the hull covers the fit's estimation error as well as the variation
+      along the data (``M N`` models for ``N`` points);
+    - :meth:`jacobians`: the nominal member's (the LQR design at the origin);
+    - :meth:`drift` on a batch ``(T, n_x)``: row ``t`` follows member ``t mod M``, so the
+      rollouts of the acceptance test and of ``fixedpoint`` spread over the members and
+      their validation covers the model's uncertainty; a single state follows member 0;
+    - ``W``: the nominal fit's residual covariance (:data:`LEARNED_W_STATEMENT`).
 
     Parameters
     ----------
-    fitted : FittedModel
-        The fit.
+    members : sequence of FittedModel
+        The nominal fit first, then the refits.
     Q, R, V : array_like
         The design weights (the data carry no cost: they are the user's).
+    report : dict, optional
+        The fit's record (:func:`learn_model`): degree, cross-validation, residuals.
 
     """
 
     name = 'learned'
+    inclusion = 'learned inclusion'
 
-    def __init__(self, fitted, Q, R, V):
-        self.fitted = fitted
-        self.n_x, self.n_u = fitted.n_x, fitted.n_u
-        self.Q = np.asarray(Q, dtype=float).reshape(self.n_x, self.n_x)
-        self.R = np.asarray(R, dtype=float).reshape(self.n_u, self.n_u)
-        self.V = np.asarray(V, dtype=float).reshape(self.n_u, self.n_u)
-        self.W = fitted.residual_covariance.copy()
+    def __init__(self, members, Q, R, V, report=None):
+        members = list(members)
+        if not members:
+            raise ValueError('members: expected at least the nominal fit')
+        self.members = members
+        self.fitted = members[0]
+        self.n_x, self.n_u = self.fitted.n_x, self.fitted.n_u
+        self.Q = check_psd('Q', Q, self.n_x)
+        self.R = check_psd('R', R, self.n_u, strict=True)
+        self.V = check_psd('V', V, self.n_u, strict=True)
+        self.W = self.fitted.residual_covariance.copy()
+        self.report = dict(report or {})
 
     def drift(self, x, u):
-        """Return the fitted successor of ``x`` under ``u`` (any leading axes)."""
+        """Return the members' successors of ``x`` under ``u``: row ``t`` by member ``t mod M``."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         lead = x.shape[:-1]
-        out = self.fitted.predict(x.reshape(-1, self.n_x), u.reshape(-1, self.n_u))
+        flat_x = x.reshape(-1, self.n_x)
+        flat_u = np.broadcast_to(u, lead + (self.n_u,)).reshape(-1, self.n_u)
+        out = np.empty_like(flat_x)
+        rows = np.arange(flat_x.shape[0]) % len(self.members)
+        for index, member in enumerate(self.members):
+            chosen = rows == index
+            if np.any(chosen):
+                out[chosen] = member.extended_predict(flat_x[chosen], flat_u[chosen])
         return out.reshape(lead + (self.n_x,))
 
     def jacobians(self, x, u):
-        """Return the fitted ``(A, B)`` at ``(x, u)`` (any leading axes)."""
+        """Return the nominal fit's ``(A, B)`` at ``(x, u)`` (any leading axes)."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         lead = x.shape[:-1]
-        A, B = self.fitted.jacobians(x.reshape(-1, self.n_x), u.reshape(-1, self.n_u))
+        A, B = self.fitted.boundary_jacobians(x.reshape(-1, self.n_x),
+                                              u.reshape(-1, self.n_u))
         return (A.reshape(lead + (self.n_x, self.n_x)),
                 B.reshape(lead + (self.n_x, self.n_u)))
+
+    def candidate_models(self, X, U):
+        """Return every member's Jacobians at the points: ``(M N, n_x, n_x)``, ``(M N, ...)``."""
+        parts = [member.boundary_jacobians(X, U) for member in self.members]
+        return np.concatenate([A for A, _ in parts]), np.concatenate([B for _, B in parts])
+
+    @property
+    def n_members(self):
+        """Return ``M``: the nominal fit and the refits."""
+        return len(self.members)
+
+
+def learn_model(X, U, X_next, Q, R, V, degrees=DEFAULT_DEGREES, refits=DEFAULT_REFITS,
+                folds=DEFAULT_FOLDS, seed=0):
+    """
+    Learn a :class:`LearnedModel` from transitions: model selection, fit, uncertainty.
+
+    The degree with the smallest ``folds``-fold cross-validation error (the held-out mean
+    squared one-step error, :func:`select_degree`) is fitted on all transitions; ``refits``
+    bootstrap refits of that degree are its uncertainty.
+
+    Returns
+    -------
+    LearnedModel
+        Its ``report``: ``method``, ``degree``, ``cv_mse`` per degree tried,
+        ``validation_rmse`` (the root of the chosen degree's held-out error, per state
+        component averaged), ``residual_covariance`` (``W``), ``n_transitions``,
+        ``n_features``, ``refits``, ``W`` (:data:`LEARNED_W_STATEMENT`) and ``elapsed_s``.
+
+    Raises
+    ------
+    ValueError
+        Bad transitions, too few for any degree (the number needed), rank-deficient data.
+
+    """
+    started = time.perf_counter()
+    X, U, X_next = _checked_transitions(X, U, X_next)
+    degree, errors = select_degree(X, U, X_next, degrees, folds, seed)
+    nominal = fit_transitions(X, U, X_next, degree)
+    # Every member is extended beyond the same box: that of all the data.
+    members = [nominal] + [replace(fit, z_low=nominal.z_low, z_high=nominal.z_high)
+                           for fit in bootstrap_fits(X, U, X_next, degree, refits, seed + 1)]
+    report = {'method': 'least squares on the monomials of (x, u) up to the degree chosen by '
+                        '%d-fold cross-validation; %d bootstrap refits' % (folds, refits),
+              'degree': int(degree), 'cv_mse': {str(d): float(e) for d, e in errors.items()},
+              'validation_rmse': float(np.sqrt(errors[degree])),
+              'residual_covariance': nominal.residual_covariance.tolist(),
+              'n_transitions': int(nominal.n_transitions),
+              'n_features': int(nominal.library.size), 'refits': int(refits),
+              'folds': int(folds),
+              'W': LEARNED_W_STATEMENT, 'elapsed_s': time.perf_counter() - started}
+    return LearnedModel(members, Q, R, V, report)
 
 
 def certainty_equivalence_gain(X, U, X_next, Q, R):

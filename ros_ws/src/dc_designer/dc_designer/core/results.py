@@ -74,7 +74,7 @@ class CertificateScope:
 NO_SCOPE = CertificateScope('none', 'none')
 
 
-def full_hull_scope(n_vertices, n_points=None):
+def full_hull_scope(n_vertices, n_points=None, inclusion='sampled-Jacobian inclusion'):
     """
     Return the scope of a certificate at every recorded point (``n_points``, if known).
 
@@ -82,8 +82,8 @@ def full_hull_scope(n_vertices, n_points=None):
     the sampled Jacobians, not of the nonlinear plant.
     """
     points = '' if n_points is None else 'all %d recorded points, ' % n_points
-    text = ('full hull (%s%d of %d vertices): quadratic stability of the sampled-Jacobian '
-            'inclusion' % (points, n_vertices, n_vertices))
+    text = ('full hull (%s%d of %d vertices): quadratic stability of the %s'
+            % (points, n_vertices, n_vertices, inclusion))
     return CertificateScope('full_hull', text, points=n_points or 0, of_points=n_points or 0,
                             vertices=n_vertices)
 
@@ -159,7 +159,9 @@ class DesignResult:
     certificate (a strict solve whose certificate fails is ``'uncertified'``, no gain);
     a relaxed design sets it with ``certified`` false unless the certificate holds at every
     recorded point, and carries its :attr:`lyapunov_scope` and, where rollouts judged it,
-    its :attr:`validation`. ``Sigma``, ``objective`` and the certificate figures are kept for
+    its :attr:`validation`. ``learned_model`` is the fit's record when the candidate models
+    were learned from the transitions (:func:`dc_designer.core.identification.learn_model`).
+    ``Sigma``, ``objective`` and the certificate figures are kept for
     failed designs too when the solver produced them, for diagnosis.
     """
 
@@ -194,6 +196,7 @@ class DesignResult:
     solver: Optional[SolverStats] = None
     timings: Timings = field(default_factory=Timings)
     relaxation_report: Optional[RelaxationReport] = None
+    learned_model: Optional[dict] = None
 
     def __post_init__(self):
         """Check the status."""
@@ -293,6 +296,8 @@ class DesignResult:
             'timings': self.timings.to_json_dict(),
             'details': ({} if self.relaxation_report is None else
                         self.relaxation_report.to_json_dict()),
+            'vertices': 'jacobians' if self.learned_model is None else 'learned',
+            'learned_model': self.learned_model,
         })
 
 

@@ -9,7 +9,8 @@ import argparse
 import math
 import re
 
-from dc_plant.model.models import make_model, MODELS
+from dc_plant.model.models import (check_model_name, is_user_model, make_model,
+                                   MODEL_NAMES_TEXT, parse_model_params)
 
 # A value of a list option that starts with a minus sign: '-0.1,-1'.
 _NEGATIVE_LIST = re.compile(r'^-[0-9.]')
@@ -94,6 +95,14 @@ def join_negative_lists(argv, options):
 MODEL_LIST_OPTIONS = ('--A', '--B')
 
 
+def _model_name(text):
+    """Return ``--model``'s value if it names a model (argparse type)."""
+    try:
+        return check_model_name(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def add_model_arguments(parser, parse=True):
     """
     Add ``--model``, ``--A`` and ``--B`` (the linear model's matrices, row-major).
@@ -102,7 +111,11 @@ def add_model_arguments(parser, parse=True):
     itself (:func:`model_from_arguments` parses them then).
     """
     kind = number_list if parse else str
-    parser.add_argument('--model', choices=sorted(MODELS), default='paper_example')
+    parser.add_argument('--model', type=_model_name, default='paper_example',
+                        help='%s (default %%(default)s)' % MODEL_NAMES_TEXT)
+    parser.add_argument('--model-params', default='',
+                        help='constructor arguments of a user model class, a YAML mapping '
+                        "(e.g. '{mass: 2.0}')")
     parser.add_argument('--A', type=kind, help='linear model: A, comma-separated row-major')
     parser.add_argument('--B', type=kind, help='linear model: B, comma-separated row-major')
 
@@ -130,7 +143,11 @@ def model_from_arguments(args):
     else:
         if args.A is not None or args.B is not None:
             raise ValueError('--A, --B: apply to --model linear only')
-        params = {}
+        params = parse_model_params(args.model_params)
+    if params and not is_user_model(args.model) and args.model != 'linear':
+        raise ValueError('--model-params: only used with a user model class')
+    if args.model == 'linear' and args.model_params:
+        raise ValueError('--model-params: --model linear takes --A and --B')
     model = make_model(args.model, **dict(params))
     if model.name == 'linear':
         params = {'A': model.A.tolist(), 'B': model.B.tolist()}

@@ -5,6 +5,11 @@ Usage::
 
     ros2 run dc_designer design DATA.npz [--formulation dc] [--gamma 10] [--json]
     ros2 run dc_designer design DATA.npz --gain K11,K12 [--rollouts 300] [--horizon 1000]
+    ros2 run dc_designer design DATA.npz --vertices learned --Q 1,0,0,.5 --R 1 --V .05
+
+``--vertices learned`` uses no equation of the plant: the candidate models are those of a
+model fitted to the file's transitions (``X_next``), ``--Q``, ``--R``, ``--V`` are required
+and ``W`` is the fit's residual covariance; ``--model`` is not used.
 
 Exit status: 0 when a gain was returned (certified or not: ``basis`` says what stands
 behind it), 2 when none was (the reason is printed), 1 on bad input (file, options,
@@ -18,7 +23,7 @@ import json
 import sys
 
 from dc_designer.core.acceptance import AcceptanceConfig
-from dc_designer.core.config import VARIANTS
+from dc_designer.core.config import VARIANTS, VERTICES
 from dc_designer.core.design import design_from_data, DesignConfig
 from dc_designer.core.judgement import judge_gain
 from dc_designer.core.relaxations import relaxation_names
@@ -58,6 +63,11 @@ def build_parser():
     parser.add_argument('--relax', choices=relaxation_names(), default='none')
     parser.add_argument('--seed', type=integer(0), default=0,
                         help='seed of the model rollouts of --relax fixedpoint (default 0)')
+    parser.add_argument('--vertices', choices=VERTICES, default='jacobians',
+                        help="candidate models: the model's Jacobians at the points, or a "
+                        "model learned from the file's transitions (default jacobians)")
+    parser.add_argument('--refits', type=integer(0), default=DesignConfig.learn_refits,
+                        help='bootstrap refits of a learned model (default %(default)s)')
     add_model_arguments(parser, parse=False)
     for name in ('Q', 'R', 'V', 'W'):
         parser.add_argument('--' + name, help='%s, comma-separated row-major (default: the '
@@ -87,6 +97,14 @@ def summary(result, path):
                      'spectral radius %.4f' % figures)
     else:
         lines.append('  NO GAIN: %s' % result.reason)
+    learned = result.learned_model
+    if learned is not None:
+        lines.append('  learned model: degree %d on %d transitions, validation RMSE %.4g '
+                     '(%d-fold), %d bootstrap refits; W = residual covariance %s'
+                     % (learned['degree'], learned['n_transitions'],
+                        learned['validation_rmse'], learned['folds'], learned['refits'],
+                        np.array2string(np.asarray(learned['residual_covariance']),
+                                        precision=4).replace('\n', '')))
     lines.append('  time: solve %.1f ms, total %.1f ms'
                  % (1e3 * result.solve_time_s, 1e3 * result.total_time_s))
     return '\n'.join(lines)
@@ -149,14 +167,17 @@ def main(argv=None):
                     raise ValueError('--%s: %s' % (name, error)) from None
         config = DesignConfig(formulation=args.formulation, gamma=args.gamma,
                               variant=args.variant, relax=args.relax, seed=args.seed,
-                              **weights)
+                              vertices=args.vertices, learn_refits=args.refits, **weights)
+        if args.vertices == 'learned' and args.gain is not None:
+            raise ValueError('--gain: judges a gain on the model; not with --vertices learned')
         data = load_dataset(args.data)
     except (ValueError, DataFileError) as error:
         print('design: bad input: %s' % error, file=sys.stderr)
         return EXIT_BAD_INPUT
     if args.gain is not None:
         return _judge(args, model, config, data)
-    result = design_from_data(data['X'], data['U'], model, config,
+    result = design_from_data(data['X'], data['U'],
+                              None if args.vertices == 'learned' else model, config,
                               X_next=data.get('X_next'))
     runs = data_runs(data)
     if args.json:

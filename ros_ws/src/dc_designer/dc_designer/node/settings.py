@@ -22,11 +22,11 @@ from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.sdp.spec import FORMULATIONS
 from dc_designer.recording.provenance import identity, RESUME_MODES
 from dc_designer.recording.recorder import DEFAULT_BOUND
-from dc_plant.model.models import make_model, MODELS
+from dc_plant.config import model_parameters, user_model
+from dc_plant.model.models import make_model, parse_model_params
 
-DESIGNER_PARAMETERS = (
-    choice('model', 'paper_example', 'plant model whose Jacobians are the candidate models',
-           sorted(MODELS, reverse=True), read_only=True),
+DESIGNER_PARAMETERS = model_parameters('plant model whose Jacobians are the candidate '
+                                       'models') + (
     floats('linear.A', "model 'linear': A, n_x*n_x values row-major", read_only=True),
     floats('linear.B', "model 'linear': B, n_x*n_u values row-major", read_only=True),
     choice('formulation', 'dc', "'lqr' (about the origin), 'robust' or 'dc' "
@@ -82,6 +82,7 @@ class DesignerSettings:
 
     model_name: str
     model: object
+    model_params: str
     config: DesignConfig
     window: int
     min_samples: int
@@ -110,7 +111,8 @@ class DesignerSettings:
 
     def identity(self):
         """Return what the recorded pairs mean (``recording.provenance.identity``)."""
-        return identity(self.model_name, self.model, self.config.weights(self.model))
+        return identity(self.model_name, self.model, self.config.weights(self.model),
+                        parse_model_params(self.model_params))
 
     def configuration(self):
         """Return the other settings, as a provenance record keeps them."""
@@ -133,6 +135,9 @@ def default_output_dir(env=None):
 def _model(p):
     """Return ``(model, warnings)`` of the model parameters."""
     A, B = p['linear.A'], p['linear.B']
+    model = user_model(p['model'], p['model_params'], A, B)
+    if model is not None:
+        return model, ()
     if p['model'] != 'linear':
         warnings = (('linear.A and linear.B are ignored for model %r' % p['model'],)
                     if A.size or B.size else ())
@@ -211,7 +216,8 @@ def designer_settings(values):
         accept = (p['accept_rollouts'], p['accept_horizon'])
         AcceptanceConfig(rollouts=accept[0], horizon=accept[1])
     return DesignerSettings(
-        model_name=p['model'], model=model, config=config, window=p['window'],
+        model_name=p['model'], model=model, model_params=p['model_params'], config=config,
+        window=p['window'],
         min_samples=p['min_samples'], output_dir=_output_dir(p['output_dir']),
         persist_every=p['persist_every'], auto_redesign_period_s=p['auto_redesign_period_s'],
         state_bound=p['state_bound'], input_bound=p['input_bound'], accept=accept,

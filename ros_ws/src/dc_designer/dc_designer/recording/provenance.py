@@ -32,7 +32,7 @@ RESUME_MODES = ('auto', 'always', 'never')
 IDENTITY_FIELDS = ('model', 'model_parameters', 'n_x', 'n_u', 'weights')
 
 
-def identity(model_name, model, weights):
+def identity(model_name, model, weights, model_params=None):
     """
     Return the identity of a recording: model, its parameters, dimensions, weights.
 
@@ -44,11 +44,15 @@ def identity(model_name, model, weights):
         The model built from it (``linear``: its ``A``, ``B`` are the parameters).
     weights : tuple
         ``(Q, R, V, W)`` as the design uses them.
+    model_params : dict, optional
+        A user model class's constructor arguments (``model_params``).
 
     """
     parameters = {}
     if model_name == 'linear':
         parameters = {'A': np.asarray(model.A).tolist(), 'B': np.asarray(model.B).tolist()}
+    elif model_params:
+        parameters = json.loads(json.dumps(model_params, default=str))
     return {'model': model_name, 'model_parameters': parameters, 'n_x': int(model.n_x),
             'n_u': int(model.n_u),
             'weights': {name: np.asarray(value, dtype=float).tolist()

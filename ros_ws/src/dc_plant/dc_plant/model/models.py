@@ -10,11 +10,18 @@ Every model is a discrete-time system
 with a vectorised :meth:`PlantModel.step` (leading batch axes are allowed, so a Monte
 Carlo run steps all trials at once) and its Jacobians
 ``A = df/dx``, ``B = df/du`` (:meth:`PlantModel.jacobians`, vectorised the same way).
-Models are chosen by name with :func:`make_model`; this module never imports rclpy.
+Models are chosen by name with :func:`make_model`: a built-in name (:data:`MODELS`) or a
+user class ``'package.module:ClassName'`` that implements :class:`PlantModel`
+(``docs/plant_models.md``), built with the keyword arguments of ``model_params``
+(:func:`parse_model_params`) and checked by :func:`check_model`. This module never imports
+rclpy.
 """
+
+import importlib
 
 from dc_common.validation import as_matrix, check_psd
 import numpy as np
+import yaml
 
 
 class PlantModel:
@@ -181,6 +188,125 @@ class LinearModel(PlantModel):
 
 
 MODELS = {'paper_example': PaperExample, 'linear': LinearModel}
+MODEL_NAMES_TEXT = "one of %s, or a class 'package.module:ClassName'" % ', '.join(
+    repr(name) for name in sorted(MODELS))
+
+
+def is_user_model(name):
+    """Tell whether ``name`` names a user class (``'package.module:ClassName'``)."""
+    return isinstance(name, str) and ':' in name
+
+
+def check_model_name(name):
+    """Return ``name`` if it is a built-in name or has the form of a class; else raise."""
+    if not isinstance(name, str):
+        raise ValueError('expected %s but found %r' % (MODEL_NAMES_TEXT, name))
+    if name in MODELS:
+        return name
+    module, _, attribute = name.partition(':')
+    parts = module.split('.') + [attribute]
+    if not is_user_model(name) or not all(part.isidentifier() for part in parts):
+        raise ValueError('expected %s but found %r' % (MODEL_NAMES_TEXT, name))
+    return name
+
+
+def load_model_class(name):
+    """
+    Import the class of ``'package.module:ClassName'`` and check it is a :class:`PlantModel`.
+
+    Raises
+    ------
+    ValueError
+        A malformed name, a module that cannot be imported, no such attribute, or not a
+        :class:`PlantModel` subclass.
+
+    """
+    check_model_name(name)
+    module_name, _, class_name = name.partition(':')
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as error:
+        raise ValueError('model %r: cannot import module %r (%s)'
+                         % (name, module_name, error)) from None
+    cls = getattr(module, class_name, None)
+    if cls is None:
+        raise ValueError('model %r: module %r has no attribute %r'
+                         % (name, module_name, class_name))
+    if not isinstance(cls, type) or not issubclass(cls, PlantModel):
+        raise ValueError('model %r: expected a subclass of dc_plant.model.models.PlantModel '
+                         'but found %r' % (name, cls))
+    return cls
+
+
+def parse_model_params(text):
+    """
+    Return the constructor arguments of ``model_params``: a YAML mapping as a string.
+
+    An empty string is no arguments. Raises ``ValueError`` for text that is not a mapping
+    with string keys.
+    """
+    if text is None or not str(text).strip():
+        return {}
+    try:
+        value = yaml.safe_load(str(text))
+    except yaml.YAMLError as error:
+        raise ValueError('model_params: expected a YAML mapping but the text does not parse '
+                         '(%s)' % str(error).replace('\n', ' ')) from None
+    if value is None:
+        return {}
+    if not isinstance(value, dict) or not all(isinstance(key, str) for key in value):
+        raise ValueError('model_params: expected a YAML mapping of argument names to values '
+                         'but found %r' % (value,))
+    return value
+
+
+def check_model(model, name=None):
+    """
+    Return ``model`` after checking it keeps the :class:`PlantModel` contract.
+
+    Sizes ``n_x, n_u >= 1``; weights ``Q >= 0``, ``R > 0``, ``V > 0``, ``W >= 0`` of the
+    right sizes; at ``x = 0, u = 0`` (single and batched) finite successors and Jacobians of
+    the shapes the interface states.
+
+    Raises
+    ------
+    ValueError
+        Naming the model and what broke the contract.
+
+    """
+    label = 'model %r' % (name or getattr(model, 'name', type(model).__name__))
+    sizes = []
+    for attribute in ('n_x', 'n_u'):
+        value = getattr(model, attribute, None)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError('%s: %s: expected an integer >= 1 but found %r'
+                             % (label, attribute, value))
+        sizes.append(int(value))
+    n_x, n_u = sizes
+    try:
+        for attribute, size, strict in (('Q', n_x, False), ('R', n_u, True),
+                                        ('V', n_u, True), ('W', n_x, False)):
+            check_psd(attribute, getattr(model, attribute, None), size, strict=strict)
+    except (ValueError, TypeError) as error:
+        raise ValueError('%s: %s' % (label, error)) from None
+    for batch in ((), (3,)):
+        x, u = np.zeros(batch + (n_x,)), np.zeros(batch + (n_u,))
+        try:
+            x_next = np.asarray(model.drift(x, u), dtype=float)
+            A, B = (np.asarray(J, dtype=float) for J in model.jacobians(x, u))
+        except Exception as error:  # the user's code: report whatever it raised
+            raise ValueError('%s: drift or jacobians at x = 0, u = 0 (batch %s) raised %s: %s'
+                             % (label, batch, type(error).__name__, error)) from None
+        for what, array, shape in (('drift', x_next, batch + (n_x,)),
+                                   ('jacobians A', A, batch + (n_x, n_x)),
+                                   ('jacobians B', B, batch + (n_x, n_u))):
+            if array.shape != shape:
+                raise ValueError('%s: %s at x = 0, u = 0: expected shape %s but found %s'
+                                 % (label, what, shape, array.shape))
+            if not np.all(np.isfinite(array)):
+                raise ValueError('%s: %s at x = 0, u = 0: expected finite values'
+                                 % (label, what))
+    return model
 
 
 def make_model(name, **params):
@@ -190,20 +316,30 @@ def make_model(name, **params):
     Parameters
     ----------
     name : str
-        ``'paper_example'`` or ``'linear'``.
+        ``'paper_example'``, ``'linear'`` or a user class ``'package.module:ClassName'``.
     **params
         Model arguments; ``linear`` needs ``A`` and ``B`` (``W``, ``Q``, ``R``, ``V``
         optional). Flat row-major arrays are accepted for ``A`` and ``B`` when the other
-        fixes the sizes (``B`` flat is taken as one column per input of ``n_x`` rows).
+        fixes the sizes (``B`` flat is taken as one column per input of ``n_x`` rows). A
+        user class gets them as its constructor's keyword arguments.
 
     Raises
     ------
     ValueError
-        Unknown name, or arguments of the wrong shape.
+        Unknown name, a user class that does not load, construct or keep the contract
+        (:func:`check_model`), or arguments of the wrong shape.
 
     """
+    if is_user_model(name):
+        cls = load_model_class(name)
+        try:
+            model = cls(**params)
+        except Exception as error:  # the user's constructor: report whatever it raised
+            raise ValueError('model %r: constructing it with model_params %r raised %s: %s'
+                             % (name, params, type(error).__name__, error)) from None
+        return check_model(model, name)
     if name not in MODELS:
-        raise ValueError('model: expected one of %s but found %r' % (sorted(MODELS), name))
+        raise ValueError('model: expected %s but found %r' % (MODEL_NAMES_TEXT, name))
     if name == 'paper_example':
         if params:
             raise ValueError('model paper_example takes no parameters, found %s'

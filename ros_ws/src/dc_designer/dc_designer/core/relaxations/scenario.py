@@ -160,7 +160,7 @@ def design(problem, strict):
         return replace(core, relaxation_report=relaxation_report(problem, strict, core.K,
                                                                  core_details))
     n_points = problem.n_points
-    order = np.argsort(mahalanobis_depth(problem.X, problem.U, problem.stats.Gamma),
+    order = np.argsort(mahalanobis_depth(problem.points_X, problem.points_U, problem.stats.Gamma),
                        kind='stable')
     keep = np.zeros(n_points, dtype=bool)
     keep[order[:core_details.kept_points]] = True

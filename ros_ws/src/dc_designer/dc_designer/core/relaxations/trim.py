@@ -46,7 +46,7 @@ def trim_core(problem):
         ``None`` when even the smallest core admits no strict gain.
 
     """
-    depth = mahalanobis_depth(problem.X, problem.U, problem.stats.Gamma)
+    depth = mahalanobis_depth(problem.points_X, problem.points_U, problem.stats.Gamma)
     order = np.argsort(depth, kind='stable')
     n_points = len(order)
     minimum = min(n_points, max(3, problem.X.shape[1] + problem.U.shape[1] + 1))

@@ -1,0 +1,1 @@
+"""Example user plant models: loaded as ``model: 'dc_plant.examples.<module>:<Class>'``."""
