@@ -183,6 +183,10 @@ def linear_overrides(**extra):
     ({'input_bound': float('inf')}, 'input_bound'),
     ({'output_dir': '/proc/dc_designer_cannot_be_here'}, 'output_dir'),
     ({'accept': 'maybe'}, 'accept'),
+    ({'state_effort': 'measured'}, 'state_effort'),
+    ({'step_tolerance': 0.5}, 'step_tolerance'),
+    ({'model': 'no_such_package.models:Arm'}, 'model'),
+    ({'model_params': '{mass: 1}'}, 'model_params'),
     ({'accept': 'simulate', 'accept_rollouts': 0}, 'accept_rollouts'),
     ({'accept': 'simulate', 'accept_horizon': -1}, 'accept_horizon'),
 ])
@@ -256,6 +260,23 @@ def test_applied_input_in_the_state_decides_the_pairs(make_designer, driver):
     snap = designer.recorder.snapshot()
     np.testing.assert_array_equal(snap.U[:, 0], [0.5, 0.25])
     np.testing.assert_array_equal(snap.X_next, [[1.0, 1.0], [2.0, 1.0]])
+
+
+def test_state_effort_ignore_reads_no_applied_input_from_the_state(make_designer, driver):
+    """A robot's effort (measured torques) is not the input: the arrival rule pairs."""
+    designer = make_designer(state_effort='ignore')
+    counts = designer.recorder.counters
+    driver.publish_state(0, [0.0, 1.0])
+    driver.publish_input(0, [0.5])
+    wait_until(lambda: counts()['samples'] == 1, 10, 'the first pair')
+    # A torque of 7 in effort would be "not applied" under state_effort: applied.
+    driver.publish_state(1, [1.0, 1.0], applied=[7.0])
+    driver.publish_input(1, [0.25])
+    wait_until(lambda: counts()['samples'] == 2, 10, 'the second pair')
+    assert counts()['dropped_late'] == 0
+    snap = designer.recorder.snapshot()
+    np.testing.assert_array_equal(snap.U[:, 0], [0.5, 0.25])
+    np.testing.assert_array_equal(snap.X_next[0], [1.0, 1.0])
 
 
 def test_redesign_with_too_few_samples_publishes_nothing(make_designer, driver, tmp_path):

@@ -510,3 +510,56 @@ def test_saved_files_get_the_permissions_of_a_plain_open(tmp_path):
         os.umask(previous)
     for name in ('dataset.npz', 'latest.json'):
         assert stat.S_IMODE(os.stat(tmp_path / name).st_mode) == 0o640, name
+
+
+def _jittered_stamps(n, jitter, seed):
+    """Return ``n`` state stamps whose gaps are ``STEP (1 + e)``, ``|e| <= jitter``."""
+    gaps = STEP * (1.0 + np.random.default_rng(seed).uniform(-jitter, jitter, n - 1))
+    return np.concatenate([[0], np.cumsum(np.round(gaps).astype(np.int64))])
+
+
+@pytest.mark.parametrize('inferred', [True, False])
+def test_a_jittering_clock_within_five_percent_still_gives_every_transition(inferred):
+    stamps = _jittered_stamps(400, 0.05, seed=1)
+    recorder = PairRecorder(2, 1, step_ns=None if inferred else STEP)
+    for k, stamp in enumerate(stamps):
+        recorder.add_state(int(stamp), state(k), applied=[] if k == 0 else [float(k - 1)])
+        recorder.add_input(int(stamp), [float(k)])
+    snap = recorder.snapshot()
+    # The newest pair waits for the next state's word on its input: 399 recorded.
+    assert len(snap.X) == 399
+    np.testing.assert_array_equal(snap.X_next, [state(k + 1) for k in range(399)])
+    assert abs(recorder.counters()['step_ns'] - STEP) <= 0.01 * STEP
+
+
+@pytest.mark.parametrize('gap_steps', [1.5, 2.0, 10.0])
+def test_no_transition_spans_a_gap_beyond_the_tolerance(gap_steps):
+    stamps = list(_jittered_stamps(50, 0.05, seed=2))
+    stamps += [stamps[-1] + int(gap_steps * STEP) + k * STEP for k in range(50)]
+    recorder = PairRecorder(2, 1)
+    for k, stamp in enumerate(stamps):
+        recorder.add_state(int(stamp), state(k))
+        recorder.add_input(int(stamp), [0.0])
+    snap = recorder.snapshot()
+    assert np.all(np.isnan(snap.X_next[49])), 'the last state before the gap has no successor'
+    assert np.sum(np.all(np.isnan(snap.X_next), axis=1)) == 2  # before the gap, the newest
+    np.testing.assert_array_equal(snap.X_next[50], state(51))
+
+
+def test_the_state_after_a_reset_is_not_a_successor_even_on_the_next_stamp():
+    # The plant reports applied inputs; after a reset its first state carries none. Even a
+    # plant that does not skip a step number is caught by that.
+    recorder = PairRecorder(2, 1, step_ns=STEP)
+    for k in range(10):
+        applied = [] if k in (0, 5) else [float(k - 1)]
+        recorder.add_state(k * STEP, state(k), applied=applied)
+        recorder.add_input(k * STEP, [float(k)])
+    snap = recorder.snapshot()
+    assert np.all(np.isnan(snap.X_next[4])), 'no transition into the reset state'
+    np.testing.assert_array_equal(snap.X_next[:4], [state(k + 1) for k in range(4)])
+    np.testing.assert_array_equal(snap.X_next[5:9], [state(k + 1) for k in range(5, 9)])
+
+
+def test_the_step_tolerance_is_checked():
+    with pytest.raises(ValueError, match=r'step_tolerance: expected a number in \[0, 0.5\)'):
+        PairRecorder(2, 1, step_tolerance=0.5)

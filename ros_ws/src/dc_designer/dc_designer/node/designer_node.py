@@ -115,7 +115,9 @@ class DesignerNode(Node):
                                      state_bound=settings.state_bound,
                                      input_bound=settings.input_bound,
                                      late_horizon=RECORDER_QOS.depth,
-                                     max_pending=2 * RECORDER_QOS.depth)
+                                     max_pending=2 * RECORDER_QOS.depth,
+                                     step_tolerance=settings.step_tolerance)
+        self._effort_is_applied = settings.state_effort == 'applied'
         self.provenance = self._open_dataset(settings)
         self._settings_lock = threading.Lock()
         self._redesign_lock = threading.Lock()
@@ -229,8 +231,10 @@ class DesignerNode(Node):
     def _on_state(self, message):
         # effort = the input the plant applied on the step that produced this state (the
         # dc_plant extension of the contract): the recorder's verdict on the pair before.
-        outcome = self.recorder.add_state(stamp_ns(message.header), message.position,
-                                          applied=message.effort)
+        # With state_effort: ignore (a robot's measured torques) the arrival rule decides.
+        outcome = self.recorder.add_state(
+            stamp_ns(message.header), message.position,
+            applied=message.effort if self._effort_is_applied else None)
         self._after(outcome)
 
     def _on_input(self, message):

@@ -21,9 +21,11 @@ from dc_designer.core.config import DesignConfig, VARIANTS
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.sdp.spec import FORMULATIONS
 from dc_designer.recording.provenance import identity, RESUME_MODES
-from dc_designer.recording.recorder import DEFAULT_BOUND
+from dc_designer.recording.recorder import DEFAULT_BOUND, DEFAULT_STEP_TOLERANCE
 from dc_plant.config import model_parameters, user_model
 from dc_plant.model.models import make_model, parse_model_params
+
+STATE_EFFORT_MODES = ('applied', 'ignore')
 
 DESIGNER_PARAMETERS = model_parameters('plant model whose Jacobians are the candidate '
                                        'models') + (
@@ -52,6 +54,13 @@ DESIGNER_PARAMETERS = model_parameters('plant model whose Jacobians are the cand
             'redesign and shutdown)'),
     number('auto_redesign_period_s', 0.0, 'redesign this long after the previous one ended '
            '(0: off)', 'a finite number >= 0 (0 = off)', open_low=False),
+    choice('state_effort', 'applied', "what a /dc/state message's effort is: 'applied' (the "
+           "input the plant applied on the step that produced the state, dc_plant's "
+           "contract) or 'ignore' (e.g. a robot's measured torques: pairs by arrival)",
+           STATE_EFFORT_MODES, read_only=True),
+    number('step_tolerance', DEFAULT_STEP_TOLERANCE, 'a state is the successor of the '
+           'previous one when their stamp gap is within this fraction of the nominal step',
+           'a number in [0, 0.5)', high=0.499999, open_low=False, read_only=True),
     number('state_bound', DEFAULT_BOUND, 'largest credible |x_i| of a /dc/state message; a '
            'larger one is refused', 'a positive finite number'),
     number('input_bound', DEFAULT_BOUND, 'largest credible |u_i| of a /dc/input message (and '
@@ -94,6 +103,8 @@ class DesignerSettings:
     accept: Optional[tuple] = None
     publish_unproven: bool = False
     resume: str = 'auto'
+    state_effort: str = 'applied'
+    step_tolerance: float = DEFAULT_STEP_TOLERANCE
     warnings: tuple = field(default_factory=tuple)
 
     def describe(self):
@@ -122,7 +133,8 @@ class DesignerSettings:
                 'min_samples': self.min_samples,
                 'accept': None if self.accept is None else list(self.accept),
                 'max_divergence': config.max_divergence,
-                'publish_unproven': self.publish_unproven, 'resume': self.resume}
+                'publish_unproven': self.publish_unproven, 'resume': self.resume,
+                'state_effort': self.state_effort, 'step_tolerance': self.step_tolerance}
 
 
 def default_output_dir(env=None):
@@ -221,4 +233,5 @@ def designer_settings(values):
         min_samples=p['min_samples'], output_dir=_output_dir(p['output_dir']),
         persist_every=p['persist_every'], auto_redesign_period_s=p['auto_redesign_period_s'],
         state_bound=p['state_bound'], input_bound=p['input_bound'], accept=accept,
-        publish_unproven=p['publish_unproven'], resume=p['resume'], warnings=warnings)
+        publish_unproven=p['publish_unproven'], resume=p['resume'],
+        state_effort=p['state_effort'], step_tolerance=p['step_tolerance'], warnings=warnings)

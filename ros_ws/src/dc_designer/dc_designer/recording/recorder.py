@@ -50,25 +50,33 @@ restored nothing; see :meth:`PairRecorder.counters`)::
     states accepted = samples + unpaired_states + pending_states
     inputs accepted = samples + unpaired_inputs + dropped_late + pending_inputs
 
-``X_next`` of the pair at stamp ``k`` is the state with the next stamp, ``k + step``, if that
-state arrives directly after ``x_k``; otherwise (a state was lost, the designer restarted,
-the plant restarted) it stays NaN. ``step`` is given, or inferred as the smallest positive
-gap between consecutive state stamps seen so far. A plant ``~/reset`` skips one step number
-(dc_plant does), so no ``X_next`` spans a reset. A state stamp that goes backwards is taken
-as a restarted plant (a new stamp epoch): pending messages are flushed (matched pairs by the
-arrival rule) and the chain of ``X_next`` is broken there.
+``X_next`` of the pair at stamp ``k`` is the next state if it arrives directly after ``x_k``
+with a stamp gap within ``step_tolerance`` (relative, default 0.1: a robot's clock jitters)
+of the nominal step; otherwise (a state was lost, a real gap, the designer restarted, the
+plant restarted) it stays NaN. The nominal step is given (``step_ns``), or inferred as the
+median of the newest :data:`STEP_GAPS_KEPT` gaps between consecutive state stamps. How a
+reset is known: a plant ``~/reset`` skips one step number (dc_plant does: a gap of two steps,
+outside any tolerance below 1), and the first state after it carries an empty ``effort``;
+a plant that reports applied inputs and then sends a state without one has reset, so no
+``X_next`` spans it either. A state stamp that goes backwards is taken as a restarted plant
+(a new stamp epoch): pending messages are flushed (matched pairs by the arrival rule) and
+the chain of ``X_next`` is broken there.
 
 ``window > 0`` keeps only the newest ``window`` pairs (for design and on disk); the counters
 count everything. All methods are thread-safe (one lock), so one thread can record while
 another takes :meth:`PairRecorder.snapshot`.
 """
 
-from collections import namedtuple, OrderedDict
+from collections import deque, namedtuple, OrderedDict
 import threading
 
 from dc_common.validation import check_bound
 from dc_designer.recording.datafiles import DataFileError, load_dataset
 import numpy as np
+
+# Gaps whose median is the inferred nominal step (robust to jitter, resets and gaps).
+STEP_GAPS_KEPT = 101
+DEFAULT_STEP_TOLERANCE = 0.1
 
 Outcome = namedtuple('Outcome', ['kind', 'reason'])
 Outcome.__doc__ = """What became of one message.
@@ -155,6 +163,9 @@ class PairRecorder:
         entry and counts it as unpaired.
     step_ns : int, optional
         Stamp difference of consecutive plant steps; inferred from the states when omitted.
+    step_tolerance : float
+        A state follows the previous one (a transition, ``X_next``) when their stamp gap is
+        within ``step_tolerance * step`` of the step; in ``[0, 0.5)``.
     late_horizon : int
         How many steps a state whose applied input the plant reported waits for that input
         to arrive (the designer's input queue can lag its state queue under load). The
@@ -167,7 +178,8 @@ class PairRecorder:
     """
 
     def __init__(self, n_x, n_u, window=0, max_pending=10000, step_ns=None, late_horizon=1000,
-                 state_bound=DEFAULT_BOUND, input_bound=DEFAULT_BOUND):
+                 state_bound=DEFAULT_BOUND, input_bound=DEFAULT_BOUND,
+                 step_tolerance=DEFAULT_STEP_TOLERANCE):
         if int(n_x) < 1 or int(n_u) < 1:
             raise ValueError('n_x, n_u: expected positive sizes but found %r, %r' % (n_x, n_u))
         self.n_x, self.n_u = int(n_x), int(n_u)
@@ -183,6 +195,11 @@ class PairRecorder:
         if step_ns is not None and int(step_ns) <= 0:
             raise ValueError('step_ns: expected a positive integer but found %r' % (step_ns,))
         self.set_bounds(state_bound, input_bound)
+        if isinstance(step_tolerance, bool) or not 0 <= float(step_tolerance) < 0.5:
+            raise ValueError('step_tolerance: expected a number in [0, 0.5) but found %r'
+                             % (step_tolerance,))
+        self.step_tolerance = float(step_tolerance)
+        self._gaps = deque(maxlen=STEP_GAPS_KEPT)
         self._step_fixed = step_ns is not None
         self._step_ns = None if step_ns is None else int(step_ns)
         self._lock = threading.Lock()
@@ -441,9 +458,13 @@ class PairRecorder:
                 self._last_pair_stamp = self._unconfirmed_stamp = None
             else:
                 consecutive = newest is not None and self._is_next_step(newest, stamp)
+                # A plant that reports applied inputs sends none with its first state after
+                # a reset: that state does not follow the previous one.
+                after_reset = self._expect_applied and applied is None
                 keep = self._judge_previous(newest, x, applied) if consecutive else None
                 self._flush_before(stamp, keep)
-                if consecutive and self._last_pair_stamp == newest and len(self._stamps):
+                if consecutive and not after_reset and self._last_pair_stamp == newest and \
+                        len(self._stamps):
                     self._X_next.set_last(x)  # x is the successor of the newest pair
             self._newest_state_stamp = stamp
             u = self._pending_inputs.pop(stamp, None)
@@ -456,8 +477,9 @@ class PairRecorder:
         """Tell whether ``stamp`` is the step right after ``previous`` (infers the step)."""
         gap = stamp - previous
         if not self._step_fixed:
-            self._step_ns = gap if self._step_ns is None else min(self._step_ns, gap)
-        return gap == self._step_ns
+            self._gaps.append(gap)
+            self._step_ns = int(np.median(self._gaps))
+        return abs(gap - self._step_ns) <= self.step_tolerance * self._step_ns
 
     def add_input(self, stamp_ns, u):
         """Offer the input ``u`` answering the state of stamp ``stamp_ns``; return an Outcome."""
