@@ -239,3 +239,28 @@ def test_bad_accept_option_is_refused(capsys):
         main(['--accept', 'maybe', '--seeds', '1', '--redesigns', '0'])
     assert exit_info.value.code == 2
     assert "--accept: invalid choice: 'maybe'" in capsys.readouterr().err
+
+
+def test_learned_vertices_redesign_from_the_loops_transitions(monkeypatch):
+    """The plant is only simulated: each redesign fits its model to the recorded loop."""
+    from dc_plant.model.models import PaperExample
+
+    def no_jacobians(self, x, u):
+        raise AssertionError('a learned redesign linearised the plant')
+
+    monkeypatch.setattr(PaperExample, 'jacobians', no_jacobians)
+    settings = IterateSettings(seeds=1, redesigns=2, steps=300, relax='soft',
+                               vertices='learned', accept='simulate', accept_rollouts=20,
+                               accept_horizon=200)
+    outcome = run_seed(settings, 0)
+    assert len(outcome.designs) == 2
+    for index, record in enumerate(outcome.designs):
+        assert record['status'] == 'optimal', record['reason']
+        # Every recorded step but the newest block's last has its successor.
+        assert record['learned_model']['n_transitions'] == 300 * (index + 1)
+        assert record['accept']['validation'] is None or \
+            record['accept']['validation']['model'].startswith('learned model')
+    # The same loop on the Jacobians reaches the plant's (a crash is a refusal in iterate).
+    record = run_seed(IterateSettings(seeds=1, redesigns=1, steps=300, relax='soft'),
+                      0).designs[0]
+    assert record['status'] == 'solver_error' and 'linearised the plant' in record['reason']

@@ -230,3 +230,38 @@ def test_trial_randomness_depends_on_seed_and_index_only():
     assert X.shape == (500, 2) and U.shape == (500, 1)
     chunks = experiment.split_trials(1000, 2)
     assert [t for chunk in chunks for t in chunk] == list(range(1000))
+
+
+def test_learned_vertices_design_without_the_plants_jacobians(monkeypatch):
+    """Each trial learns its model from its grid's transitions; the plant only evaluates."""
+    def no_jacobians(self, x, u):
+        raise AssertionError('a learned design linearised the plant')
+
+    protocol = experiment.prepare_protocol('soft', 0, (10.0,), vertices='learned')
+    monkeypatch.setattr(experiment.make_model('paper_example').__class__, 'jacobians',
+                        no_jacobians)
+    outcome = experiment.run_trial(make_model('paper_example'), protocol, 1)
+    assert outcome.dc[10.0].designed and outcome.robust.designed
+    assert outcome.dc[10.0].basis == 'none'  # soft: neither certified nor validated
+    with pytest.raises(AssertionError, match='linearised the plant'):
+        experiment.run_trial(make_model('paper_example'),
+                             experiment.prepare_protocol('soft', 0, (10.0,)), 1)
+
+
+def test_the_certainty_equivalence_row_is_the_riccati_gain_of_the_trials_linear_fit():
+    from dc_designer.core.identification import certainty_equivalence_gain
+    model = make_model('paper_example')
+    X, U = experiment.sample_grid(model, 0, 2)
+    X_next = experiment.sample_transitions(model, X, U, 0, 2)
+    design = experiment.certainty_equivalence_design(model, X, U, X_next)
+    K, _, _ = certainty_equivalence_gain(X, U, X_next, model.Q, model.R)
+    np.testing.assert_array_equal(design.K, K)
+    outcome = experiment.run_trial(model, experiment.prepare_protocol('strict', 0, (10.0,)), 2)
+    assert outcome.ce.designed and outcome.ce.basis == 'none'
+
+
+def test_learned_vertices_are_refused_in_the_published_mode(capsys):
+    with pytest.raises(SystemExit):
+        main(['--mode', 'published', '--vertices', 'learned', '--trials', '1'])
+    assert "--vertices learned: the published mode is the authors' notebook" in \
+        capsys.readouterr().err

@@ -391,20 +391,29 @@ class LearnedModel(PlantModel):
         self.V = check_psd('V', V, self.n_u, strict=True)
         self.W = self.fitted.residual_covariance.copy()
         self.report = dict(report or {})
+        boxes = {(tuple(m.z_low), tuple(m.z_high)) for m in members}
+        if len(boxes) != 1 or len({m.library.degree for m in members}) != 1:
+            raise ValueError('members: expected one degree and one box for all members')
+        self._coefficients = np.stack([member.coefficients for member in members])
 
     def drift(self, x, u):
         """Return the members' successors of ``x`` under ``u``: row ``t`` by member ``t mod M``."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         lead = x.shape[:-1]
-        flat_x = x.reshape(-1, self.n_x)
-        flat_u = np.broadcast_to(u, lead + (self.n_u,)).reshape(-1, self.n_u)
-        out = np.empty_like(flat_x)
-        rows = np.arange(flat_x.shape[0]) % len(self.members)
-        for index, member in enumerate(self.members):
-            chosen = rows == index
-            if np.any(chosen):
-                out[chosen] = member.extended_predict(flat_x[chosen], flat_u[chosen])
+        Z = np.concatenate([x.reshape(-1, self.n_x),
+                            np.broadcast_to(u, lead + (self.n_u,)).reshape(-1, self.n_u)],
+                           axis=1)
+        # Row t's coefficients are member (t mod M)'s; one evaluation of the features.
+        Theta = self._coefficients[np.arange(Z.shape[0]) % len(self.members)]
+        fitted = self.fitted
+        Z_box = np.clip(Z, fitted.z_low, fitted.z_high)
+        out = np.einsum('tf,tfi->ti', fitted.library.features(Z_box), Theta)
+        outside = np.flatnonzero(np.any(Z != Z_box, axis=1))
+        if outside.size:  # the tangent beyond the box (FittedModel.extended_predict)
+            J = np.einsum('tfi,tfk->tik', Theta[outside],
+                          fitted.library.gradients(Z_box[outside]))
+            out[outside] += np.einsum('tik,tk->ti', J, Z[outside] - Z_box[outside])
         return out.reshape(lead + (self.n_x,))
 
     def jacobians(self, x, u):

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from typing import Optional
 
 from dc_designer.core.acceptance import AcceptanceConfig, check_gain, fit_gain_in_force
-from dc_designer.core.design import design_from_data
+from dc_designer.core.design import design_from_data, learned_model_for
+from dc_designer.core.identification import LearnedModel
 import numpy as np
 
 # The gain in force is fitted to the pairs recorded since the last published gain, skipping
@@ -192,7 +193,7 @@ def _gain_in_force(X, U, incumbent, starts_cap):
     return K, n_fit, residual_std
 
 
-def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0):
+def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0, X_next=None):
     """
     Design on ``X, U``; with ``acceptance``, apply only the step the test takes.
 
@@ -210,12 +211,23 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0):
         The acceptance test; ``None``: a design's gain is applied as it is.
     seed : int
         Seed of the acceptance test's draws.
+    X_next : ndarray, optional
+        Successors of the pairs (NaN rows: none); with ``config.vertices == 'learned'`` the
+        model is learned from them first (:func:`~dc_designer.core.design.learned_model_for`)
+        and both the design and the acceptance test's rollouts use it, not ``model``.
 
     Returns
     -------
     RedesignOutcome
 
     """
+    if config.vertices == 'learned' and not isinstance(model, LearnedModel):
+        try:
+            model = learned_model_for(X, U, X_next, config)
+        except ValueError:
+            # The design states the refusal (bad_input, the reason), as any bad data.
+            return RedesignOutcome(design=design_from_data(X, U, None, config, X_next=X_next),
+                                   K=None)
     design = design_from_data(X, U, model, config)
     K = None if not design.has_gain else np.asarray(design.K, dtype=float)
     if acceptance is None or K is None:

@@ -37,7 +37,7 @@ import sys
 import time
 
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
-from dc_designer.core.config import DesignConfig, VARIANTS
+from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
 from dc_designer.core.redesign import (designer_acceptance, FittedGain, publish_decision,
                                        redesign_step)
 from dc_designer.core.relaxations import relaxation_names
@@ -99,6 +99,10 @@ class IterateSettings:
         The validation bound that makes a basis (the node's ``max_divergence``).
     publish_unproven : bool
         Apply a gain with no basis too (the node's ``publish_unproven``).
+    vertices : {'jacobians', 'learned'}
+        The design's candidate models: the plant model's Jacobians, or a model learned at
+        each redesign from the loop's recorded transitions (the plant model then only
+        simulates the plant; the design gets its ``Q``, ``R``, ``V`` as settings).
 
     """
 
@@ -120,12 +124,18 @@ class IterateSettings:
     accept_horizon: int = AcceptanceConfig.horizon
     max_divergence: float = DesignConfig.max_divergence
     publish_unproven: bool = False
+    vertices: str = 'jacobians'
 
     def design_config(self):
         """Return the design settings of every redesign."""
+        weights = {}
+        if self.vertices == 'learned':
+            model = self.model()
+            weights = {'Q': model.Q, 'R': model.R, 'V': model.V}
         return DesignConfig(formulation=self.formulation, gamma=self.gamma, relax=self.relax,
                             variant=self.variant, backend=self.backend,
-                            max_divergence=self.max_divergence)
+                            max_divergence=self.max_divergence, vertices=self.vertices,
+                            **weights)
 
     def acceptance(self):
         """Return the acceptance test of every redesign (``None`` without one)."""
@@ -179,7 +189,8 @@ def seed_rng(base_seed, index):
     return np.random.default_rng(np.random.SeedSequence([int(base_seed), int(index)]))
 
 
-def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed, unproven=False):
+def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed, unproven=False,
+              X_next=None):
     """
     Run one redesign step; a crash of the core is a refusal, never an escaping exception.
 
@@ -195,7 +206,7 @@ def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed, unproven=
     """
     try:
         outcome = redesign_step(X, U, model, config, incumbent=FittedGain(pairs_under_gain),
-                                acceptance=acceptance, seed=seed)
+                                acceptance=acceptance, seed=seed, X_next=X_next)
     except Exception as error:  # noqa: B902 - any failure of the solver stack is a refusal
         return None, {'status': 'solver_error', 'has_gain': False,
                       'reason': '%s: %s' % (type(error).__name__, error),
@@ -205,6 +216,9 @@ def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed, unproven=
     record = {'status': design.status, 'has_gain': bool(design.has_gain),
               'reason': design.reason, 'certified_scope': design.certified_scope,
               'discarded': int(design.discarded), 'n_samples': int(design.n_samples)}
+    if design.learned_model is not None:
+        record['learned_model'] = {key: design.learned_model[key] for key in
+                                   ('degree', 'validation_rmse', 'n_transitions')}
     elapsed = design.total_time_s
     if outcome.tested:
         record['accept'] = outcome.acceptance_record()
@@ -234,7 +248,7 @@ def run_seed(settings, index):
     n_blocks = settings.redesigns + 1
     K = np.array(settings.k0, dtype=float).reshape(model.n_u, model.n_x)
     x = np.zeros(model.n_x)
-    X_parts, U_parts = [], []
+    X_parts, U_parts, next_parts = [], [], []
     costs, gains, designs, times = [], [], [], []
     diverged_block, applied_at = None, None
     for block in range(n_blocks):
@@ -252,16 +266,19 @@ def run_seed(settings, index):
         x = run.X[0, -1]
         X_parts.append(run.X[0, :-1])
         U_parts.append(run.U[0])
+        next_parts.append(run.X[0, 1:])
         if block < settings.redesigns:
             recorded = (block + 1) * settings.steps
             X_all, U_all = np.concatenate(X_parts), np.concatenate(U_parts)
+            next_all = np.concatenate(next_parts)
             if settings.window:
                 X_all, U_all = X_all[-settings.window:], U_all[-settings.window:]
+                next_all = next_all[-settings.window:]
             seed = np.random.SeedSequence([settings.seed, index, 1, block]).generate_state(1)[0]
             K_new, record, elapsed = _redesign(
                 X_all, U_all, model, config, acceptance,
                 None if applied_at is None else recorded - applied_at, int(seed),
-                settings.publish_unproven)
+                settings.publish_unproven, next_all)
             designs.append(record)
             times.append(elapsed)
             if K_new is not None:
@@ -449,6 +466,10 @@ def build_parser():
     parser.add_argument('--window', type=integer(0), default=0,
                         help='newest recorded pairs each redesign sees (0 = all)')
     add_model_arguments(parser)
+    parser.add_argument('--vertices', choices=VERTICES, default='jacobians',
+                        help="the design's candidate models: the model's Jacobians, or a "
+                        "model learned at each redesign from the loop's transitions (the "
+                        '--model then only simulates the plant)')
     parser.add_argument('--seed', type=integer(0), default=0,
                         help='base seed; seed i draws from SeedSequence([seed, i])')
     parser.add_argument('--workers', type=integer(1), default=1,
@@ -499,7 +520,8 @@ def settings_from_args(args, parser):
         formulation=args.formulation, relax=args.relax, variant=args.variant,
         backend=args.backend, window=args.window, seed=args.seed, accept=args.accept,
         accept_rollouts=args.accept_rollouts, accept_horizon=args.accept_horizon,
-        max_divergence=args.max_divergence, publish_unproven=args.publish_unproven)
+        max_divergence=args.max_divergence, publish_unproven=args.publish_unproven,
+        vertices=args.vertices)
     try:
         settings.design_config()
         settings.acceptance()

@@ -64,8 +64,10 @@ the Python package); the project tightens the tolerances to ``1e-9`` elsewhere.
 from dataclasses import dataclass, field
 from typing import Optional
 
+from dc_common.validation import psd_factor
 from dc_designer.core.design import (design_from_data, DesignConfig, hull_of_models,
-                                     model_vertices)
+                                     learned_model_for, model_vertices)
+from dc_designer.core.identification import certainty_equivalence_gain
 from dc_designer.core.moments import data_statistics
 from dc_designer.core.sdp import solve_spec
 from dc_designer.core.sdp.spec import SdpSpec
@@ -91,7 +93,8 @@ BOUND = 100.0
 # on, tolerances 1e-8); 'lmi' '3x3' is the literal block (docs/numerics.md §11).
 PUBLISHED_PATH = {'lmi': '2x2', 'chordal': True, 'tol': 1e-8}
 LMI_ASSEMBLIES = {'2x2': 'reduced', '3x3': 'literal'}
-_GRID_STREAM, _NOISE_STREAM, _DESIGN_STREAM = 0, 1, 2
+VERTICES = ('jacobians', 'learned')
+_GRID_STREAM, _NOISE_STREAM, _DESIGN_STREAM, _TRANSITION_STREAM = 0, 1, 2, 3
 
 
 def default_departures(mode):
@@ -159,6 +162,10 @@ class Protocol:
         The published mode's solver path (:data:`PUBLISHED_PATH`).
     record_trial : int
         Trial whose grid and trajectories are kept (Figure 1).
+    vertices : str
+        ``'jacobians'``: the plant's Jacobians at the grid are the candidate models;
+        ``'learned'``: each trial fits a model to its grid's transitions
+        (:func:`sample_transitions`) and designs on it, using no equation of the plant.
 
     """
 
@@ -170,6 +177,7 @@ class Protocol:
     first_hull: Optional[tuple] = None
     path: dict = field(default_factory=lambda: dict(PUBLISHED_PATH))
     record_trial: int = 0
+    vertices: str = 'jacobians'
 
     @property
     def published(self):
@@ -201,7 +209,8 @@ class TrialOutcome:
     """
     The outcome of one trial: per controller, and the trajectories of the recorded trial.
 
-    ``dc`` maps each gamma to its outcome. ``grid`` is ``(X, U)`` of the sample and
+    ``dc`` maps each gamma to its outcome; ``ce`` is the certainty-equivalence baseline
+    (outside the published mode). ``grid`` is ``(X, U)`` of the sample and
     ``trajectories`` maps ``'lqr'``, ``'robust'`` and ``('dc', gamma)`` to ``(X, U)`` of
     the closed loop (``None`` without a gain); both only for the recorded trial.
     """
@@ -210,6 +219,7 @@ class TrialOutcome:
     lqr: ControllerOutcome
     robust: ControllerOutcome
     dc: dict
+    ce: Optional[ControllerOutcome] = None
     grid: Optional[tuple] = None
     trajectories: Optional[dict] = None
 
@@ -255,11 +265,37 @@ def published_config(formulation, gamma, departures, path=None):
                         solver_options=published_solver_options(path or PUBLISHED_PATH))
 
 
-def project_config(mode, formulation, gamma, seed=0):
+def sample_transitions(model, X, U, seed, trial):
+    """
+    Return one noisy successor of each grid point: ``f(x, u) + w``, ``w ~ N(0, W)``.
+
+    Drawn from the trial's stream 3, apart from the grid, the noise and the design.
+    """
+    rng = trial_rng(seed, trial, _TRANSITION_STREAM)
+    return model.step(X, U, rng.standard_normal(X.shape) @ psd_factor(model.W).T)
+
+
+def learned_weights(model):
+    """Return the weights a learned design is given: the protocol's ``Q``, ``R``, ``V``."""
+    return {'Q': model.Q, 'R': model.R, 'V': model.V}
+
+
+def project_config(mode, formulation, gamma, seed=0, vertices='jacobians', weights=None):
     """Return the :class:`DesignConfig` of the strict and relaxation modes."""
     return DesignConfig(formulation=formulation, gamma=gamma, variant='paper',
                         relax='none' if mode == 'strict' else mode, backend='clarabel',
-                        seed=seed)
+                        seed=seed, vertices=vertices, **(weights or {}))
+
+
+def certainty_equivalence_design(model, X, U, X_next):
+    """Return the naive baseline's :class:`GainDesign`: one linear fit, its Riccati gain."""
+    try:
+        K, _, _ = certainty_equivalence_gain(X, U, X_next, model.Q, model.R)
+    except ValueError:
+        return GainDesign(status='bad_input')
+    if not np.all(np.isfinite(K)):
+        return GainDesign(status='numerical_error')
+    return GainDesign(status='optimal', K=K, source='solution')
 
 
 def published_design(model, X, U, formulation, gamma, departures, use_hull, path=None,
@@ -330,14 +366,17 @@ def published_design(model, X, U, formulation, gamma, departures, use_hull, path
     return GainDesign(status=solution.status, K=K, source=source)
 
 
-def project_design(model, X, U, mode, formulation, gamma, seed=0):
+def project_design(model, X, U, mode, formulation, gamma, seed=0, vertices='jacobians'):
     """
     Design with the project's rules (:func:`design_from_data`); every returned gain.
 
     Strict: a gain only if certified. A relaxation's gain comes with its ``basis``.
     ``seed`` seeds the model rollouts of the ``fixedpoint`` mode (unused by the others).
+    With ``vertices='learned'``, ``model`` is the trial's learned model.
     """
-    result = design_from_data(X, U, model, project_config(mode, formulation, gamma, seed))
+    weights = learned_weights(model) if vertices == 'learned' else None
+    result = design_from_data(X, U, model, project_config(mode, formulation, gamma, seed,
+                                                          vertices, weights))
     if not result.has_gain:
         return GainDesign(status=result.status)
     return GainDesign(status=result.status, K=result.K, certified=bool(result.certified),
@@ -357,7 +396,7 @@ def design_gain(model, X, U, protocol, formulation, gamma=0.0, use_hull=True, tr
         return published_design(model, X, U, formulation, gamma, protocol.departures,
                                 use_hull, protocol.path, vertices)
     return project_design(model, X, U, protocol.mode, formulation, gamma,
-                          design_seed(protocol.seed, trial))
+                          design_seed(protocol.seed, trial), protocol.vertices)
 
 
 def design_seed(seed, trial):
@@ -366,7 +405,17 @@ def design_seed(seed, trial):
                .generate_state(1)[0])
 
 
-def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0, path=None):
+def trial_design_model(model, protocol, X, U, X_next, trial):
+    """Return the model a trial designs on: the plant's, or the one learned from the grid."""
+    if protocol.vertices == 'jacobians':
+        return model
+    config = project_config(protocol.mode, 'dc', 10.0, design_seed(protocol.seed, trial),
+                            'learned', learned_weights(model))
+    return learned_model_for(X, U, X_next, config)
+
+
+def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0, path=None,
+                     vertices='jacobians'):
     """
     Return the :class:`Protocol` of a run: the once-per-run designs done here.
 
@@ -374,10 +423,16 @@ def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0, path=N
     trial's grid (only the moments are taken from it, for the record). In the published
     mode with ``first_hull_dc`` the hull of the first trial's grid is kept: every trial's
     DC gain is designed on it (with that trial's moments). ``path`` is the published mode's
-    solver path (default :data:`PUBLISHED_PATH`).
+    solver path (default :data:`PUBLISHED_PATH`). With ``vertices='learned'`` the LQR gain is
+    that of the first trial's learned model at the origin.
     """
     if mode not in MODES:
         raise ValueError('mode: expected one of %s but found %r' % (MODES, mode))
+    if vertices not in VERTICES:
+        raise ValueError('vertices: expected one of %s but found %r' % (VERTICES, vertices))
+    if vertices == 'learned' and mode == 'published':
+        raise ValueError('vertices: the published mode designs on the Jacobians (the '
+                         "authors' notebook); learned vertices need another mode")
     departures = dict(default_departures(mode) if departures is None else departures)
     unknown = sorted(set(departures) - set(DEPARTURES))
     if unknown or set(departures) != set(DEPARTURES):
@@ -390,8 +445,10 @@ def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0, path=N
     protocol = Protocol(mode=mode, seed=int(seed), gammas=tuple(float(g) for g in gammas),
                         departures=departures, lqr=GainDesign(status='pending'),
                         path=check_path(path or PUBLISHED_PATH),
-                        record_trial=int(record_trial))
-    protocol.lqr = design_gain(model, X, U, protocol, 'lqr')
+                        record_trial=int(record_trial), vertices=vertices)
+    design_model = trial_design_model(model, protocol, X, U,
+                                      sample_transitions(model, X, U, seed, 0), 0)
+    protocol.lqr = design_gain(design_model, X, U, protocol, 'lqr')
     if protocol.published and departures['first_hull_dc']:
         A, B = model_vertices(model, X, U, 'dc')
         indices = hull_of_models(A, B)
@@ -454,12 +511,16 @@ def run_trial(model, protocol, trial):
     """Run trial ``trial`` of ``protocol`` and return its :class:`TrialOutcome`."""
     X, U = sample_grid(model, protocol.seed, trial)
     per_trial_hull = not (protocol.published and protocol.departures['first_hull_dc'])
+    X_next = sample_transitions(model, X, U, protocol.seed, trial)
+    design_model = trial_design_model(model, protocol, X, U, X_next, trial)
     designs = {'lqr': protocol.lqr,
-               'robust': design_gain(model, X, U, protocol, 'robust', use_hull=per_trial_hull,
-                                     trial=trial)}
+               'robust': design_gain(design_model, X, U, protocol, 'robust',
+                                     use_hull=per_trial_hull, trial=trial)}
     for gamma in protocol.gammas:
-        designs[('dc', gamma)] = design_gain(model, X, U, protocol, 'dc', gamma, trial=trial,
-                                             vertices=protocol.first_hull)
+        designs[('dc', gamma)] = design_gain(design_model, X, U, protocol, 'dc', gamma,
+                                             trial=trial, vertices=protocol.first_hull)
+    if not protocol.published:
+        designs['ce'] = certainty_equivalence_design(model, X, U, X_next)
     names = [name for name, design in designs.items() if design.designed]
     outcomes = {name: ControllerOutcome(status=design.status, designed=False, stable=False,
                                         cost=float('nan'))
@@ -481,6 +542,7 @@ def run_trial(model, protocol, trial):
     recorded = trial == protocol.record_trial
     return TrialOutcome(index=trial, lqr=outcomes['lqr'], robust=outcomes['robust'],
                         dc={gamma: outcomes[('dc', gamma)] for gamma in protocol.gammas},
+                        ce=outcomes.get('ce'),
                         grid=(X, U) if recorded else None,
                         trajectories=trajectories if recorded else None)
 

@@ -50,6 +50,10 @@ def build_parser():
                         "published: the authors' notebook (departures below); soft, "
                         'scenario, trim, fixedpoint: the relaxations of '
                         'dc_designer.core.relaxations (docs/numerics.md)')
+    parser.add_argument('--vertices', choices=paper_protocol.VERTICES, default='jacobians',
+                        help="candidate models: the plant's Jacobians at the grid, or a model "
+                        "learned from the grid's transitions (one noisy step per point; no "
+                        'plant equation is used in the design)')
     parser.add_argument('--trials', type=integer(1), default=1000)
     parser.add_argument('--seed', type=integer(0), default=0)
     parser.add_argument('--workers', type=integer(1), default=1,
@@ -158,26 +162,33 @@ def _gain_list(design):
     return [[float(v) if np.isfinite(v) else None for v in row] for row in design.K]
 
 
+def controllers_of(outcomes):
+    """Return the controllers of a run: :data:`CONTROLLERS`, and ``'ce'`` when it ran."""
+    return CONTROLLERS + (('ce',) if outcomes and outcomes[0].ce is not None else ())
+
+
 def build_report(args, protocol, outcomes, elapsed, workers):
     """Return the JSON object of the run at ``args.gamma``."""
+    names = controllers_of(outcomes)
     summaries = {name: paper_protocol.summarise(controller_outcomes(outcomes, name, args.gamma))
-                 for name in CONTROLLERS}
+                 for name in names}
     n_trials = len(outcomes)
     report = {
         'mode': args.mode,
+        'vertices': protocol.vertices,
         'trials': n_trials,
         'seed': args.seed,
         'gamma': args.gamma,
-        'stable_pct': {name: summaries[name]['stable_pct'] for name in CONTROLLERS},
+        'stable_pct': {name: summaries[name]['stable_pct'] for name in names},
         'no_design_pct': {name: summaries[name]['no_design_pct'] for name in ('robust', 'dc')},
         'design_status': {name: summaries[name]['design_status'] for name in ('robust', 'dc')},
-        'median_cost': {name: summaries[name]['median_cost'] for name in CONTROLLERS},
-        'cost_trials': {name: summaries[name]['cost_trials'] for name in CONTROLLERS},
+        'median_cost': {name: summaries[name]['median_cost'] for name in names},
+        'cost_trials': {name: summaries[name]['cost_trials'] for name in names},
         'certified_pct': {name: summaries[name]['certified_pct'] for name in ('robust', 'dc')},
         'full_hull_certified_pct': {name: summaries[name]['full_hull_pct']
                                     for name in ('robust', 'dc')},
-        'nan_only_stable': {name: summaries[name]['nan_only_stable'] for name in CONTROLLERS},
-        'by_basis': {name: summaries[name]['by_basis'] for name in CONTROLLERS},
+        'nan_only_stable': {name: summaries[name]['nan_only_stable'] for name in names},
+        'by_basis': {name: summaries[name]['by_basis'] for name in names},
         'lqr_status': protocol.lqr.status,
         'gains': {'lqr': _gain_list(protocol.lqr)},
         'elapsed_s': elapsed,
@@ -192,6 +203,11 @@ def build_report(args, protocol, outcomes, elapsed, workers):
                                     "trial's mean x'Qx + u'Ru"},
         'notes': [],
     }
+    if 'ce' in names:
+        report['notes'].append(
+            'ce: certainty equivalence, the naive baseline: one global linear least-squares '
+            "model of the grid's transitions and its Riccati gain (scipy "
+            'solve_discrete_are), no hull, no regulariser')
     if protocol.first_hull is not None:
         report['dc_first_hull_vertices'] = int(len(protocol.first_hull[0]))
     if args.mode == 'published':
@@ -243,15 +259,18 @@ def format_table(report):
         return '%-24s' % label + ''.join('%15s' % cell for cell in cells)
 
     stable, no_design = report['stable_pct'], report['no_design_pct']
-    lines = ['reproduce --mode %s: %d trials, seed %d, gamma %g, %d worker(s), %.1f s'
-             % (report['mode'], report['trials'], report['seed'], report['gamma'],
-                report['workers'], report['elapsed_s']),
-             row('', ('LQR', 'robust', 'DC')),
-             row('stable %', (_fmt(stable[name]) for name in CONTROLLERS)),
+    names = [name for name in CONTROLLERS + ('ce',) if name in stable]
+    titles = {'lqr': 'LQR', 'robust': 'robust', 'dc': 'DC', 'ce': 'CE'}
+    lines = ['reproduce --mode %s --vertices %s: %d trials, seed %d, gamma %g, %d worker(s), '
+             '%.1f s' % (report['mode'], report.get('vertices', 'jacobians'), report['trials'],
+                         report['seed'], report['gamma'], report['workers'],
+                         report['elapsed_s']),
+             row('', (titles[name] for name in names)),
+             row('stable %', (_fmt(stable[name]) for name in names)),
              row('no design %', ('-', _fmt(no_design['robust']), _fmt(no_design['dc']))),
              row('median cost (stable)',
-                 (_fmt(report['median_cost'][name], '%.3f') for name in CONTROLLERS)),
-             row('paper Table 1 stable %', (_fmt(PAPER_TABLE1[name]) for name in CONTROLLERS))]
+                 (_fmt(report['median_cost'][name], '%.3f') for name in names)),
+             row('paper Table 1 stable %', (_fmt(PAPER_TABLE1.get(name)) for name in names))]
     if 'distance_to_paper' in report:
         distance = report['distance_to_paper']
         lines.append(row('ours - paper (se), pp',
@@ -292,6 +311,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     departures = resolve_departures(args, parser)
     path = resolve_path(args, parser)
+    if args.vertices == 'learned' and args.mode == 'published':
+        parser.error("--vertices learned: the published mode is the authors' notebook, on "
+                     'the Jacobians; choose another --mode')
     if args.sweep_json and not args.sweep or args.sweep_plot and not args.sweep:
         parser.error('--sweep-json and --sweep-plot need --sweep')
     for option in ('plot', 'sweep_plot'):
@@ -305,7 +327,7 @@ def main(argv=None):
     progress = Progress(args.trials, enabled=not args.no_progress)
     try:
         protocol = paper_protocol.prepare_protocol(args.mode, args.seed, gammas, departures,
-                                                   path=path)
+                                                   path=path, vertices=args.vertices)
         outcomes = run_trials(protocol, args.trials, workers, progress)
     except KeyboardInterrupt:
         print('\nreproduce: interrupted', file=sys.stderr)
