@@ -86,22 +86,33 @@ class PolynomialLibrary:
         """Return the number of monomials ``F``."""
         return self.exponents.shape[0]
 
+    def _powers(self, Z):
+        """Return ``z_k ** d`` for ``d = 0..degree``: shape ``(n_z, degree + 1, N)``."""
+        Z = np.asarray(Z, dtype=float)
+        powers = np.ones((Z.shape[1], self.degree + 1, Z.shape[0]))
+        for d in range(1, self.degree + 1):
+            powers[:, d] = powers[:, d - 1] * Z.T
+        return powers
+
+    def _products(self, powers, exponents):
+        """Return the monomials of ``exponents`` from :meth:`_powers`: shape ``(N, F)``."""
+        columns = np.arange(exponents.shape[1])[None, :]
+        return np.prod(powers[columns, exponents], axis=1).T
+
     def features(self, Z):
         """Return ``phi(z)`` for each row of ``Z (N, n_z)``: shape ``(N, F)``."""
-        Z = np.asarray(Z, dtype=float)
-        return np.prod(Z[:, None, :] ** self.exponents[None, :, :], axis=2)
+        return self._products(self._powers(Z), self.exponents)
 
     def gradients(self, Z):
         """Return ``d phi / d z`` at each row of ``Z``: shape ``(N, F, n_z)``."""
-        Z = np.asarray(Z, dtype=float)
-        n_z = Z.shape[1]
-        out = np.zeros((Z.shape[0], self.size, n_z))
+        powers = self._powers(Z)
+        n_z = powers.shape[0]
+        out = np.zeros((powers.shape[2], self.size, n_z))
         for k in range(n_z):
             lowered = self.exponents.copy()
             factor = lowered[:, k].astype(float)
             lowered[:, k] = np.maximum(lowered[:, k] - 1, 0)
-            out[:, :, k] = factor[None, :] * np.prod(Z[:, None, :] ** lowered[None, :, :],
-                                                     axis=2)
+            out[:, :, k] = factor[None, :] * self._products(powers, lowered)
         return out
 
 
@@ -220,12 +231,18 @@ def fit_transitions(X, U, X_next, degree, ridge=0.0):
     """
     X, U, X_next = _checked_transitions(X, U, X_next)
     library = PolynomialLibrary.of(X.shape[1], U.shape[1], degree)
-    n, size = X.shape[0], library.size
+    Z = np.concatenate([X, U], axis=1)
+    return _fit_features(library, library.features(Z), Z, X_next, ridge)
+
+
+def _fit_features(library, Phi, Z, X_next, ridge=0.0):
+    """Fit on the features ``Phi`` of the points ``Z``; see :func:`fit_transitions`."""
+    n, size, degree = Phi.shape[0], library.size, library.degree
+    n_x, n_u = library.n_x, library.n_u
     if n <= size:
         raise ValueError('transitions: a degree-%d model of %d states and %d inputs has %d '
                          'coefficients per state; at least %d transitions are needed but '
-                         'found %d' % (degree, X.shape[1], U.shape[1], size, size + 1, n))
-    Phi = library.features(np.concatenate([X, U], axis=1))
+                         'found %d' % (degree, n_x, n_u, size, size + 1, n))
     if ridge < 0 or not np.isfinite(ridge):
         raise ValueError('ridge: expected a finite number >= 0 but found %r' % (ridge,))
     if ridge == 0:
@@ -239,7 +256,6 @@ def fit_transitions(X, U, X_next, degree, ridge=0.0):
         Theta = np.linalg.solve(Phi.T @ Phi + ridge * np.eye(size), Phi.T @ X_next)
     residual = X_next - Phi @ Theta
     covariance = residual.T @ residual / (n - size)
-    Z = np.concatenate([X, U], axis=1)
     return FittedModel(library=library, coefficients=Theta,
                        residual_covariance=0.5 * (covariance + covariance.T), n_transitions=n,
                        z_low=Z.min(axis=0), z_high=Z.max(axis=0))
@@ -248,12 +264,15 @@ def fit_transitions(X, U, X_next, degree, ridge=0.0):
 def cross_validation_error(X, U, X_next, degree, folds=5, seed=0):
     """Return the held-out mean squared one-step error of ``degree`` over ``folds`` folds."""
     X, U, X_next = _checked_transitions(X, U, X_next)
+    library = PolynomialLibrary.of(X.shape[1], U.shape[1], degree)
+    Z = np.concatenate([X, U], axis=1)
+    Phi = library.features(Z)
     order = np.random.default_rng(seed).permutation(X.shape[0])
     errors = []
     for held in np.array_split(order, folds):
         train = np.setdiff1d(order, held, assume_unique=True)
-        model = fit_transitions(X[train], U[train], X_next[train], degree)
-        errors.append(np.mean((X_next[held] - model.predict(X[held], U[held])) ** 2))
+        model = _fit_features(library, Phi[train], Z[train], X_next[train])
+        errors.append(np.mean((X_next[held] - Phi[held] @ model.coefficients) ** 2))
     return float(np.mean(errors))
 
 
@@ -315,6 +334,9 @@ def bootstrap_fits(X, U, X_next, degree, refits=DEFAULT_REFITS, seed=0):
 
     """
     X, U, X_next = _checked_transitions(X, U, X_next)
+    library = PolynomialLibrary.of(X.shape[1], U.shape[1], degree)
+    Z = np.concatenate([X, U], axis=1)
+    Phi = library.features(Z)
     rng = np.random.default_rng(seed)
     fits, draws = [], 0
     while len(fits) < refits:
@@ -324,7 +346,7 @@ def bootstrap_fits(X, U, X_next, degree, refits=DEFAULT_REFITS, seed=0):
                              % (len(fits), refits, draws - 1))
         rows = rng.integers(0, X.shape[0], X.shape[0])
         try:
-            fits.append(fit_transitions(X[rows], U[rows], X_next[rows], degree))
+            fits.append(_fit_features(library, Phi[rows], Z[rows], X_next[rows]))
         except ValueError:
             continue
     return fits

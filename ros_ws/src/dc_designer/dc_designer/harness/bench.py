@@ -100,6 +100,8 @@ QUICK_SCALING_SAMPLES = (500, 5000)
 SCALING_STATE_DIMS = (2, 6, 12)
 QUICK_SCALING_STATE_DIMS = (2, 6)
 SCALING_VERTICES = 40
+LEARNED_PAIRS = 2000
+LEARNED_REPEATS = 20
 
 LOOP_STEPS = 20000
 QUICK_LOOP_STEPS = 6000
@@ -118,6 +120,9 @@ TARGETS = {
     'loop_p99_ms': ('loop_p99_ms', '<=', 2.0, 'loop p99 <= 2 ms'),
     'loop_p99_during_redesign': ('loop_p99_ms_during_redesign', '<=', 1.2,
                                  'p99 during redesign <= 1.2 x p99'),
+    'learned_redesign_median_ms': ('learned_redesign_ms_median', '<=', 30.0,
+                                   'learned redesign (2000 pairs: fit, selection, bootstrap, '
+                                   'hull, DC SDP, certificate) median <= 30 ms'),
     'acceptance_test_worst_case': ('acceptance_worst_case_ms', '<=', 1000.0,
                                    'acceptance test (300 x 1000, incumbent + 4 steps + fresh '
                                    'validation) <= 1 s'),
@@ -299,6 +304,69 @@ def measure_redesign(repeats, cvxpy_repeats, model=None):
         progress('  median %.1f ms, p90 %.1f ms' % (out[backend]['median'],
                                                     out[backend]['p90']))
     out['speedup_vs_cvxpy'] = out['cvxpy']['median'] / out['clarabel']['median']
+    return out
+
+
+def learned_dataset(n_pairs=LEARNED_PAIRS, seed=DATASET_SEED, scale=DATASET_SCALE):
+    """
+    Return ``X, U, X_next`` of the paper example: ``n_pairs`` transitions from i.i.d. points.
+
+    ``X, U`` as :func:`paper_dataset`; each successor ``f(x, u) + w``, ``w ~ N(0, W)``.
+    """
+    model = make_model('paper_example')
+    X, U = paper_dataset(n_pairs, seed, scale)
+    noise = np.random.default_rng([seed, 1]).standard_normal(X.shape)
+    return X, U, model.step(X, U, noise @ np.linalg.cholesky(model.W).T)
+
+
+def measure_learned_redesign(repeats, n_pairs=LEARNED_PAIRS):
+    """
+    Time the redesign in learned mode beside the Jacobian redesign, on the same pairs.
+
+    Learned: fit, degree selection by cross-validation, bootstrap refits, hull, strict DC
+    SDP at ``gamma = 10`` and the certificate (the acceptance test apart), no equation of
+    the plant used. Jacobians: the paper example's Jacobians at the same points.
+
+    Returns
+    -------
+    dict
+        ``n_pairs``, ``learned`` and ``jacobians`` (:func:`summary` of the times in ms,
+        ``status``, ``n_points``, ``n_vertices``, ``phases_ms``; learned also ``fit_ms``,
+        ``degree``, ``refits``), ``ratio`` (learned over jacobians, medians).
+
+    """
+    model = make_model('paper_example')
+    X, U, X_next = learned_dataset(n_pairs)
+    configs = {'learned': (None, DesignConfig(formulation='dc', gamma=GAMMA,
+                                              vertices='learned', Q=model.Q, R=model.R,
+                                              V=model.V)),
+               'jacobians': (model, dc_config())}
+    out = {'n_pairs': int(n_pairs)}
+    for name, (design_model, config) in configs.items():
+        progress('redesign, %s vertices, %d pairs: %d runs' % (name, n_pairs, repeats))
+        results = []
+
+        def run(design_model=design_model, config=config):
+            result = design_from_data(X, U, design_model, config, X_next=X_next)
+            results.append(result)
+            return result
+
+        run()
+        results.clear()
+        times, result = time_calls(run, repeats)
+        keys = ('vertices_hull_s', 'build_s', 'solve_s')
+        entry = dict(summary(times), status=result.status, n_points=int(result.n_points),
+                     n_vertices=int(result.n_vertices),
+                     phases_ms={key[:-2]: 1000.0 * float(np.median(
+                         [getattr(r.timings, key) or 0.0 for r in results])) for key in keys})
+        if result.learned_model is not None:
+            entry.update(fit_ms=1000.0 * float(np.median(
+                [r.learned_model['elapsed_s'] for r in results])),
+                degree=result.learned_model['degree'], refits=result.learned_model['refits'])
+        out[name] = entry
+        progress('  median %.1f ms, p90 %.1f ms (%s, %d vertices)'
+                 % (entry['median'], entry['p90'], entry['status'], entry['n_vertices']))
+    out['ratio'] = out['learned']['median'] / out['jacobians']['median']
     return out
 
 
@@ -775,6 +843,10 @@ TABLE_ROWS = (
     ('cvxpy_ms_median', 'redesign median, fresh cvxpy problem (ms)', 1),
     ('cvxpy_ms_p90', 'redesign p90, fresh cvxpy problem (ms)', 1),
     ('speedup_vs_cvxpy', 'speedup_vs_cvxpy (x)', 2),
+    ('learned_redesign_ms_median', 'learned redesign median, 2000 pairs (ms)', 1),
+    ('jacobians_redesign_2000_ms_median', 'jacobians redesign median, same 2000 pairs (ms)',
+     1),
+    ('learned_over_jacobians', '  learned / jacobians (x)', 2),
     ('acceptance_batch_ms', 'acceptance: one batch 300 x 1000 (ms)', 1),
     ('acceptance_test_ms', 'acceptance: whole test, 2000 pairs (ms)', 1),
     ('acceptance_worst_case_ms', 'acceptance: worst case, 6 batches (ms)', 1),
@@ -992,6 +1064,11 @@ def run_bench(quick=False, loop=True, steps=None, log_dir=None, executor='events
     results['cvxpy_ms_median'] = redesign['cvxpy']['median']
     results['cvxpy_ms_p90'] = redesign['cvxpy']['p90']
     results['speedup_vs_cvxpy'] = redesign['speedup_vs_cvxpy']
+    learned = measure_learned_redesign(QUICK_REPEATS if quick else LEARNED_REPEATS)
+    results['learned_redesign'] = learned
+    results['learned_redesign_ms_median'] = learned['learned']['median']
+    results['jacobians_redesign_2000_ms_median'] = learned['jacobians']['median']
+    results['learned_over_jacobians'] = learned['ratio']
     acceptance = measure_acceptance(QUICK_REPEATS if quick else ACCEPTANCE_REPEATS)
     results['acceptance'] = acceptance
     for key in ('batch_ms', 'test_ms', 'worst_case_ms'):
