@@ -1,5 +1,6 @@
 """Designs whose candidate models are learned from transitions (``vertices='learned'``)."""
 
+from dataclasses import replace
 import json
 
 from dc_common.validation import psd_factor
@@ -132,3 +133,25 @@ def test_design_cli_learns_from_a_file_and_refuses_without_weights(tmp_path, cap
     status = design_cli.main([str(path), '--vertices', 'learned'])
     assert status == design_cli.EXIT_BAD_INPUT
     assert 'learned vertices take the weights' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('degree', [1, 2, 3])
+def test_the_learned_hull_from_its_candidates_is_the_hull_of_every_model(degree):
+    from dc_designer.core.design import hull_candidates, hull_of_models, model_vertices
+    from dc_designer.core.identification import bootstrap_fits, fit_transitions, LearnedModel
+    model = make_model('paper_example')
+    X, U, X_next = transitions(model, 300, seed=5)
+    nominal = fit_transitions(X, U, X_next, degree)
+    members = [nominal] + bootstrap_fits(X, U, X_next, degree, refits=4, seed=1)
+    learned = LearnedModel([replace(m, z_low=nominal.z_low, z_high=nominal.z_high)
+                            for m in members], model.Q, model.R, model.V)
+    # Points beyond the box too (a closed loop's), where the Jacobians are clipped.
+    X_far = np.concatenate([X, 3.0 * X[:50]])
+    U_far = np.concatenate([U, 3.0 * U[:50]])
+    A, B = model_vertices(learned, X_far, U_far, 'dc')
+    fast = hull_of_models(A, B, hull_candidates(learned, X_far, U_far, 'dc'))
+    slow = hull_of_models(A, B)
+    points = np.concatenate([A.reshape(len(A), -1), B.reshape(len(B), -1)], axis=1)
+    # The same vertex set (as points: duplicates may be represented by either index).
+    assert {tuple(row) for row in np.round(points[fast], 12)} == \
+        {tuple(row) for row in np.round(points[slow], 12)}

@@ -107,26 +107,29 @@ def model_vertices(model, X, U, formulation):
     return model.jacobians(X, U) if candidates is None else candidates(X, U)
 
 
-def hull_of_models(A, B, blocks=1):
+def hull_of_models(A, B, candidates=None):
     """
     Return the indices of the models that are vertices of the hull of ``[A_i B_i]``.
 
-    ``blocks > 1``: the models are ``blocks`` equal consecutive parts (a learned model's
-    members); the hull of their union is that of the union of each part's vertices, found
-    part by part (a part's models span fewer dimensions, so each hull is cheap).
+    ``candidates``: indices known to include every vertex (:func:`hull_candidates`); the
+    hull is then found among them only.
     """
     points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
-    if blocks <= 1 or len(points) % blocks:
+    if candidates is None:
         return hull_vertex_indices(points)
-    size = len(points) // blocks
-    parts = np.concatenate([start + hull_vertex_indices(points[start:start + size])
-                            for start in range(0, len(points), size)])
-    return parts[hull_vertex_indices(points[parts])]
+    candidates = np.asarray(candidates, dtype=int)
+    return candidates[hull_vertex_indices(points[candidates])]
 
 
-def model_blocks(model, formulation):
-    """Return how many members' models :func:`model_vertices` stacks (1 but for learned)."""
-    return 1 if formulation == 'lqr' else int(getattr(model, 'n_members', 1))
+def hull_candidates(model, X, U, formulation):
+    """
+    Return indices into :func:`model_vertices` that include every hull vertex, or ``None``.
+
+    ``None`` (search them all) but for a learned model, which knows where its vertices can
+    be (:meth:`~dc_designer.core.identification.LearnedModel.hull_candidates`).
+    """
+    method = getattr(model, 'hull_candidates', None)
+    return None if method is None or formulation == 'lqr' else method(X, U)
 
 
 def _checked(X, U, model, config):
@@ -228,7 +231,7 @@ def design_from_data(X, U, model, config, X_next=None):
                              n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
     t_stats = time.perf_counter()
     A_all, B_all = model_vertices(model, X, U, config.formulation)
-    indices = hull_of_models(A_all, B_all, model_blocks(model, config.formulation))
+    indices = hull_of_models(A_all, B_all, hull_candidates(model, X, U, config.formulation))
     t_hull = time.perf_counter()
     strict = design_from_vertices(A_all[indices], B_all[indices], stats, weights, config,
                                   started=started, check=(A_all, B_all))

@@ -32,6 +32,7 @@ import itertools
 import time
 
 from dc_common.validation import check_psd
+from dc_designer.core.hull import hull_vertex_indices
 from dc_plant.model.models import PlantModel
 import numpy as np
 import scipy.linalg
@@ -450,8 +451,35 @@ class LearnedModel(PlantModel):
 
     def candidate_models(self, X, U):
         """Return every member's Jacobians at the points: ``(M N, n_x, n_x)``, ``(M N, ...)``."""
-        parts = [member.boundary_jacobians(X, U) for member in self.members]
-        return np.concatenate([A for A, _ in parts]), np.concatenate([B for _, B in parts])
+        Z = np.concatenate([np.atleast_2d(X), np.atleast_2d(U)], axis=1)
+        # One box for all members: the features' gradients once, then each member's.
+        G = self.fitted.library.gradients(np.clip(Z, self.fitted.z_low, self.fitted.z_high))
+        J = np.einsum('mfi,nfk->mnik', self._coefficients, G).reshape(
+            -1, self.n_x, self.n_x + self.n_u)
+        return J[:, :, :self.n_x], J[:, :, self.n_x:]
+
+    def hull_candidates(self, X, U):
+        """
+        Return indices into :meth:`candidate_models` that include every hull vertex.
+
+        A member's Jacobian at ``z`` is its polynomial's at the projection ``z_c`` on the
+        box. Up to degree 2 that is affine in ``z_c``, so the hull of a member's models is
+        the image of the hull of the ``z_c``: its vertices are among the images of those
+        points' hull vertices (found once, in the ``n_x + n_u`` dimensions of ``z``). From
+        degree 3 each member's hull is searched (the hull of a union is that of the union
+        of the parts' vertices).
+        """
+        Z = np.concatenate([np.atleast_2d(X), np.atleast_2d(U)], axis=1)
+        n = Z.shape[0]
+        if self.fitted.library.degree <= 2:
+            base = hull_vertex_indices(np.clip(Z, self.fitted.z_low, self.fitted.z_high))
+            return np.concatenate([index * n + base for index in range(self.n_members)])
+        parts = []
+        for index, member in enumerate(self.members):
+            A, B = member.boundary_jacobians(X, U)
+            points = np.concatenate([A.reshape(n, -1), B.reshape(n, -1)], axis=1)
+            parts.append(index * n + hull_vertex_indices(points))
+        return np.concatenate(parts)
 
     @property
     def n_members(self):

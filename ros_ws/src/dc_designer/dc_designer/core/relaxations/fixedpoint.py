@@ -57,7 +57,7 @@ from typing import Optional
 
 from dc_designer.core.acceptance import AcceptanceConfig, fit_gain_in_force, validate_gain
 from dc_designer.core.certificate import lyapunov_margins
-from dc_designer.core.design import (hull_of_models, judged_on_points, model_blocks,
+from dc_designer.core.design import (hull_candidates, hull_of_models, judged_on_points,
                                      model_vertices)
 from dc_designer.core.moments import data_statistics, design_covariance, jeffreys_divergence
 from dc_designer.core.redesign import Acceptance, KnownGain, redesign_step
@@ -270,7 +270,8 @@ def _judged(problem, base, rounds, K, report):
     n_points = len(A_all)
     # How far the gain's own closed loop is from a certificate: the LMI violation of
     # (K, Sigma) at the hull vertices of all its closed-loop samples.
-    all_vertices = hull_of_models(A_all, B_all, model_blocks(model, config.formulation))
+    all_vertices = hull_of_models(A_all, B_all,
+                                  hull_candidates(model, data_X, data_U, config.formulation))
     Gamma_data = data_statistics(data_X, data_U, config.resolved_normalisation).Gamma
     if Sigma is None:  # the last round's soft solve failed: nothing to judge with
         margins, Gamma_des, divergence = np.zeros(0), None, None
