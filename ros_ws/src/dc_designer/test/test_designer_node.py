@@ -279,6 +279,37 @@ def test_state_effort_ignore_reads_no_applied_input_from_the_state(make_designer
     np.testing.assert_array_equal(snap.X_next[0], [1.0, 1.0])
 
 
+def test_learned_vertices_design_from_the_transitions_with_no_model(make_designer, driver):
+    """A model class that cannot be imported: learned vertices never load it."""
+    designer = make_designer(vertices='learned', model='no_such_package.models:Arm',
+                             Q=[1.0, 1.0], R=[1.0], V=[0.05], formulation='dc', gamma=10.0)
+    assert (designer.recorder.n_x, designer.recorder.n_u) == (None, None)
+    X, U = linear_data(400, seed=5)
+    assert driver.feed(designer, X, U) == 400
+    assert (designer.recorder.n_x, designer.recorder.n_u) == (2, 1)
+    response, body = driver.call_redesign()
+    assert body['vertices'] == 'learned', body['reason']
+    fit = body['learned_model']
+    assert fit['n_transitions'] == 399 and fit['degree'] in (1, 2, 3)
+    assert response.success is True and body['published'] is True, body['reason']
+    assert body['publish_basis'] == 'certificate'
+    assert body['certified_scope'].endswith('quadratic stability of the learned inclusion: the '
+                                            'Jacobians of the fit and of its 20 bootstrap '
+                                            'refits at the recorded points')
+    K = np.array(body['K'])
+    closed = np.array(A_LINEAR) + np.array(B_LINEAR) @ K
+    assert max(abs(np.linalg.eigvals(closed))) < 1
+
+
+def test_learned_vertices_need_the_weights(ros_context, tmp_path):
+    parameters = [Parameter('vertices', value='learned'),
+                  Parameter('output_dir', value=str(tmp_path))]
+    with pytest.raises(ParameterError) as caught:
+        DesignerNode(context=ros_context, parameter_overrides=parameters)
+    assert caught.value.name == 'Q, R, V'
+    assert 'learned vertices take the weights from the settings' in str(caught.value)
+
+
 def test_redesign_with_too_few_samples_publishes_nothing(make_designer, driver, tmp_path):
     designer = make_designer(min_samples=20)
     X, U = linear_data(5)
@@ -346,7 +377,7 @@ ACCEPT = (16, 300)  # rollouts, horizon
 def worker_redesign(X, U, accept=ACCEPT, pairs_under_gain=None, seed=1):
     """Run the solver process's redesign in this process."""
     model = make_model('linear', A=A_LINEAR, B=B_LINEAR)
-    return redesign(RedesignRequest(X=X, U=U, model=model, config=LINEAR_CONFIG,
+    return redesign(RedesignRequest(X=X, U=U, X_next=None, model=model, config=LINEAR_CONFIG,
                                     accept=accept, pairs_under_gain=pairs_under_gain,
                                     seed=seed))
 

@@ -563,3 +563,21 @@ def test_the_state_after_a_reset_is_not_a_successor_even_on_the_next_stamp():
 def test_the_step_tolerance_is_checked():
     with pytest.raises(ValueError, match=r'step_tolerance: expected a number in \[0, 0.5\)'):
         PairRecorder(2, 1, step_tolerance=0.5)
+
+
+def test_a_recorder_without_sizes_takes_them_from_the_first_sound_messages():
+    recorder = PairRecorder(None, None)
+    assert recorder.snapshot().X.shape == (0, 0)
+    assert recorder.add_state(0, [float('nan'), 0.0, 1.0]).kind == 'refused'
+    assert recorder.n_x is None, 'a refused message fixes nothing'
+    for k in range(3):
+        recorder.add_state(k * STEP, state(k))
+        recorder.add_input(k * STEP, [float(k)])
+    assert (recorder.n_x, recorder.n_u) == (2, 1)
+    assert recorder.add_state(3 * STEP, [1.0, 2.0, 3.0]).kind == 'refused'
+    snap = recorder.snapshot()
+    assert snap.X.shape == (3, 2) and snap.U.shape == (3, 1)
+    np.testing.assert_array_equal(snap.X_next[:2], [state(1), state(2)])
+    restored = PairRecorder(None, None)
+    assert restored.restore(recorder.dataset_arrays()) == 3
+    assert (restored.n_x, restored.n_u) == (2, 1)

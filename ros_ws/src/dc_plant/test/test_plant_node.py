@@ -313,7 +313,7 @@ def test_runtime_parameter_changes(loop):
 
 @pytest.mark.parametrize('parameter, value, words', [
     ('dt', -0.1, 'positive'),
-    ('model', 'pendulum', "'paper_example', 'linear'"),
+    ('model', 'pendulum', "or a class 'package.module:ClassName'"),
     ('x0', [1.0, 2.0, 3.0], '2 values'),
     ('x0', 'origin', 'array of numbers'),
     ('W', [1.0, 0.0, 0.0, -1.0], 'positive semidefinite'),

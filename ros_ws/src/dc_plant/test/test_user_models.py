@@ -17,7 +17,7 @@ PENDULUM = 'dc_plant.examples.pendulum:DampedPendulum'
 @pytest.fixture
 def user_package(tmp_path, monkeypatch):
     """Return the name of a module of the user's own, importable from ``tmp_path``."""
-    (tmp_path / 'my_robot_models.py').write_text(textwrap.dedent('''
+    (tmp_path / 'my_robot_models.py').write_text(textwrap.dedent("""
         import numpy as np
         from dc_plant.model.models import PlantModel
 
@@ -46,7 +46,7 @@ def user_package(tmp_path, monkeypatch):
 
         class NotAModel:
             pass
-        '''))
+        """))
     monkeypatch.syspath_prepend(str(tmp_path))
     yield 'my_robot_models'
     sys.modules.pop('my_robot_models', None)
@@ -95,7 +95,7 @@ def test_the_plant_node_parameters_build_a_user_model():
     model = config.build_model()
     assert isinstance(model, DampedPendulum) and model.mass == 2.0
     np.testing.assert_array_equal(config.W, np.zeros((2, 2)))
-    with pytest.raises(ParameterError, match="model_params: only used with a user model"):
+    with pytest.raises(ParameterError, match='model_params: only used with a user model'):
         plant_config({'model': 'paper_example', 'model_params': '{mass: 2.0}'})
     with pytest.raises(ParameterError, match="linear.A: only used with model 'linear'"):
         plant_config({'model': PENDULUM, 'linear.A': [1.0]})

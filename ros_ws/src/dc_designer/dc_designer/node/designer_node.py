@@ -106,7 +106,9 @@ class DesignerNode(Node):
 
     def _setup(self):
         settings = self._settings
-        self.n_x, self.n_u = settings.model.n_x, settings.model.n_u
+        # Learned vertices know no model: the recorder takes the sizes from the data.
+        model = settings.model
+        self.n_x, self.n_u = (None, None) if model is None else (model.n_x, model.n_u)
         self.output_dir = settings.output_dir
         self.dataset_path = os.path.join(self.output_dir, DATASET_FILE)
         # The pairing horizon and the pending tables match the reader history: the input
@@ -159,10 +161,11 @@ class DesignerNode(Node):
         self.redesign_service = self.service_node.create_service(
             Trigger, self.get_name() + REDESIGN_SERVICE_SUFFIX, self._on_redesign)
         self._auto_timer = self.service_node.create_timer(AUTO_TICK_S, self._on_auto_tick)
-        self.get_logger().info(
-            'recording %s and %s for model %s (n_x=%d, n_u=%d); %s; output_dir %s'
-            % (STATE_TOPIC, INPUT_TOPIC, settings.model_name, self.n_x, self.n_u,
-               settings.describe(), self.output_dir))
+        sizes = 'no model: n_x, n_u from the data' if model is None else \
+            'model %s (n_x=%d, n_u=%d)' % (settings.model_name, self.n_x, self.n_u)
+        self.get_logger().info('recording %s and %s for %s; %s; output_dir %s'
+                               % (STATE_TOPIC, INPUT_TOPIC, sizes, settings.describe(),
+                                  self.output_dir))
 
     def _start_pool(self):
         self._pool = start_solver(self.cpus)
@@ -290,7 +293,8 @@ class DesignerNode(Node):
 
     def _solve(self, snapshot, settings, pairs_under_gain=None):
         """Run the redesign step in the solver process; return ``(body, K or None)``."""
-        request = RedesignRequest(X=snapshot.X, U=snapshot.U, model=settings.model,
+        request = RedesignRequest(X=snapshot.X, U=snapshot.U, X_next=snapshot.X_next,
+                                  model=settings.model,
                                   config=settings.config, accept=settings.accept,
                                   pairs_under_gain=pairs_under_gain, seed=self.iteration,
                                   publish_unproven=settings.publish_unproven)
@@ -348,7 +352,8 @@ class DesignerNode(Node):
             under_gain = None if self._published_at is None else \
                 samples - self._published_at
             result, K = self._solve(snapshot, settings, under_gain)
-        publish = bool(K is not None and np.shape(K) == (self.n_u, self.n_x)
+        publish = bool(K is not None
+                       and np.shape(K) == (self.recorder.n_u, self.recorder.n_x)
                        and np.all(np.isfinite(K)) and not self._closing)
         with self._persist_lock:
             self.provenance.note_pairs(*self.recorder.recorded_range())

@@ -17,10 +17,10 @@ from dc_common.parameters import (check_values, choice, flag, floats, integer, n
                                   ParameterError, text)
 from dc_common.validation import check_psd
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
-from dc_designer.core.config import DesignConfig, VARIANTS
+from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.sdp.spec import FORMULATIONS
-from dc_designer.recording.provenance import identity, RESUME_MODES
+from dc_designer.recording.provenance import identity, learned_identity, RESUME_MODES
 from dc_designer.recording.recorder import DEFAULT_BOUND, DEFAULT_STEP_TOLERANCE
 from dc_plant.config import model_parameters, user_model
 from dc_plant.model.models import make_model, parse_model_params
@@ -31,6 +31,10 @@ DESIGNER_PARAMETERS = model_parameters('plant model whose Jacobians are the cand
                                        'models') + (
     floats('linear.A', "model 'linear': A, n_x*n_x values row-major", read_only=True),
     floats('linear.B', "model 'linear': B, n_x*n_u values row-major", read_only=True),
+    choice('vertices', 'jacobians', "candidate models: 'jacobians' (the model's at the "
+           "recorded points) or 'learned' (a model fitted to the recorded transitions; the "
+           'model is not used, n_x and n_u come from the data, Q, R, V must be set, W is '
+           "the fit's residual covariance)", VERTICES, read_only=True),
     choice('formulation', 'dc', "'lqr' (about the origin), 'robust' or 'dc' "
            '(data-conforming robust LQR)', FORMULATIONS),
     number('gamma', 10.0, 'DC regularisation weight', 'a finite number >= 0', open_low=False),
@@ -110,7 +114,8 @@ class DesignerSettings:
     def describe(self):
         """Return the design settings as ``name=value`` text for the start-up log."""
         config = self.config
-        items = ['formulation=%s' % config.formulation, 'gamma=%g' % config.gamma,
+        items = ['vertices=%s' % config.vertices,
+                 'formulation=%s' % config.formulation, 'gamma=%g' % config.gamma,
                  'variant=%s' % config.variant, 'relax=%s' % config.relax,
                  'min_samples=%d' % config.min_samples]
         items.append('accept=%s' % ('none' if self.accept is None else
@@ -122,6 +127,8 @@ class DesignerSettings:
 
     def identity(self):
         """Return what the recorded pairs mean (``recording.provenance.identity``)."""
+        if self.model is None:  # learned vertices: no model, the sizes from the data
+            return learned_identity(self.config)
         return identity(self.model_name, self.model, self.config.weights(self.model),
                         parse_model_params(self.model_params))
 
@@ -213,13 +220,21 @@ def designer_settings(values):
 
     """
     p = check_values(DESIGNER_PARAMETERS, values)
-    model, warnings = _model(p)
+    learned = p['vertices'] == 'learned'
+    # Learned vertices use no model: the weights stay flat until the data fix the sizes.
+    model, warnings = (None, ()) if learned else _model(p)
+    if learned:
+        weights = {name: (p[name] if p[name].size else None) for name, _ in WEIGHTS}
+    else:
+        weights = _weights(p, model)
     try:
         config = DesignConfig(formulation=p['formulation'], gamma=p['gamma'],
                               variant=p['variant'], relax=p['relax'],
                               min_samples=p['min_samples'],
-                              max_divergence=p['max_divergence'], **_weights(p, model))
-        config.weights(model)
+                              max_divergence=p['max_divergence'], vertices=p['vertices'],
+                              **weights)
+        if not learned:
+            config.weights(model)
     except ValueError as error:
         message = str(error)
         raise ParameterError.wrap(message.split(':')[0].strip(), error) from None

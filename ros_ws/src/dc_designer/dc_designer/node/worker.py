@@ -32,8 +32,10 @@ class RedesignRequest:
     ----------
     X, U : ndarray
         The recorded pairs, oldest first.
-    model : PlantModel
-        The design's model.
+    X_next : ndarray or None
+        Their successors (NaN rows: none); the transitions of learned vertices.
+    model : PlantModel or None
+        The design's model (``None`` with learned vertices).
     config : DesignConfig
         The design settings.
     accept : tuple of (rollouts, horizon) or None
@@ -50,6 +52,7 @@ class RedesignRequest:
 
     X: np.ndarray
     U: np.ndarray
+    X_next: Optional[np.ndarray]
     model: object
     config: object
     accept: Optional[tuple] = None
@@ -102,7 +105,7 @@ def redesign(request):
     acceptance = None if request.accept is None else designer_acceptance(*request.accept)
     return redesign_step(request.X, request.U, request.model, config,
                          incumbent=FittedGain(request.pairs_under_gain),
-                         acceptance=acceptance, seed=request.seed)
+                         acceptance=acceptance, seed=request.seed, X_next=request.X_next)
 
 
 def redesign_reply(request):

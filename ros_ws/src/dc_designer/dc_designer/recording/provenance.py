@@ -59,6 +59,20 @@ def identity(model_name, model, weights, model_params=None):
                         for name, value in zip('QRVW', weights)}}
 
 
+def learned_identity(config):
+    """
+    Return the identity of a recording for learned vertices: no model, the given weights.
+
+    The sizes are the data's (``None`` here); ``resume: auto`` resumes a data set recorded
+    with the same weights, and the restored arrays fix the sizes.
+    """
+    return {'model': None, 'model_parameters': {}, 'vertices': 'learned', 'n_x': None,
+            'n_u': None,
+            'weights': {name: None if getattr(config, name) is None else
+                        np.asarray(getattr(config, name), dtype=float).ravel().tolist()
+                        for name in 'QRVW'}}
+
+
 def _same(first, second):
     """Tell whether two JSON values are equal, numbers to 1e-12 relative."""
     if isinstance(first, dict) and isinstance(second, dict):

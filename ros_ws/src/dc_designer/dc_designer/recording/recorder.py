@@ -102,10 +102,17 @@ class _Rows:
     """Growable float rows with an optional window (amortised O(1) append, cheap copies)."""
 
     def __init__(self, width, dtype=float, window=0):
-        self._data = np.empty((64, width) if width else (64,), dtype=dtype)
+        self._dtype = dtype
+        self._data = None if width is None else \
+            np.empty((64, width) if width else (64,), dtype=dtype)
         self._start = 0
         self._stop = 0
         self.window = window
+
+    def set_width(self, width):
+        """Allocate rows of ``width`` (a recorder that takes its sizes from the data)."""
+        if self._data is None:
+            self._data = np.empty((64, width), dtype=self._dtype)
 
     def __len__(self):
         length = self._stop - self._start
@@ -131,6 +138,8 @@ class _Rows:
 
     def view(self):
         """Return the kept rows (a view; copy before handing it out)."""
+        if self._data is None:
+            return np.empty((0, 0), dtype=self._dtype)
         return self._data[self._stop - len(self):self._stop]
 
     def set_last(self, row):
@@ -154,8 +163,9 @@ class PairRecorder:
 
     Parameters
     ----------
-    n_x, n_u : int
-        State and input sizes; messages of other sizes are refused.
+    n_x, n_u : int or None
+        State and input sizes; messages of other sizes are refused. ``None``: the first
+        accepted message of the kind fixes it (a designer that knows no model).
     window : int
         Keep only the newest ``window`` pairs (``0`` keeps all).
     max_pending : int
@@ -180,9 +190,12 @@ class PairRecorder:
     def __init__(self, n_x, n_u, window=0, max_pending=10000, step_ns=None, late_horizon=1000,
                  state_bound=DEFAULT_BOUND, input_bound=DEFAULT_BOUND,
                  step_tolerance=DEFAULT_STEP_TOLERANCE):
-        if int(n_x) < 1 or int(n_u) < 1:
-            raise ValueError('n_x, n_u: expected positive sizes but found %r, %r' % (n_x, n_u))
-        self.n_x, self.n_u = int(n_x), int(n_u)
+        for size in (n_x, n_u):
+            if size is not None and int(size) < 1:
+                raise ValueError('n_x, n_u: expected positive sizes or None but found %r, %r'
+                                 % (n_x, n_u))
+        self.n_x = None if n_x is None else int(n_x)
+        self.n_u = None if n_u is None else int(n_u)
         self._window = self._check_window(window)
         if int(max_pending) < 1:
             raise ValueError('max_pending: expected an integer >= 1 but found %r'
@@ -282,7 +295,7 @@ class PairRecorder:
         self.last_refusal = reason
         return Outcome('refused', reason)
 
-    def _check(self, what, stamp_ns, values, size, bound):
+    def _check(self, what, stamp_ns, values, dimension, bound):
         """Return ``(stamp, vector, None)`` or ``(None, None, reason)``."""
         try:
             stamp = int(stamp_ns)
@@ -293,9 +306,13 @@ class PairRecorder:
             vector = np.array(values, dtype=float).reshape(-1)
         except (TypeError, ValueError):
             return None, None, '%s at stamp %d: expected numbers' % (what, stamp)
-        if vector.size != size:
+        size = getattr(self, dimension)
+        if size is not None and vector.size != size:
             return None, None, '%s at stamp %d: expected %d values but found %d' % (
                 what, stamp, size, vector.size)
+        if vector.size == 0:
+            return None, None, '%s at stamp %d: expected at least 1 value but found 0' % (
+                what, stamp)
         largest = np.max(np.abs(vector))
         if not largest <= bound:  # one reduction on the hot path; NaN fails it too
             if not np.all(np.isfinite(vector)):
@@ -303,13 +320,22 @@ class PairRecorder:
                     'or Inf' % (what, stamp)
             return None, None, '%s at stamp %d: max |value| = %.6g exceeds the bound %.6g' % (
                 what, stamp, largest, bound)
+        if size is None:  # sizes from the data: the first sound message fixes them
+            self._fix_size(dimension, vector.size)
         return stamp, vector, None
+
+    def _fix_size(self, dimension, size):
+        """Fix ``n_x`` or ``n_u`` (taken from the data): allocate the rows of that width."""
+        setattr(self, dimension, int(size))
+        for rows in ((self._X, self._X_next) if dimension == 'n_x' else (self._U,)):
+            rows.set_width(int(size))
+        return int(size)
 
     def _check_applied(self, stamp, applied):
         """Return ``(vector or None, None)`` or ``(None, reason)`` for a state's ``effort``."""
         if applied is None or len(applied) == 0:
             return None, None
-        _, vector, reason = self._check('state', stamp, applied, self.n_u, self.input_bound)
+        _, vector, reason = self._check('state', stamp, applied, 'n_u', self.input_bound)
         if reason is not None:
             return None, reason.replace('state at stamp %d:' % stamp,
                                         'state at stamp %d: effort (applied input):' % stamp)
@@ -326,7 +352,7 @@ class PairRecorder:
     def _record(self, stamp, x, u, x_next=None):
         self._X.append(x)
         self._U.append(u)
-        self._X_next.append(np.full(self.n_x, np.nan) if x_next is None else x_next)
+        self._X_next.append(np.full(len(x), np.nan) if x_next is None else x_next)
         self._stamps.append(stamp)
         self._counts['samples'] += 1
         self._last_pair_stamp = stamp
@@ -439,7 +465,7 @@ class PairRecorder:
 
         """
         with self._lock:
-            stamp, x, reason = self._check('state', stamp_ns, x, self.n_x, self.state_bound)
+            stamp, x, reason = self._check('state', stamp_ns, x, 'n_x', self.state_bound)
             if reason is None:
                 applied, reason = self._check_applied(stamp, applied)
             if reason is not None:
@@ -484,7 +510,7 @@ class PairRecorder:
     def add_input(self, stamp_ns, u):
         """Offer the input ``u`` answering the state of stamp ``stamp_ns``; return an Outcome."""
         with self._lock:
-            stamp, u, reason = self._check('input', stamp_ns, u, self.n_u, self.input_bound)
+            stamp, u, reason = self._check('input', stamp_ns, u, 'n_u', self.input_bound)
             if reason is not None:
                 return self._refuse(reason)
             x = self._pending_states.pop(stamp, None)
@@ -578,6 +604,10 @@ class PairRecorder:
         else:
             path = 'data set'
         X, U = np.asarray(data['X'], dtype=float), np.asarray(data['U'], dtype=float)
+        with self._lock:
+            for dimension, array in (('n_x', X), ('n_u', U)):
+                if getattr(self, dimension) is None and array.ndim == 2 and array.shape[1]:
+                    self._fix_size(dimension, array.shape[1])
         if X.shape[1] != self.n_x or U.shape[1] != self.n_u:
             raise DataFileError('%s: expected %d state and %d input columns but found %d and '
                                 '%d' % (path, self.n_x, self.n_u, X.shape[1], U.shape[1]))
