@@ -28,6 +28,7 @@ import time
 
 from dc_common.contract import CONTROLLER_NODE, DESIGNER_NODE, PLANT_NODE
 from dc_designer.core.acceptance import ACCEPT_MODES
+from dc_designer.core.config import VERTICES
 from dc_designer.core.redesign import publish_statement
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.experiments.plots import plot_live_run
@@ -86,6 +87,12 @@ def demo_parameters(args, shipped, designer_dir):
         controller['K'] = [float(value) for value in args.K0.split(',')]
     if args.seed is not None:
         plant['seed'], controller['seed'] = args.seed, args.seed + 1
+    if args.vertices == 'learned':
+        # No model for the designer: the weights are given, as a user of a robot gives them.
+        weights = make_model(plant['model']).defaults()
+        designer.pop('W', None)  # the fit's residual covariance (an empty array has no type)
+        designer.update(vertices='learned',
+                        **{name: np.ravel(weights[name]).tolist() for name in 'QRV'})
     return params
 
 
@@ -101,6 +108,10 @@ def build_parser():
                         help="designer acceptance test (shipped: 'simulate', publish a design "
                         "only through the trust-region test on the model; 'none' publishes "
                         'every certified design)')
+    parser.add_argument('--vertices', choices=VERTICES, default='jacobians',
+                        help="the designer's candidate models: the plant model's Jacobians, "
+                        'or learned from the recorded transitions (the designer then gets '
+                        "no model; Q, R, V are set to the paper's)")
     parser.add_argument('--iterations', type=int, default=6, help='redesigns (default 6)')
     parser.add_argument('--steps-per-iteration', type=int, default=500,
                         help='steps of each block before a redesign (default 500)')
@@ -328,7 +339,12 @@ class Demo:
                        **{key: body.get(key) for key in (
                            'status', 'certified', 'certified_scope', 'K', 'n_samples',
                            'n_vertices', 'divergence', 'reason', 'samples', 'published',
-                           'publish_basis', 'not_published')})
+                           'publish_basis', 'not_published', 'vertices')})
+            learned = body.get('learned_model') or {}
+            row['fit'] = {key: learned.get(key) for key in
+                          ('degree', 'validation_rmse', 'n_transitions')} if learned else None
+            row['validation'] = body.get('publish_validation') or \
+                (body.get('accept') or {}).get('validation') or body.get('validation')
             row['statement'] = publish_statement(body)
             # With the acceptance test, the gain published is the step it took (K_published).
             row['K_published'] = body.get('K_published', body.get('K') if success else None)
@@ -369,6 +385,14 @@ class Demo:
                    ', DIVERGED and restarted %d time(s)' % row['plant_restarts']
                    if row['plant_restarts'] else '',
                    row['samples'], row['n_samples'], row['n_vertices'], row['status']))
+        if row.get('fit'):
+            text += ', learned degree %s on %s transitions, validation RMSE %s' % (
+                row['fit']['degree'], row['fit']['n_transitions'],
+                _number(row['fit']['validation_rmse']))
+        if row.get('validation'):
+            text += ', validation bound %s (%d of %d diverged)' % (
+                _number(row['validation']['divergence_upper']), row['validation']['diverged'],
+                row['validation']['rollouts'])
         if row['success']:
             text += ', K=%s, divergence %s' % (format_gain(row['K']),
                                                _number(row['divergence']))
@@ -390,6 +414,7 @@ class Demo:
             'config': {'model': plant['model'], 'mode': plant['mode'], 'K0': self.K0.tolist(),
                        'formulation': designer['formulation'], 'gamma': designer['gamma'],
                        'relax': designer['relax'], 'accept': designer['accept'],
+                       'vertices': designer.get('vertices', 'jacobians'),
                        'seed': plant['seed'], 'steps_per_iteration': args.steps_per_iteration,
                        'iterations': args.iterations, 'on_divergence': plant['on_divergence'],
                        'window': self.window},
