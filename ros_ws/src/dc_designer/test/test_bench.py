@@ -19,7 +19,8 @@ REQUIRED_KEYS = ('redesign_ms_median', 'redesign_ms_p90', 'cvxpy_ms_median',
                  'loop_p99_ms_during_redesign', 'scaling', 'targets', 'acceptance',
                  'acceptance_worst_case_ms')
 TARGET_NAMES = ('redesign_median_ms', 'speedup_vs_cvxpy', 'loop_hz', 'loop_p99_ms',
-                'loop_p99_during_redesign', 'acceptance_test_worst_case')
+                'loop_p99_during_redesign', 'acceptance_test_worst_case',
+                'learned_redesign_median_ms')
 
 
 @pytest.fixture(scope='module')
@@ -136,6 +137,9 @@ def test_targets_compare_with_their_bounds():
     assert not targets['acceptance_test_worst_case']['met']  # not measured
     results['acceptance_worst_case_ms'] = 999.0
     assert bench.evaluate_targets(results)['acceptance_test_worst_case']['met']
+    assert not targets['learned_redesign_median_ms']['met']  # not measured
+    results['learned_redesign_ms_median'] = 31.0
+    assert not bench.evaluate_targets(results)['learned_redesign_median_ms']['met']
 
 
 def test_acceptance_timing_counts_the_batches_of_the_test():
