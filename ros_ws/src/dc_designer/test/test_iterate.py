@@ -264,3 +264,31 @@ def test_learned_vertices_redesign_from_the_loops_transitions(monkeypatch):
     record = run_seed(IterateSettings(seeds=1, redesigns=1, steps=300, relax='soft'),
                       0).designs[0]
     assert record['status'] == 'solver_error' and 'linearised the plant' in record['reason']
+
+
+@pytest.mark.parametrize('baseline', ['ce', 'ce_once'])
+def test_the_certainty_equivalence_loop_applies_the_riccati_gain_of_its_fit(baseline):
+    from dc_designer.core.identification import certainty_equivalence_gain
+    settings = IterateSettings(seeds=1, redesigns=2, steps=300, baseline=baseline,
+                               model_name='linear',
+                               model_params={'A': [[0.9, 0.2], [0.0, 0.8]],
+                                             'B': [[0.0], [1.0]]})
+    outcome = run_seed(settings, 0)
+    first = outcome.designs[0]
+    assert first['baseline'] == 'certainty_equivalence' and first['applied']
+    assert outcome.K_path[1] != outcome.K_path[0]
+    if baseline == 'ce_once':
+        assert outcome.designs[1]['status'] == 'skipped'
+        assert outcome.K_path[2] == outcome.K_path[1]
+    else:
+        assert outcome.designs[1]['applied'] and outcome.K_path[2] != outcome.K_path[1]
+    # The first gain is the Riccati gain of the linear fit of the first block, which is
+    # re-simulated here from the seed's generator.
+    from dc_designer.experiments.iterate import DIVERGENCE_BOUND, seed_rng
+    from dc_plant.model.simulation import simulate_closed_loop
+    model = settings.model()
+    run = simulate_closed_loop(model, np.zeros((1, 2)), 300, seed_rng(0, 0), x0=np.zeros(2),
+                               trials=1, bound=DIVERGENCE_BOUND)
+    K, _, _ = certainty_equivalence_gain(run.X[0, :-1], run.U[0], run.X[0, 1:], model.Q,
+                                         model.R)
+    np.testing.assert_allclose(outcome.K_path[1], K, rtol=1e-12)

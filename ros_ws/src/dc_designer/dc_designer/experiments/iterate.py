@@ -38,6 +38,7 @@ import time
 
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
 from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
+from dc_designer.core.identification import certainty_equivalence_gain
 from dc_designer.core.redesign import (designer_acceptance, FittedGain, publish_decision,
                                        redesign_step)
 from dc_designer.core.relaxations import relaxation_names
@@ -57,6 +58,7 @@ import numpy as np
 DIVERGENCE_BOUND = 100.0
 # The yardstick (docs/numerics.md) for the paper's example (``python tools/yardstick.py``:
 # 1000 trials of 500 steps, seed 0); quoted, not recomputed.
+BASELINES = ('none', 'ce', 'ce_once')
 YARDSTICK_K = (-0.1026, -1.7815)
 YARDSTICK_COST = 7.165
 TARGET_TOLERANCE = 0.10
@@ -103,6 +105,11 @@ class IterateSettings:
         The design's candidate models: the plant model's Jacobians, or a model learned at
         each redesign from the loop's recorded transitions (the plant model then only
         simulates the plant; the design gets its ``Q``, ``R``, ``V`` as settings).
+    baseline : {'none', 'ce', 'ce_once'}
+        ``'ce'``: instead of the SDP design, each redesign applies the certainty-equivalence
+        gain (one global linear least-squares model of the recorded transitions and its
+        Riccati gain; no hull, no regulariser, no acceptance test), re-fitted every time;
+        ``'ce_once'``: only the first redesign does, the gain then stays.
 
     """
 
@@ -125,6 +132,7 @@ class IterateSettings:
     max_divergence: float = DesignConfig.max_divergence
     publish_unproven: bool = False
     vertices: str = 'jacobians'
+    baseline: str = 'none'
 
     def design_config(self):
         """Return the design settings of every redesign."""
@@ -229,6 +237,24 @@ def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed, unproven=
     return (outcome.K if decision else None), record, float(elapsed)
 
 
+def _certainty_equivalence(X, U, X_next, model):
+    """Return ``(K or None, record, elapsed)`` of the naive baseline on the transitions."""
+    started = time.perf_counter()
+    known = np.all(np.isfinite(X_next), axis=1)
+    try:
+        K, _, _ = certainty_equivalence_gain(X[known], U[known], X_next[known], model.Q,
+                                             model.R)
+        reason = None if np.all(np.isfinite(K)) else 'a non-finite gain'
+    except ValueError as error:
+        K, reason = None, str(error)
+    applied = reason is None
+    record = {'status': 'optimal' if applied else 'bad_input', 'has_gain': applied,
+              'reason': reason, 'certified_scope': 'none', 'discarded': 0,
+              'n_samples': int(len(X)), 'applied': applied, 'basis': 'none',
+              'baseline': 'certainty_equivalence'}
+    return (K if applied else None), record, time.perf_counter() - started
+
+
 def run_seed(settings, index):
     """
     Run seed ``index``'s closed loop with its redesigns, reporting finished blocks.
@@ -275,6 +301,22 @@ def run_seed(settings, index):
                 X_all, U_all = X_all[-settings.window:], U_all[-settings.window:]
                 next_all = next_all[-settings.window:]
             seed = np.random.SeedSequence([settings.seed, index, 1, block]).generate_state(1)[0]
+            if settings.baseline != 'none':
+                if settings.baseline == 'ce_once' and block > 0:
+                    K_new, record, elapsed = None, {
+                        'status': 'skipped', 'has_gain': False, 'applied': False,
+                        'reason': 'ce_once: the first gain stays', 'basis': 'none',
+                        'certified_scope': 'none', 'discarded': 0,
+                        'n_samples': int(len(X_all))}, 0.0
+                else:
+                    K_new, record, elapsed = _certainty_equivalence(X_all, U_all, next_all,
+                                                                    model)
+                designs.append(record)
+                times.append(elapsed)
+                if K_new is not None:
+                    K, applied_at = K_new, recorded
+                report_progress(1)
+                continue
             K_new, record, elapsed = _redesign(
                 X_all, U_all, model, config, acceptance,
                 None if applied_at is None else recorded - applied_at, int(seed),
@@ -470,6 +512,11 @@ def build_parser():
                         help="the design's candidate models: the model's Jacobians, or a "
                         "model learned at each redesign from the loop's transitions (the "
                         '--model then only simulates the plant)')
+    parser.add_argument('--baseline', choices=BASELINES, default='none',
+                        help="'ce': the naive baseline instead of the design, re-fitted at "
+                        'every redesign (certainty equivalence: one linear least-squares '
+                        "model and its Riccati gain, applied as it is); 'ce_once': fitted "
+                        'at the first redesign only')
     parser.add_argument('--seed', type=integer(0), default=0,
                         help='base seed; seed i draws from SeedSequence([seed, i])')
     parser.add_argument('--workers', type=integer(1), default=1,
@@ -521,7 +568,7 @@ def settings_from_args(args, parser):
         backend=args.backend, window=args.window, seed=args.seed, accept=args.accept,
         accept_rollouts=args.accept_rollouts, accept_horizon=args.accept_horizon,
         max_divergence=args.max_divergence, publish_unproven=args.publish_unproven,
-        vertices=args.vertices)
+        vertices=args.vertices, baseline=args.baseline)
     try:
         settings.design_config()
         settings.acceptance()
