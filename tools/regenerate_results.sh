@@ -4,7 +4,7 @@
 # behind each figure; this script runs them all (or the topics given) in that order:
 #
 #   tools/regenerate_results.sh [reproduction] [sensitivity] [relaxations] [iterate] [speed]
-#                               [live_demo] [soak]
+#                               [live_demo] [soak] [learned]
 #
 # About 80 minutes on 2 cores for all of them. Run it on an otherwise idle machine (the speed
 # figures need one), after `make build`. DDS stays on this machine; every loop takes a ROS
@@ -20,7 +20,7 @@ DATA=docs/results/data
 FIGURES=docs/results
 mkdir -p "$DATA"
 topics=("$@")
-[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak)
+[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned)
 
 say() { echo "[$(date +%H:%M:%S)] $*"; }
 
@@ -127,6 +127,31 @@ live_demo() {
 soak() {
     say 'soak (make soak)'
     "$BIN/soak" --out "$DATA/soak.json" | tee "$DATA/soak.txt"
+}
+
+learned() {  # docs/results/learned.md: no plant equation in the design
+    say 'bench: the learned redesign beside the Jacobian redesign, 2000 pairs'
+    python -c "import dc_designer, json, sys
+from dc_designer.harness.bench import measure_learned_redesign
+json.dump(measure_learned_redesign(20), sys.stdout, indent=1)" > "$DATA/bench_learned.json"
+    for mode in strict soft; do
+        for vertices in jacobians learned; do
+            say "reproduce --mode $mode --vertices $vertices (1000 trials)"
+            "$BIN/reproduce" --mode "$mode" --vertices "$vertices" --trials 1000 --seed 0 \
+                --workers 2 --no-progress --json "$DATA/reproduce_${mode}_$vertices.json"
+        done
+    done
+    say 'reproduce --mode fixedpoint --vertices learned (50 trials)'
+    "$BIN/reproduce" --mode fixedpoint --vertices learned --trials 50 --seed 0 --workers 2 \
+        --no-progress --json "$DATA/reproduce_fixedpoint_learned_50.json"
+    iterate_run soft_accept_learned --relax soft --window 2000 --accept simulate \
+        --vertices learned --plot "$FIGURES/iterate_learned.png"
+    iterate_run ce --window 2000 --baseline ce
+    iterate_run ce_once --window 2000 --baseline ce_once
+    say 'live demo --vertices learned'
+    python tools/run_demo.py --vertices learned --json "$DATA/live_demo_learned.json" \
+        --plot "$FIGURES/live_demo_learned.png" --log-dir out/live_demo_learned_run \
+        | tee "$DATA/live_demo_learned.txt"
 }
 
 for topic in "${topics[@]}"; do
