@@ -117,6 +117,8 @@ def test_learned_vertices_take_q_r_v_from_the_settings_and_never_w():
         DesignConfig(vertices='learned', Q=np.eye(2), R=[1.0], V=[0.05], W=np.eye(2))
     with pytest.raises(ValueError, match='vertices: expected one of'):
         DesignConfig(vertices='fitted')
+    with pytest.raises(ValueError, match='relax: the scenario bound needs i.i.d. samples'):
+        DesignConfig(vertices='learned', Q=np.eye(2), R=[1.0], V=[0.05], relax='scenario')
 
 
 def test_design_cli_learns_from_a_file_and_refuses_without_weights(tmp_path, capsys):

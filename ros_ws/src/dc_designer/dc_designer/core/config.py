@@ -184,6 +184,11 @@ class DesignConfig:
         if self.W is not None:
             raise ValueError('W: with learned vertices W is the residual covariance of the '
                              'fit; expected it unset')
+        if self.relax == 'scenario':
+            raise ValueError('relax: the scenario bound needs i.i.d. samples, and learned '
+                             'vertices are %d models per recorded point (the fit and its '
+                             "refits); expected another relaxation than 'scenario'"
+                             % (int(self.learn_refits) + 1))
 
     def weights(self, model):
         """
