@@ -76,6 +76,7 @@ import numpy as np
 
 # Gaps whose median is the inferred nominal step (robust to jitter, resets and gaps).
 STEP_GAPS_KEPT = 101
+STEP_MEDIAN_EVERY = 16
 DEFAULT_STEP_TOLERANCE = 0.1
 
 Outcome = namedtuple('Outcome', ['kind', 'reason'])
@@ -213,6 +214,7 @@ class PairRecorder:
                              % (step_tolerance,))
         self.step_tolerance = float(step_tolerance)
         self._gaps = deque(maxlen=STEP_GAPS_KEPT)
+        self._gap_count = 0
         self._step_fixed = step_ns is not None
         self._step_ns = None if step_ns is None else int(step_ns)
         self._lock = threading.Lock()
@@ -504,7 +506,12 @@ class PairRecorder:
         gap = stamp - previous
         if not self._step_fixed:
             self._gaps.append(gap)
-            self._step_ns = int(np.median(self._gaps))
+            self._gap_count += 1
+            # The median every STEP_MEDIAN_EVERY gaps (and for the first ones): this runs
+            # for every state of a loop at kHz, and the nominal step moves slowly if at all.
+            if self._step_ns is None or self._gap_count <= STEP_MEDIAN_EVERY or \
+                    self._gap_count % STEP_MEDIAN_EVERY == 0:
+                self._step_ns = int(np.median(self._gaps))
         return abs(gap - self._step_ns) <= self.step_tolerance * self._step_ns
 
     def add_input(self, stamp_ns, u):
