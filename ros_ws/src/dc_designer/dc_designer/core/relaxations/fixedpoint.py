@@ -288,8 +288,10 @@ def _judged(problem, base, rounds, K, report):
     if scope is not None:
         # The prefix's hull vertices as data points, so that anyone can re-derive the
         # models and re-check the coverage (the closed-loop samples are not kept).
-        own['scope_vertex_points'] = {'X': data_X[scope.vertices].tolist(),
-                                      'U': data_U[scope.vertices].tolist()}
+        # A learned model names several candidates per point (member-major): point i mod N.
+        points = np.asarray(scope.vertices) % len(data_X)
+        own['scope_vertex_points'] = {'X': data_X[points].tolist(),
+                                      'U': data_U[points].tolist()}
     validation = validate_gain(model, K, np.zeros((1, model.n_x)), FIXEDPOINT_VALIDATION,
                                _seed(config, len(rounds.records), _VALIDATION_STREAM))
     judged = judged_on_points(base, K, Sigma, A_all, B_all, problem.weights, config,
