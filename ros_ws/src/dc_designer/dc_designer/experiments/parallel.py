@@ -152,10 +152,12 @@ def run_tasks(function, tasks, workers=1, progress=None):
             for future in done:
                 future.result()  # a task's exception surfaces here
             _drain(report_queue, update)
-        _drain(report_queue, update)
         results = [future.result() for future in futures]
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+    # A worker's counts go through its queue's feeder thread, which can still hold the last
+    # ones when its result is in; it flushes them as the worker exits, so drain after that.
+    _drain(report_queue, update)
     return results
