@@ -34,7 +34,9 @@ def stop_designer(loop):
 
 
 def samples(loop):
-    return int((loop.observer.diagnostics('dc_designer') or {}).get('samples', 0))
+    # A message that arrives after the call: the observer's newest one may be that of the
+    # designer stopped before a restart.
+    return counter(loop.diagnostics('dc_designer'), 'samples')
 
 
 def record(loop, at_least):
@@ -75,9 +77,9 @@ def resume_run(start_loop):
     run['aside2'] = wait_log(process, r'not resuming .* \((.*)\): set aside as (\S+);', 60.0)
     run['run_line2'] = wait_log(process, r'recording run (\d+)', 10.0).group(1)
     record(loop, 50)
-    run['samples_after_aside'] = counter(loop.diagnostics('dc_designer'), 'samples')
     stop_designer(loop)
     run['record3'] = stored_record(output_dir)
+    run['dataset3'] = load_dataset(os.path.join(output_dir, 'dataset.npz'))
     # 3. resume: never, with the parameters of the data set on disk: set aside anyway.
     process = loop.restart('designer', 'never', params=dict(other, resume='never'))
     run['aside3'] = wait_log(process, r'not resuming .* \((.*)\): set aside as (\S+);', 60.0)
@@ -118,7 +120,12 @@ class TestResume:
         why, aside = resume_run['aside2'].group(1), resume_run['aside2'].group(2)
         assert why == 'it was recorded with another weights'
         assert resume_run['run_line2'] == '1'
-        assert resume_run['samples_after_aside'] < resume_run['persisted1']
+        # Recorded afresh: nothing from before the restart (the count of pairs that arrive
+        # before a read races with the loop; the stamps do not).
+        data, before = resume_run['dataset3'], resume_run['record2'].runs[-1]
+        assert int(data['stamps'][0]) > before['last_stamp']
+        assert int(data['counter_samples']) == data['X'].shape[0] == \
+            resume_run['record3'].runs[0]['pairs']
         assert [run['run'] for run in resume_run['record3'].runs] == [1]
         assert resume_run['record3'].identity['weights']['W'] == [[0.05, 0.0], [0.0, 0.05]]
         assert aside in resume_run['set_aside']

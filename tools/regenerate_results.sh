@@ -130,7 +130,7 @@ soak() {
 }
 
 learned() {  # docs/results/learned.md: no plant equation in the design
-    say 'bench: the learned redesign beside the Jacobian redesign, 2000 pairs'
+    say 'bench: the learned redesign beside the Jacobian redesign, 2500 pairs of a loop record'
     python -c "import dc_designer, json, sys
 from dc_designer.harness.bench import measure_learned_redesign
 json.dump(measure_learned_redesign(20), sys.stdout, indent=1)" > "$DATA/bench_learned.json"

@@ -1,8 +1,10 @@
 """Convex hull vertices against an independent LP membership test."""
 
+from dc_designer.core import hull
 from dc_designer.core.hull import hull_vertex_indices, in_hull_lp
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull, QhullError
 
 
 def assert_is_vertex_set(points, indices):
@@ -70,3 +72,28 @@ def test_bad_points_refused():
         hull_vertex_indices(np.zeros((0, 3)))
     with pytest.raises(ValueError, match='finite'):
         hull_vertex_indices(np.array([[0.0, np.nan]]))
+
+
+def test_the_joggled_fallback_when_qhull_refuses(monkeypatch):
+    """Qhull's precision error (forced here) falls back to the joggled hull: the same set."""
+    rng = np.random.default_rng(8)
+    points = np.concatenate([rng.normal(size=(300, 4)), np.zeros((300, 2))], axis=1)
+    points = np.concatenate([points, points[:40]])  # duplicates: one of each is kept
+    expected = hull_vertex_indices(points)
+    calls = []
+
+    def refusing(coords, qhull_options=None):
+        calls.append(qhull_options)
+        if qhull_options is None:
+            raise QhullError('QH6271 qhull precision error (forced by the test)')
+        return ConvexHull(coords, qhull_options=qhull_options)
+
+    monkeypatch.setattr(hull, 'ConvexHull', refusing)
+    indices = hull_vertex_indices(points)
+    assert calls == [None, 'QJ']
+    # The same points (Qhull may represent a duplicate by either index; the fallback by the
+    # first).
+    np.testing.assert_array_equal(np.unique(points[indices], axis=0),
+                                  np.unique(points[expected], axis=0))
+    assert np.all(indices < 300)
+    assert_is_vertex_set(points, indices)

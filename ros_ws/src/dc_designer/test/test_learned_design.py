@@ -139,6 +139,7 @@ def test_design_cli_learns_from_a_file_and_refuses_without_weights(tmp_path, cap
 
 @pytest.mark.parametrize('degree', [1, 2, 3])
 def test_the_learned_hull_from_its_candidates_is_the_hull_of_every_model(degree):
+    """Up to degree 2 from the candidates; from degree 3 every model is searched."""
     from dc_designer.core.design import hull_candidates, hull_of_models, model_vertices
     from dc_designer.core.identification import bootstrap_fits, fit_transitions, LearnedModel
     model = make_model('paper_example')
@@ -151,7 +152,9 @@ def test_the_learned_hull_from_its_candidates_is_the_hull_of_every_model(degree)
     X_far = np.concatenate([X, 3.0 * X[:50]])
     U_far = np.concatenate([U, 3.0 * U[:50]])
     A, B = model_vertices(learned, X_far, U_far, 'dc')
-    fast = hull_of_models(A, B, hull_candidates(learned, X_far, U_far, 'dc'))
+    candidates = hull_candidates(learned, X_far, U_far, 'dc')
+    assert (candidates is None) == (degree == 3)
+    fast = hull_of_models(A, B, candidates)
     slow = hull_of_models(A, B)
     points = np.concatenate([A.reshape(len(A), -1), B.reshape(len(B), -1)], axis=1)
     # The same vertex set (as points: duplicates may be represented by either index).

@@ -125,8 +125,8 @@ def hull_candidates(model, X, U, formulation):
     """
     Return indices into :func:`model_vertices` that include every hull vertex, or ``None``.
 
-    ``None`` (search them all) but for a learned model, which knows where its vertices can
-    be (:meth:`~dc_designer.core.identification.LearnedModel.hull_candidates`).
+    ``None`` (search them all) but for a learned model of degree 1 or 2, which knows where
+    its vertices can be (:meth:`~dc_designer.core.identification.LearnedModel.hull_candidates`).
     """
     method = getattr(model, 'hull_candidates', None)
     return None if method is None or formulation == 'lqr' else method(X, U)

@@ -8,7 +8,11 @@ span (SVD of the centred cloud), and the hull is taken there:
 
 * rank 0 (all points equal): one vertex;
 * rank 1 (collinear): the two extreme points along the line;
-* rank r >= 2: ``scipy.spatial.ConvexHull`` in r dimensions.
+* rank r >= 2: ``scipy.spatial.ConvexHull`` in r dimensions; should Qhull's precision
+  checks still fail (a nearly flat cloud the rank test kept), the hull of the distinct points
+  joggled by Qhull's ``QJ`` (a vertex it can miss lies within the joggle, about ``1e-11`` of
+  the cloud's extent, of that hull: far inside the SDP solver's tolerances, and every
+  certificate is checked at every point independently).
 
 Only the vertices enter the SDPs: the vertex LMI is affine in ``(A, B)``
 (``docs/numerics.md``), so it holds on the whole hull when it holds at the vertices.
@@ -71,12 +75,26 @@ def hull_vertex_indices(points, rel_tol=1e-9):
         line = coords[:, 0]
         return np.unique([int(np.argmin(line)), int(np.argmax(line))])
     try:
-        hull = ConvexHull(coords)
-        return np.sort(hull.vertices.astype(int))
+        return np.sort(ConvexHull(coords).vertices.astype(int))
     except QhullError:
-        # Nearly degenerate in a way the rank test did not catch: fall back to the exact
-        # (slower) extreme-point test, one LP per point.
-        return extreme_point_indices_lp(coords)
+        return joggled_hull_vertex_indices(points, coords)
+
+
+def joggled_hull_vertex_indices(points, coords):
+    """
+    Return the hull vertex indices from the distinct ``points`` joggled by Qhull (``QJ``).
+
+    The fallback of :func:`hull_vertex_indices` when Qhull's precision checks fail:
+    joggling always yields a simplicial hull, in time like the plain one's (an LP per point
+    would take minutes for the tens of thousands of models of a learned inclusion).
+    Duplicates are removed first, so that one representative of each is a candidate.
+    """
+    _, first = np.unique(points, axis=0, return_index=True)
+    first = np.sort(first)
+    if first.shape[0] <= coords.shape[1] + 1:
+        return first
+    hull = ConvexHull(coords[first], qhull_options='QJ')
+    return np.sort(first[hull.vertices.astype(int)])
 
 
 def in_hull_lp(vertices, point, tol=1e-9):
@@ -100,16 +118,3 @@ def in_hull_lp(vertices, point, tol=1e-9):
     result = linprog(cost, A_eq=A_full, b_eq=b_eq, bounds=[(0, None)] * (m + 2 * n_eq),
                      method='highs')
     return bool(result.status == 0 and result.fun <= tol * scale * n_eq)
-
-
-def extreme_point_indices_lp(points, tol=1e-9):
-    """Return the indices of points not in the hull of the others (one LP per point)."""
-    points = np.asarray(points, dtype=float)
-    keep = []
-    _, first = np.unique(points, axis=0, return_index=True)
-    for index in np.sort(first):
-        others = np.delete(points, index, axis=0)
-        others = others[np.any(others != points[index], axis=1)]
-        if others.shape[0] == 0 or not in_hull_lp(others, points[index], tol):
-            keep.append(int(index))
-    return np.array(keep, dtype=int)

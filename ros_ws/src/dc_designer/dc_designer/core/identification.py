@@ -460,26 +460,25 @@ class LearnedModel(PlantModel):
 
     def hull_candidates(self, X, U):
         """
-        Return indices into :meth:`candidate_models` that include every hull vertex.
+        Return indices into :meth:`candidate_models` that include every hull vertex, or ``None``.
 
         A member's Jacobian at ``z`` is its polynomial's at the projection ``z_c`` on the
         box. Up to degree 2 that is affine in ``z_c``, so the hull of a member's models is
         the image of the hull of the ``z_c``: its vertices are among the images of those
-        points' hull vertices (found once, in the ``n_x + n_u`` dimensions of ``z``). From
-        degree 3 each member's hull is searched (the hull of a union is that of the union
-        of the parts' vertices).
+        points' hull vertices (found once, in the ``n_x + n_u`` dimensions of ``z``).
+
+        From degree 3 ``None``: search every model. A member's Jacobians then lie on a
+        curved surface, where nearly every point is a vertex of that member's own hull and
+        Qhull takes seconds per member (8 to 28 s each at 2,500 transitions of the paper's
+        example); most of them are inside the union's hull, which Qhull finds directly in
+        0.3 s (1.5 s at 20,000 transitions).
         """
+        if self.fitted.library.degree > 2:
+            return None
         Z = np.concatenate([np.atleast_2d(X), np.atleast_2d(U)], axis=1)
         n = Z.shape[0]
-        if self.fitted.library.degree <= 2:
-            base = hull_vertex_indices(np.clip(Z, self.fitted.z_low, self.fitted.z_high))
-            return np.concatenate([index * n + base for index in range(self.n_members)])
-        parts = []
-        for index, member in enumerate(self.members):
-            A, B = member.boundary_jacobians(X, U)
-            points = np.concatenate([A.reshape(n, -1), B.reshape(n, -1)], axis=1)
-            parts.append(index * n + hull_vertex_indices(points))
-        return np.concatenate(parts)
+        base = hull_vertex_indices(np.clip(Z, self.fitted.z_low, self.fitted.z_high))
+        return np.concatenate([index * n + base for index in range(self.n_members)])
 
     @property
     def n_members(self):

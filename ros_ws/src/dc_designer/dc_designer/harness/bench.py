@@ -100,7 +100,9 @@ QUICK_SCALING_SAMPLES = (500, 5000)
 SCALING_STATE_DIMS = (2, 6, 12)
 QUICK_SCALING_STATE_DIMS = (2, 6)
 SCALING_VERTICES = 40
-LEARNED_PAIRS = 2000
+LEARNED_PAIRS = 2500
+# The live loop's divergence bound (tests/test_learned_loop.py): resets every few hundred steps.
+LEARNED_BOUND = 4.0
 LEARNED_REPEATS = 20
 
 LOOP_STEPS = 20000
@@ -307,16 +309,29 @@ def measure_redesign(repeats, cvxpy_repeats, model=None):
     return out
 
 
-def learned_dataset(n_pairs=LEARNED_PAIRS, seed=DATASET_SEED, scale=DATASET_SCALE):
+def learned_dataset(n_pairs=LEARNED_PAIRS, seed=DATASET_SEED, bound=LEARNED_BOUND):
     """
-    Return ``X, U, X_next`` of the paper example: ``n_pairs`` transitions from i.i.d. points.
+    Return ``X, U, X_next`` of the paper example as the live loop records them.
 
-    ``X, U`` as :func:`paper_dataset`; each successor ``f(x, u) + w``, ``w ~ N(0, W)``.
+    The open loop ``u = v``, ``v ~ N(0, V)`` (the live loop's ``K0 = 0``) with process noise
+    ``W``, from ``x = 0``, reset to ``x = 0`` when ``|x|_inf >= bound`` (the plant node's
+    ``on_divergence: reset``): the pair before a reset has no successor (a NaN row). On
+    such a record the cross-validation picks degree 3, whose hull search is the costly one.
     """
     model = make_model('paper_example')
-    X, U = paper_dataset(n_pairs, seed, scale)
-    noise = np.random.default_rng([seed, 1]).standard_normal(X.shape)
-    return X, U, model.step(X, U, noise @ np.linalg.cholesky(model.W).T)
+    rng = np.random.default_rng([seed, 2])
+    V_root, W_root = np.linalg.cholesky(model.V), np.linalg.cholesky(model.W)
+    X, U = np.zeros((n_pairs, model.n_x)), np.zeros((n_pairs, model.n_u))
+    X_next = np.full((n_pairs, model.n_x), np.nan)
+    x = np.zeros(model.n_x)
+    for t in range(n_pairs):
+        X[t], U[t] = x, V_root @ rng.standard_normal(model.n_u)
+        x = model.step(x[None], U[t][None], (W_root @ rng.standard_normal(model.n_x))[None])[0]
+        if np.max(np.abs(x)) >= bound:
+            x = np.zeros(model.n_x)
+        else:
+            X_next[t] = x
+    return X, U, X_next
 
 
 def measure_learned_redesign(repeats, n_pairs=LEARNED_PAIRS):
