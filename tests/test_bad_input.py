@@ -234,7 +234,8 @@ BAD_STARTUP = [
      "model: model 'dc_plant.examples.pendulum:DampedPendulum': constructing it with "
      "model_params {'mass': -1.0} raised ValueError: mass: expected a positive number"),
     ('designer', {'vertices': 'learned'},
-     'Q, R, V: learned vertices take the weights from the settings'),
+     'Q: learned vertices take the weights from the settings (the data carry no cost); '
+     'expected Q, R and V set but Q, R, V are unset'),
     ('designer', {'Q': [1.0, 2.0, 0.0, 1.0]}, 'Q: expected a symmetric matrix'),
     ('designer', {'R': [-1.0]}, 'R: expected a positive definite matrix'),
     ('designer', {'W': [1.0, 0.0, 0.0, -1.0]}, 'W: expected a positive semidefinite'),

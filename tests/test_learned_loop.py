@@ -6,8 +6,9 @@ a model class that cannot be imported: with learned vertices it is never loaded,
 sizes come from the data. The paper example runs from ``K0 = 0`` with a low divergence bound
 and ``on_divergence: reset``, so the plant resets often (skipping one step number and
 sending its first state after a reset without ``effort``). Checked: the redesign answers
-with a model learned from the recorded transitions; no transition spans a reset (every pair
-before a stamp gap has no successor, every other pair's successor is the next state); a
+with a model learned from the recorded transitions; no transition spans a reset (every pair's
+successor is the next pair's state, or, before a stamp gap, none or the one state between
+them: the plant's one step from the pair, never the state the plant restarted from); a
 published gain reaches the controller.
 """
 
@@ -15,6 +16,7 @@ import json
 import os
 
 from dc_designer.recording.datafiles import load_dataset
+from dc_plant.model.models import make_model
 import numpy as np
 from probes import controller_gain
 import pytest
@@ -77,9 +79,18 @@ class TestLearnedRedesign:
         step = int(np.median(np.diff(stamps)))
         gaps = np.flatnonzero(np.diff(stamps) != step)
         assert len(gaps) >= 2, 'no reset in the recorded pairs'
-        assert np.all(np.isnan(X_next[gaps])), 'a transition spans a reset'
         linked = np.setdiff1d(np.arange(len(stamps) - 1), gaps)
         np.testing.assert_array_equal(X_next[linked], X[linked + 1])
+        # Before a gap, the successor is known when the state one step on arrived but made
+        # no pair: the input applied to it is read from the next state's effort, and the
+        # plant restarted instead of publishing that one. It is then the plant's step from
+        # the pair (noise within 6 sigma of W), not the state after the gap.
+        known = gaps[~np.isnan(X_next[gaps, 0])]
+        assert not np.any(np.all(X_next[known] == X[known + 1], axis=1)), \
+            'a transition spans a reset'
+        plant = make_model('paper_example')
+        residuals = X_next[known] - plant.drift(X[known], data['U'][known])
+        assert np.all(np.abs(residuals) < 6.0 * np.sqrt(np.diag(plant.W))), residuals
 
     def test_a_published_gain_reaches_the_controller(self, learned_run):
         body = learned_run['body']

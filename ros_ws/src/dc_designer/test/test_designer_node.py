@@ -306,8 +306,9 @@ def test_learned_vertices_need_the_weights(ros_context, tmp_path):
                   Parameter('output_dir', value=str(tmp_path))]
     with pytest.raises(ParameterError) as caught:
         DesignerNode(context=ros_context, parameter_overrides=parameters)
-    assert caught.value.name == 'Q, R, V'
+    assert caught.value.name == 'Q'
     assert 'learned vertices take the weights from the settings' in str(caught.value)
+    assert 'Q, R, V are unset' in str(caught.value)
 
 
 def test_redesign_with_too_few_samples_publishes_nothing(make_designer, driver, tmp_path):

@@ -111,7 +111,8 @@ def test_bad_transitions_are_refused_with_the_reason_and_no_gain(change, message
 
 
 def test_learned_vertices_take_q_r_v_from_the_settings_and_never_w():
-    with pytest.raises(ValueError, match='Q, V: learned vertices take the weights'):
+    with pytest.raises(ValueError, match='Q: learned vertices take the weights .* but Q, V '
+                                         'are unset'):
         DesignConfig(vertices='learned', R=[1.0])
     with pytest.raises(ValueError, match='W: with learned vertices W is the residual'):
         DesignConfig(vertices='learned', Q=np.eye(2), R=[1.0], V=[0.05], W=np.eye(2))
@@ -160,3 +161,26 @@ def test_the_learned_hull_from_its_candidates_is_the_hull_of_every_model(degree)
     # The same vertex set (as points: duplicates may be represented by either index).
     assert {tuple(row) for row in np.round(points[fast], 12)} == \
         {tuple(row) for row in np.round(points[slow], 12)}
+
+
+@pytest.mark.parametrize('relax', ['soft', 'trim'])
+def test_a_relaxed_learned_certificate_names_the_learned_inclusion(relax):
+    """The scope a relaxation's judgement writes says which models it was proved on."""
+    from dc_designer.core.design import (_checked, hull_candidates, hull_of_models,
+                                         learned_model_for, model_vertices,
+                                         RelaxationProblem)
+    from dc_designer.core.relaxations import load_relaxation
+    model = make_model('linear', A=A_TRUE.tolist(), B=B_TRUE.tolist())
+    X, U, X_next = transitions(model, 1000, seed=9)
+    config = learned_config(model, formulation='robust', gamma=0.0, relax=relax)
+    strict = design_from_data(X, U, None, config, X_next=X_next)
+    learned = learned_model_for(X, U, X_next, config)
+    X, U, stats, weights = _checked(X, U, learned, config)
+    A_all, B_all = model_vertices(learned, X, U, config.formulation)
+    indices = hull_of_models(A_all, B_all, hull_candidates(learned, X, U, 'robust'))
+    problem = RelaxationProblem(X=X, U=U, model=learned, config=config, stats=stats,
+                                weights=weights, A_all=A_all, B_all=B_all,
+                                hull_indices=indices, started=0.0)
+    result = load_relaxation(relax).design(problem, strict)
+    assert result.certified, result.reason
+    assert 'learned inclusion' in result.scope.text, result.scope

@@ -178,9 +178,11 @@ class DesignConfig:
             return
         missing = [name for name in ('Q', 'R', 'V') if getattr(self, name) is None]
         if missing:
+            # Named by the first one unset (a parameter error names one parameter).
             raise ValueError('%s: learned vertices take the weights from the settings (the '
-                             'data carry no cost); expected %s' % (', '.join(missing),
-                                                                   ', '.join(missing)))
+                             'data carry no cost); expected Q, R and V set but %s %s unset'
+                             % (missing[0], ', '.join(missing),
+                                'is' if len(missing) == 1 else 'are'))
         if self.W is not None:
             raise ValueError('W: with learned vertices W is the residual covariance of the '
                              'fit; expected it unset')

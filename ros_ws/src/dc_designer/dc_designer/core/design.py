@@ -400,7 +400,8 @@ def design_on_points(problem, keep, stats=None):
     return replace(result, vertex_indices=vertices), vertices
 
 
-def judged_on_points(result, K, Sigma, A, B, weights, config, data='recorded'):
+def judged_on_points(result, K, Sigma, A, B, weights, config, data='recorded',
+                     inclusion='sampled-Jacobian inclusion'):
     """
     Return ``result`` with the gain ``K``, judged with ``Sigma`` at every point's model.
 
@@ -423,10 +424,13 @@ def judged_on_points(result, K, Sigma, A, B, weights, config, data='recorded'):
         Tolerance, margin and the coverage minimum.
     data : str
         What the points are (:data:`dc_designer.core.evidence.COVERAGE_DATA`).
+    inclusion : str
+        What the models form, as the scope names it (:func:`inclusion_of`).
 
     """
     certificate, whole, coverage = verdict_at_points(K, Sigma, A, B, weights, config, data)
-    scope = full_hull_scope(len(hull_of_models(A, B)), len(A)) if whole else NO_SCOPE
+    scope = (full_hull_scope(len(hull_of_models(A, B)), len(A), inclusion) if whole
+             else NO_SCOPE)
     return replace(
         result, status='optimal', K=K, Sigma=Sigma, certified=whole, scope=scope,
         lyapunov_scope=coverage, max_spectral_radius=certificate.max_spectral_radius,

@@ -28,7 +28,8 @@ import math
 from typing import Optional
 
 from dc_designer.core.certificate import lyapunov_margins
-from dc_designer.core.design import design_on_points, judged_on_points, relaxation_report
+from dc_designer.core.design import (design_on_points, inclusion_of, judged_on_points,
+                                     relaxation_report)
 from dc_designer.core.moments import mahalanobis_depth
 from dc_designer.core.relaxations.trim import trim_core, TrimDetails
 from dc_designer.core.scope import largest_feasible_prefix
@@ -178,7 +179,8 @@ def design(problem, strict):
                               discarded_point_indices=tuple(int(i) for i in discarded),
                               core=None if grew else core_details)
     result = judged_on_points(result, result.K, result.Sigma, problem.A_all, problem.B_all,
-                              problem.weights, problem.config)
+                              problem.weights, problem.config,
+                              inclusion=inclusion_of(problem.model))
     return replace(result, discarded=int(discarded.size),
                    max_violation=float(max(0.0, -np.min(margins))) if violated else 0.0,
                    relaxation_report=relaxation_report(problem, strict, result.K, details))

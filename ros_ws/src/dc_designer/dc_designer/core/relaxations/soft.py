@@ -20,8 +20,8 @@ from dataclasses import dataclass, replace
 from typing import Optional
 
 from dc_designer.core.certificate import lyapunov_margins
-from dc_designer.core.design import (judged_on_points, relaxation_report, solve_vertices,
-                                     unsolved_reason)
+from dc_designer.core.design import (inclusion_of, judged_on_points, relaxation_report,
+                                     solve_vertices, unsolved_reason)
 from dc_designer.core.moments import design_covariance, jeffreys_divergence
 from dc_designer.core.results import DesignResult, failed_design, Timings
 from dc_designer.core.scope import certify_gain_scope
@@ -126,7 +126,8 @@ def design(problem, strict):
     # Without a prefix of its own, the gain is judged with the soft problem's Sigma.
     Sigma = result.Sigma if gain_scope is None else gain_scope.Sigma
     judged = judged_on_points(result, soft.K, Sigma, problem.A_all, problem.B_all,
-                              problem.weights, problem.config)
+                              problem.weights, problem.config,
+                              inclusion=inclusion_of(problem.model))
     if gain_scope is not None:
         details = replace(details, scope_point_count=int(gain_scope.points.size))
     # Soft LMIs keep every vertex: nothing is discarded.

@@ -12,7 +12,8 @@ of all the data, so the design conforms to the distribution the current gain pro
 
 from dataclasses import dataclass, replace
 
-from dc_designer.core.design import design_on_points, judged_on_points, relaxation_report
+from dc_designer.core.design import (design_on_points, inclusion_of, judged_on_points,
+                                     relaxation_report)
 from dc_designer.core.moments import mahalanobis_depth
 from dc_designer.core.results import without_gain
 from dc_designer.core.scope import largest_feasible_prefix
@@ -70,6 +71,7 @@ def design(problem, strict):
     result, details = trim_core(problem)
     if result.has_gain:
         result = judged_on_points(result, result.K, result.Sigma, problem.A_all,
-                                  problem.B_all, problem.weights, problem.config)
+                                  problem.B_all, problem.weights, problem.config,
+                                  inclusion=inclusion_of(problem.model))
     return replace(result, relaxation_report=relaxation_report(problem, strict, result.K,
                                                                details))
