@@ -211,8 +211,9 @@ class TestBadMessages:
 
 # (role, parameters, text the log must contain: the parameter and what was expected)
 BAD_STARTUP = [
-    ('plant', {'model': 'pendulum'}, "model: expected one of 'linear', 'paper_example', or a "
-     "class 'package.module:ClassName' but found 'pendulum'"),
+    ('plant', {'model': 'pendulum'},
+     "model: expected one of 'linear', 'paper_actuator', 'paper_example', or a class "
+     "'package.module:ClassName' but found 'pendulum'"),
     ('plant', {'model': 'linear', 'linear.A': [1.0, 0.0, 0.0], 'linear.B': [0.0, 1.0]},
      'linear.A: expected n_x*n_x values'),
     ('plant', {'W': [1.0, 2.0, 0.0, 1.0]}, 'W: expected a symmetric matrix'),
@@ -225,8 +226,9 @@ BAD_STARTUP = [
     ('controller', {'n_u': 2, 'K': [0.0] * 4, 'V': [1.0, 2.0, 0.0, 1.0]},
      'V: expected a symmetric matrix'),
     ('controller', {'gain_bound': -1.0}, 'gain_bound: expected a positive finite number'),
-    ('designer', {'model': 'pendulum'}, "model: expected one of 'linear', 'paper_example', or a "
-     "class 'package.module:ClassName' but found 'pendulum'"),
+    ('designer', {'model': 'pendulum'},
+     "model: expected one of 'linear', 'paper_actuator', 'paper_example', or a class "
+     "'package.module:ClassName' but found 'pendulum'"),
     ('designer', {'model': 'no_such_package.models:Arm'},
      "model: model 'no_such_package.models:Arm': cannot import module 'no_such_package.models'"),
     ('plant', {'model': 'dc_plant.examples.pendulum:DampedPendulum',

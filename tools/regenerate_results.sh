@@ -4,7 +4,7 @@
 # behind each figure; this script runs them all (or the topics given) in that order:
 #
 #   tools/regenerate_results.sh [reproduction] [sensitivity] [relaxations] [iterate] [speed]
-#                               [live_demo] [soak] [learned]
+#                               [live_demo] [soak] [learned] [second_plant]
 #
 # About 80 minutes on 2 cores for all of them. Run it on an otherwise idle machine (the speed
 # figures need one), after `make build`. DDS stays on this machine; every loop takes a ROS
@@ -20,7 +20,7 @@ DATA=docs/results/data
 FIGURES=docs/results
 mkdir -p "$DATA"
 topics=("$@")
-[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned)
+[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned second_plant)
 
 say() { echo "[$(date +%H:%M:%S)] $*"; }
 
@@ -129,8 +129,24 @@ soak() {
     "$BIN/soak" --out "$DATA/soak.json" | tee "$DATA/soak.txt"
 }
 
+second_plant() {  # docs/results/second_plant.md: the 4-state paper_actuator benchmark
+    say 'yardstick of paper_actuator (multi-start Nelder-Mead from K0 = 0)'
+    python tools/yardstick.py --model paper_actuator \
+        --json "$DATA/yardstick_paper_actuator.json" | tee "$DATA/yardstick_paper_actuator.txt"
+    local K cost
+    K=$(python -c "import json; print(','.join('%.4f' % k for k in json.load(open(
+'$DATA/yardstick_paper_actuator.json'))['K'][0]))")
+    cost=$(python -c "import json; print('%.3f' % json.load(open(
+'$DATA/yardstick_paper_actuator.json'))['cost'])")
+    local plant=(--model paper_actuator --k0 0,0,0,0 "--yardstick-k=$K" --yardstick-cost "$cost")
+    iterate_run soft_accept_actuator "${plant[@]}" --relax soft --window 2000 \
+        --accept simulate --plot "$FIGURES/iterate_actuator.png"
+    iterate_run ce_actuator "${plant[@]}" --window 2000 --baseline ce
+    iterate_run ce_once_actuator "${plant[@]}" --window 2000 --baseline ce_once
+}
+
 learned() {  # docs/results/learned.md: no plant equation in the design
-    say 'bench: the learned redesign beside the Jacobian redesign, 2500 pairs of a loop record'
+    say 'bench: the learned redesign beside the Jacobian redesign, 2000 pairs of a loop record'
     python -c "import dc_designer, json, sys
 from dc_designer.harness.bench import measure_learned_redesign
 json.dump(measure_learned_redesign(20), sys.stdout, indent=1)" > "$DATA/bench_learned.json"

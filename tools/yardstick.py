@@ -1,33 +1,69 @@
 """
-Compute the yardstick (docs/numerics.md) for the paper's example and print it.
+Compute the yardstick (docs/numerics.md §10) of a built-in plant and print it.
 
-Usage: ``python tools/yardstick.py [--json FILE]`` (about a minute on 2 cores).
+Usage: ``python tools/yardstick.py [--model NAME] [--k0 K] [--json FILE]``.
+
+``paper_example`` (the default): the K-plane grid and Nelder-Mead (about a minute on 2
+cores). Any other model: multi-start Nelder-Mead from ``--k0`` (default zeros) with the
+budget of :func:`~dc_designer.experiments.yardstick.find_yardstick_multistart` (about 10
+minutes for ``paper_actuator``). Beside the yardstick it reports, on the same 1000 trials,
+the stability of ``K0`` and of the Riccati gain of the linearisation at the origin.
 """
 
 import argparse
 import json
 import sys
 
-from dc_designer.experiments.yardstick import find_yardstick
-from dc_plant.model.models import make_model
+from dc_designer.experiments.yardstick import (find_yardstick, find_yardstick_multistart,
+                                               gain_stability)
+from dc_plant.model.models import make_model, MODELS
+import numpy as np
+import scipy.linalg
+
+
+def origin_riccati_gain(model):
+    """Return the LQR gain of the linearisation at ``x = 0, u = 0`` (``u = K x``)."""
+    A, B = model.jacobians(np.zeros(model.n_x), np.zeros(model.n_u))
+    P = scipy.linalg.solve_discrete_are(A, B, model.Q, model.R)
+    return -np.linalg.solve(model.R + B.T @ P @ B, B.T @ P @ A)
 
 
 def main():
     """Run the search and print the result."""
     parser = argparse.ArgumentParser(description='best fixed linear gain by direct search')
+    parser.add_argument('--model', choices=sorted(MODELS.keys() - {'linear'}),
+                        default='paper_example')
+    parser.add_argument('--k0', help='multi-start search: the stated gain, comma-separated '
+                                     '(default zeros)')
     parser.add_argument('--json', help='write the result here')
     parser.add_argument('--seed', type=int, default=0)
     args = parser.parse_args()
-    result = find_yardstick(make_model('paper_example'), seed=args.seed,
-                            progress=lambda text: print(text, file=sys.stderr, flush=True))
-    print('yardstick: K = [%.4f, %.4f], median cost %.4f over %d trials of %d steps '
-          '(seed %d, %d evaluations, %.0f s; %.0f %% of the grid stable in every trial)'
-          % (result.K[0, 0], result.K[0, 1], result.cost, result.trials, result.steps,
-             result.seed, result.evaluations, result.elapsed_s,
-             100 * result.grid['stable_fraction']))
+    model = make_model(args.model)
+
+    def progress(text):
+        print(text, file=sys.stderr, flush=True)
+
+    K0 = (np.zeros((model.n_u, model.n_x)) if args.k0 is None else
+          np.array([float(v) for v in args.k0.split(',')]).reshape(model.n_u, model.n_x))
+    if args.model == 'paper_example':
+        result = find_yardstick(model, seed=args.seed, progress=progress)
+    else:
+        result = find_yardstick_multistart(model, K0, seed=args.seed, progress=progress)
+    out = dict(result.to_json_dict(), model=args.model)
+    for name, K in (('K0', K0), ('origin_riccati', origin_riccati_gain(model))):
+        fraction, cost = gain_stability(model, K, result.trials, result.steps, args.seed)
+        out[name] = {'K': np.asarray(K).tolist(), 'stable_fraction': fraction,
+                     'median_cost_stable': cost if np.isfinite(cost) else None}
+    print('%s yardstick: K = %s, median cost %.4f over %d trials of %d steps (seed %d, '
+          '%d evaluations, %.0f s)'
+          % (args.model, np.round(result.K, 4).tolist(), result.cost, result.trials,
+             result.steps, result.seed, result.evaluations, result.elapsed_s))
+    for name in ('K0', 'origin_riccati'):
+        print('%s: K = %s, stable in %.1f %% of the trials'
+              % (name, np.round(out[name]['K'], 4).tolist(), 100 * out[name]['stable_fraction']))
     if args.json:
         with open(args.json, 'w') as handle:
-            json.dump(result.to_json_dict(), handle, indent=2)
+            json.dump(out, handle, indent=2)
 
 
 if __name__ == '__main__':

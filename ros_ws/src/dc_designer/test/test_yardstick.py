@@ -25,3 +25,33 @@ def test_search_beats_every_grid_point_it_saw():
     for k1 in np.linspace(-0.3, 0.1, 3):
         for k2 in np.linspace(-2.2, -1.0, 4):
             assert result.cost <= gain_cost(model, [k1, k2], trials=40, seed=5) + 1e-12
+
+
+def test_multistart_search_on_a_linear_plant_finds_the_riccati_gain():
+    """With no nonlinearity, the best fixed gain is the LQR gain (up to the trials' noise)."""
+    import scipy.linalg
+    from dc_designer.experiments.yardstick import find_yardstick_multistart
+    A, B = np.array([[1.05, 0.1], [0.0, 0.9]]), np.array([[0.0], [0.1]])
+    model = make_model('linear', A=A, B=B, Q=np.eye(2), R=np.eye(1), W=0.01 * np.eye(2),
+                       V=[[1e-4]])
+    P = scipy.linalg.solve_discrete_are(A, B, model.Q, model.R)
+    K_lqr = -np.linalg.solve(model.R + B.T @ P @ B, B.T @ P @ A)
+    # K0 = 0 diverges (A is unstable): the penalised first stage has to leave it.
+    assert gain_cost(model, np.zeros((1, 2)), trials=100, seed=4) == float('inf')
+    result = find_yardstick_multistart(model, np.zeros((1, 2)), starts=2, start_scale=1.0,
+                                       screen_trials=100, screen_evaluations=120, refine=1,
+                                       refine_evaluations=120, trials=100, seed=4)
+    assert result.grid['stable_starts'] >= 1 and result.evaluations <= 2 * 121 + 120
+    lqr_cost = gain_cost(model, K_lqr, trials=100, seed=4)
+    assert result.cost <= 1.01 * lqr_cost
+    np.testing.assert_allclose(result.K, K_lqr, atol=0.25 * np.abs(K_lqr).max())
+
+
+def test_the_penalised_cost_ranks_more_stable_gains_lower():
+    from dc_designer.experiments.yardstick import penalised_cost, UNSTABLE_PENALTY
+    model = make_model('paper_example')
+    stable = penalised_cost(model, [[-0.1, -1.8]], trials=50, seed=3)
+    assert stable == gain_cost(model, [[-0.1, -1.8]], trials=50, seed=3)
+    diverging = penalised_cost(model, [[0.5, 0.0]], trials=50, seed=3)
+    faster = penalised_cost(model, [[2.0, 0.0]], trials=50, seed=3)
+    assert stable < diverging < faster <= 3 * UNSTABLE_PENALTY

@@ -33,6 +33,39 @@ def test_paper_example_jacobians_match_finite_differences():
         np.testing.assert_allclose(B, B_fd, rtol=0, atol=1e-6)
 
 
+def test_paper_actuator_jacobians_match_finite_differences():
+    model = make_model('paper_actuator')
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        x = rng.uniform(-3.0, 3.0, 4)
+        u = rng.uniform(-3.0, 3.0, 1)
+        A, B = model.jacobians(x, u)
+        A_fd, B_fd = central_differences(model, x, u)
+        np.testing.assert_allclose(A, A_fd, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(B, B_fd, rtol=0, atol=1e-6)
+
+
+def test_paper_actuator_is_the_paper_plant_behind_two_unit_lags():
+    model = make_model('paper_actuator')
+    paper = make_model('paper_example')
+    rng = np.random.default_rng(4)
+    X, U = rng.normal(size=(50, 4)), rng.normal(size=(50, 1))
+    # The first two states: the paper's plant with x3 as its input.
+    np.testing.assert_allclose(model.drift(X, U)[:, :2], paper.drift(X[:, :2], X[:, 2:3]),
+                               rtol=1e-15)
+    # The lags have unit DC gain: a constant input u is x3 = x4 = u at rest.
+    np.testing.assert_allclose(model.drift(np.array([0.0, 0.0, 0.7, 0.7]), np.array([0.7]))[2:],
+                               [0.7, 0.7], rtol=1e-15)
+    A, B = model.jacobians(X.reshape(5, 10, 4), U.reshape(5, 10, 1))
+    assert A.shape == (5, 10, 4, 4) and B.shape == (5, 10, 4, 1)
+    # Three entries of [A B] vary with the state: its models span a 3-dimensional set.
+    flat = np.concatenate([A.reshape(50, -1), B.reshape(50, -1)], axis=1)
+    assert np.flatnonzero(np.ptp(flat, axis=0)).size == 3
+    weights = model.defaults()
+    np.testing.assert_array_equal(weights['Q'], np.diag([1.0, 0.5, 0.0, 0.0]))
+    np.testing.assert_array_equal(weights['W'], np.diag([0.1, 0.05, 0.005, 0.005]))
+
+
 def test_paper_example_dynamics_and_batches():
     model = make_model('paper_example')
     x, u = np.array([0.4, -1.5]), np.array([2.0])

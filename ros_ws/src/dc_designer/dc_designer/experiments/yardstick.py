@@ -7,10 +7,16 @@ cost is its mean of ``x'Qx + u'Ru``; a gain's cost is the median over the trials
 only when the gain is stable in every trial (else ``inf``); the yardstick is the lowest
 such cost the search finds.
 
-Search: a coarse grid over ``K`` evaluated on ``grid_trials`` trials, then Nelder-Mead
-from the best few grid points on the full ``trials``; every evaluation uses the same noise
-(common random numbers: one seed), so costs of different gains are compared on equal
-terms and the search is deterministic.
+Two searches, each deterministic and with every evaluation on the same noise (common
+random numbers: one seed), so costs of different gains are compared on equal terms:
+
+* :func:`find_yardstick` (two states, one input: the paper's example): a coarse grid over
+  ``K`` on ``grid_trials`` trials, then Nelder-Mead from the best few grid points on the
+  full ``trials``;
+* :func:`find_yardstick_multistart` (any size): Nelder-Mead from a stated gain and from
+  random gains about it, first on a stability-penalised cost over ``screen_trials``
+  trials (it leads a search out of the gains that diverge), then on the definition's cost
+  over the full ``trials`` from the best few of those.
 """
 
 from dataclasses import dataclass, field
@@ -19,6 +25,9 @@ import time
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 from scipy.optimize import minimize
+
+# The first stage's cost of a gain unstable in every trial (far above any stable cost).
+UNSTABLE_PENALTY = 1000.0
 
 
 @dataclass
@@ -43,9 +52,42 @@ class Yardstick:
 
 def gain_cost(model, K, trials=1000, steps=500, seed=0):
     """Return the yardstick cost of ``K``: median trial cost if stable in every trial."""
-    run = simulate_closed_loop(model, np.asarray(K, dtype=float).reshape(model.n_u, model.n_x),
-                               steps, np.random.default_rng(seed), trials=trials)
+    run = _run(model, K, trials, steps, seed)
     return float(np.median(run.cost)) if run.stable.all() else float('inf')
+
+
+def gain_stability(model, K, trials=1000, steps=500, seed=0):
+    """Return ``(stable fraction, median cost over the stable trials or inf)`` of ``K``."""
+    fraction, cost, _ = _stability(_run(model, K, trials, steps, seed))
+    return fraction, cost
+
+
+def penalised_cost(model, K, trials, steps=500, seed=0, penalty=UNSTABLE_PENALTY):
+    """
+    Return the search cost of :func:`find_yardstick_multistart`'s first stage.
+
+    ``penalty x (unstable fraction + 1 - survival) + c``: ``survival`` is the mean over the
+    trials of the fraction of the steps survived, ``c`` the median cost over the stable
+    trials (``penalty`` when none is). A gain stable in every trial scores its yardstick
+    cost; otherwise the score is lower the more trials are stable and the longer the others
+    last, so a simplex among diverging gains moves towards stabilising ones.
+    """
+    fraction, cost, survival = _stability(_run(model, K, trials, steps, seed))
+    return (penalty * ((1.0 - fraction) + (1.0 - survival))
+            + (cost if np.isfinite(cost) else penalty))
+
+
+def _stability(run):
+    """Return the stable fraction, the median stable cost and the mean survival of ``run``."""
+    stable = run.stable
+    survival = float(np.mean(np.all(np.isfinite(run.X), axis=2)))
+    return (float(np.mean(stable)),
+            float(np.median(run.cost[stable])) if stable.any() else float('inf'), survival)
+
+
+def _run(model, K, trials, steps, seed):
+    return simulate_closed_loop(model, np.asarray(K, dtype=float).reshape(model.n_u, model.n_x),
+                                steps, np.random.default_rng(seed), trials=trials)
 
 
 def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape=(26, 36),
@@ -107,3 +149,85 @@ def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape
                      grid={'k1_range': list(k1_range), 'k2_range': list(k2_range),
                            'shape': list(grid_shape), 'grid_trials': grid_trials,
                            'stable_fraction': len(finite) / len(grid)})
+
+
+def find_yardstick_multistart(model, K0, starts=8, start_scale=0.5, screen_trials=200,
+                              screen_evaluations=200, refine=3, refine_evaluations=150,
+                              trials=1000, steps=500, seed=0, progress=None):
+    """
+    Search for the best fixed gain of any model by multi-start Nelder-Mead.
+
+    The budget is stated by the arguments: at most ``starts x (screen_evaluations + 1)``
+    evaluations on ``screen_trials`` trials and ``refine x refine_evaluations`` on
+    ``trials``.
+
+    1. Starts: ``K0`` and ``starts - 1`` gains ``K0 + start_scale * N(0, I)`` (drawn from
+       ``SeedSequence([seed, 1])``).
+    2. From each, Nelder-Mead on :func:`penalised_cost` over ``screen_trials`` trials
+       (initial steps 0.2 along each gain entry).
+    3. From the ``refine`` best gains of step 2 stable in every screening trial, Nelder-Mead
+       on the definition's cost (:func:`gain_cost`) over ``trials`` trials (initial steps
+       0.05; ``xatol`` 1e-3, ``fatol`` 1e-4).
+
+    Returns
+    -------
+    Yardstick
+        ``grid`` holds the search's settings, each start's screened result and the count of
+        starts that reached a gain stable in every screening trial.
+
+    Raises
+    ------
+    RuntimeError
+        No start reached a gain stable in every screening trial.
+
+    """
+    started = time.perf_counter()
+    K0 = np.asarray(K0, dtype=float).reshape(model.n_u * model.n_x)
+    rng = np.random.default_rng([seed, 1])
+    points = [K0] + [K0 + start_scale * rng.standard_normal(K0.size)
+                     for _ in range(starts - 1)]
+    evaluations = 0
+    screened = []
+    for index, point in enumerate(points):
+        found = minimize(lambda k: penalised_cost(model, k, screen_trials, steps, seed), point,
+                         method='Nelder-Mead',
+                         options={'maxfev': screen_evaluations, 'initial_simplex':
+                                  _simplex(point, 0.2)})
+        fraction, _ = gain_stability(model, found.x, screen_trials, steps, seed)
+        evaluations += found.nfev + 1
+        screened.append((float(found.fun), np.array(found.x), fraction))
+        if progress:
+            progress('start %d/%d: screened cost %.4f, stable in %.1f %% of %d trials'
+                     % (index + 1, starts, found.fun, 100 * fraction, screen_trials))
+    finite = sorted((item for item in screened if item[2] == 1.0), key=lambda item: item[0])
+    if not finite:
+        raise RuntimeError('no start reached a gain stable in every one of the %d screening '
+                           'trials' % screen_trials)
+    best_K, best_cost = None, float('inf')
+    for _, point, _ in finite[:refine]:
+        found = minimize(lambda k: gain_cost(model, k, trials, steps, seed), point,
+                         method='Nelder-Mead',
+                         options={'xatol': 1e-3, 'fatol': 1e-4, 'maxfev': refine_evaluations,
+                                  'initial_simplex': _simplex(point, 0.05)})
+        evaluations += found.nfev
+        if found.fun < best_cost:
+            best_K, best_cost = np.array(found.x).reshape(model.n_u, model.n_x), float(found.fun)
+        if progress:
+            progress('refined: cost %.4f over %d trials' % (found.fun, trials))
+    if best_K is None:
+        raise RuntimeError('no refined gain was stable in every one of the %d trials' % trials)
+    return Yardstick(K=best_K, cost=best_cost, trials=trials, steps=steps, seed=seed,
+                     evaluations=evaluations, elapsed_s=time.perf_counter() - started,
+                     grid={'search': 'multistart Nelder-Mead', 'K0': K0.tolist(),
+                           'starts': starts, 'start_scale': start_scale,
+                           'screen_trials': screen_trials,
+                           'screen_evaluations': screen_evaluations, 'refine': refine,
+                           'refine_evaluations': refine_evaluations,
+                           'screened_costs': [item[0] for item in screened],
+                           'screened_stable_fractions': [item[2] for item in screened],
+                           'stable_starts': len(finite)})
+
+
+def _simplex(point, step):
+    """Return Nelder-Mead's initial simplex: ``point`` and a step along each entry."""
+    return [point] + [point + step * unit for unit in np.eye(point.size)]

@@ -139,6 +139,73 @@ class PaperExample(PlantModel):
         return A, B
 
 
+class PaperActuator(PlantModel):
+    r"""
+    The paper's example driven through a second-order actuator: 4 states, 1 input.
+
+    .. math::
+
+        x_{1,k+1} &= .98 x_{1,k} + .1 x_{2,k} + .25 x_{2,k}^2 \\
+        x_{2,k+1} &= .95 x_{2,k} + (.1 + .25 \tanh x_{1,k}) x_{3,k} \\
+        x_{3,k+1} &= a x_{3,k} + (1 - a) x_{4,k} \\
+        x_{4,k+1} &= a x_{4,k} + (1 - a) u_k, \qquad (+ w_k)
+
+    The paper's plant (:class:`PaperExample`), whose input is now the output ``x3`` of two
+    first-order lags of unit DC gain, each the exact (zero-order-hold) discretisation at
+    ``dt = .1 s`` of a lag of time constant ``tau = .1 / ln 2 = .144 s``: ``a = .5``. The
+    input gain ``.1 + .25 tanh x1`` still changes sign at ``x1 = -0.42``, and the lags make
+    the plant react late, so a gain designed at the origin fails where the data are not:
+    the Riccati gain of the linearisation at the origin is stable in none of the
+    yardstick's 1000 trials, while ``K0 = 0`` is stable in all of them (a safe gain to
+    collect data with; ``docs/results/second_plant.md``).
+
+    Jacobians: ``A(1,2) = .1 + .5 x2``, ``A(2,1) = .25 (1 - tanh^2 x1) x3``,
+    ``A(2,3) = .1 + .25 tanh x1``; every other entry constant, ``B = (0, 0, 0, 1 - a)'``.
+    Weights: ``Q = diag(1, .5, 0, 0)`` (the paper's, on the paper's states), ``R = 1``,
+    ``V = .05``, ``W = diag(.1, .05, .005, .005)``.
+    """
+
+    name = 'paper_actuator'
+    n_x = 4
+    n_u = 1
+    lag = 0.5
+
+    def __init__(self):
+        self.Q = np.diag([1.0, 0.5, 0.0, 0.0])
+        self.R = np.array([[1.0]])
+        self.V = np.array([[0.05]])
+        self.W = np.diag([0.1, 0.05, 0.005, 0.005])
+
+    def drift(self, x, u):
+        """Noise-free dynamics, vectorised over leading axes."""
+        x1, x2, x3, x4 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+        a = self.lag
+        return np.stack([0.98 * x1 + 0.1 * x2 + 0.25 * x2 ** 2,
+                         0.95 * x2 + (0.1 + 0.25 * np.tanh(x1)) * x3,
+                         a * x3 + (1.0 - a) * x4,
+                         a * x4 + (1.0 - a) * u[..., 0]], axis=-1)
+
+    def jacobians(self, x, u):
+        """Analytic Jacobians at ``(x, u)``."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        x1, x2, x3 = x[..., 0], x[..., 1], x[..., 2]
+        batch = np.broadcast_shapes(x1.shape, u[..., 0].shape)
+        a = self.lag
+        A = np.zeros(batch + (4, 4))
+        A[..., 0, 0] = 0.98
+        A[..., 0, 1] = 0.1 + 0.5 * x2
+        A[..., 1, 0] = 0.25 * (1.0 - np.tanh(x1) ** 2) * x3
+        A[..., 1, 1] = 0.95
+        A[..., 1, 2] = 0.1 + 0.25 * np.tanh(x1)
+        A[..., 2, 2] = a
+        A[..., 2, 3] = 1.0 - a
+        A[..., 3, 3] = a
+        B = np.zeros(batch + (4, 1))
+        B[..., 3, 0] = 1.0 - a
+        return A, B
+
+
 class LinearModel(PlantModel):
     """
     Linear plant ``x+ = A x + B u + w``.
@@ -187,7 +254,7 @@ class LinearModel(PlantModel):
                 'Q': self.Q.copy(), 'R': self.R.copy(), 'V': self.V.copy()}
 
 
-MODELS = {'paper_example': PaperExample, 'linear': LinearModel}
+MODELS = {'paper_example': PaperExample, 'paper_actuator': PaperActuator, 'linear': LinearModel}
 MODEL_NAMES_TEXT = "one of %s, or a class 'package.module:ClassName'" % ', '.join(
     repr(name) for name in sorted(MODELS))
 
@@ -316,7 +383,8 @@ def make_model(name, **params):
     Parameters
     ----------
     name : str
-        ``'paper_example'``, ``'linear'`` or a user class ``'package.module:ClassName'``.
+        ``'paper_example'``, ``'paper_actuator'``, ``'linear'`` or a user class
+        ``'package.module:ClassName'``.
     **params
         Model arguments; ``linear`` needs ``A`` and ``B`` (``W``, ``Q``, ``R``, ``V``
         optional). Flat row-major arrays are accepted for ``A`` and ``B`` when the other
@@ -340,11 +408,10 @@ def make_model(name, **params):
         return check_model(model, name)
     if name not in MODELS:
         raise ValueError('model: expected %s but found %r' % (MODEL_NAMES_TEXT, name))
-    if name == 'paper_example':
+    if name != 'linear':
         if params:
-            raise ValueError('model paper_example takes no parameters, found %s'
-                             % sorted(params))
-        return PaperExample()
+            raise ValueError('model %s takes no parameters, found %s' % (name, sorted(params)))
+        return MODELS[name]()
     if 'A' not in params or 'B' not in params:
         raise ValueError('model linear: expected parameters A and B')
     A = np.asarray(params.pop('A'), dtype=float)
