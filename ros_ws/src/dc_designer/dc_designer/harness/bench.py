@@ -100,7 +100,7 @@ QUICK_SCALING_SAMPLES = (500, 5000)
 SCALING_STATE_DIMS = (2, 6, 12)
 QUICK_SCALING_STATE_DIMS = (2, 6)
 SCALING_VERTICES = 40
-LEARNED_PAIRS = 2500
+LEARNED_PAIRS = 2000
 # The live loop's divergence bound (tests/test_learned_loop.py): resets every few hundred steps.
 LEARNED_BOUND = 4.0
 LEARNED_REPEATS = 20
