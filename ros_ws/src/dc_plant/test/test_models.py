@@ -21,24 +21,13 @@ def central_differences(model, x, u, h=1e-6):
     return A, B
 
 
-def test_paper_example_jacobians_match_finite_differences():
-    model = make_model('paper_example')
-    rng = np.random.default_rng(1)
+@pytest.mark.parametrize('name, seed', [('paper_example', 1), ('paper_actuator', 3)])
+def test_jacobians_match_finite_differences(name, seed):
+    model = make_model(name)
+    rng = np.random.default_rng(seed)
     for _ in range(200):
-        x = rng.uniform(-3.0, 3.0, 2)
-        u = rng.uniform(-3.0, 3.0, 1)
-        A, B = model.jacobians(x, u)
-        A_fd, B_fd = central_differences(model, x, u)
-        np.testing.assert_allclose(A, A_fd, rtol=0, atol=1e-6)
-        np.testing.assert_allclose(B, B_fd, rtol=0, atol=1e-6)
-
-
-def test_paper_actuator_jacobians_match_finite_differences():
-    model = make_model('paper_actuator')
-    rng = np.random.default_rng(3)
-    for _ in range(200):
-        x = rng.uniform(-3.0, 3.0, 4)
-        u = rng.uniform(-3.0, 3.0, 1)
+        x = rng.uniform(-3.0, 3.0, model.n_x)
+        u = rng.uniform(-3.0, 3.0, model.n_u)
         A, B = model.jacobians(x, u)
         A_fd, B_fd = central_differences(model, x, u)
         np.testing.assert_allclose(A, A_fd, rtol=0, atol=1e-6)

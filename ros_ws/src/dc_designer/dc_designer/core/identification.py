@@ -544,12 +544,22 @@ def certainty_equivalence_gain(X, U, X_next, Q, R):
     model = fit_transitions(X, U, X_next, degree=1)
     A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
     A, B = A[0], B[0]
-    Q = np.asarray(Q, dtype=float)
-    R = np.asarray(R, dtype=float)
     try:
-        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+        K = riccati_gain(A, B, Q, R)
     except (ValueError, np.linalg.LinAlgError) as error:
         raise ValueError('certainty equivalence: the fitted (A, B) has no stabilising '
                          'Riccati solution (%s)' % error) from None
-    K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     return K, A, B
+
+
+def riccati_gain(A, B, Q, R):
+    """
+    Return the LQR gain ``K = -(R + B'PB)^-1 B'PA`` of ``(A, B)`` (``u = K x``).
+
+    ``P`` from ``scipy.linalg.solve_discrete_are``, whose errors (no stabilising solution)
+    pass through.
+    """
+    Q = np.asarray(Q, dtype=float)
+    R = np.asarray(R, dtype=float)
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    return -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)

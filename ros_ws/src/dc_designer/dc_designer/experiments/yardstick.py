@@ -58,8 +58,7 @@ def gain_cost(model, K, trials=1000, steps=500, seed=0):
 
 def gain_stability(model, K, trials=1000, steps=500, seed=0):
     """Return ``(stable fraction, median cost over the stable trials or inf)`` of ``K``."""
-    fraction, cost, _ = _stability(_run(model, K, trials, steps, seed))
-    return fraction, cost
+    return _stability(_run(model, K, trials, steps, seed))
 
 
 def penalised_cost(model, K, trials, steps=500, seed=0, penalty=UNSTABLE_PENALTY):
@@ -72,17 +71,19 @@ def penalised_cost(model, K, trials, steps=500, seed=0, penalty=UNSTABLE_PENALTY
     cost; otherwise the score is lower the more trials are stable and the longer the others
     last, so a simplex among diverging gains moves towards stabilising ones.
     """
-    fraction, cost, survival = _stability(_run(model, K, trials, steps, seed))
+    run = _run(model, K, trials, steps, seed)
+    fraction, cost = _stability(run)
+    # A diverged trial's states are NaN from its divergence on.
+    survival = float(np.mean(np.all(np.isfinite(run.X), axis=2)))
     return (penalty * ((1.0 - fraction) + (1.0 - survival))
             + (cost if np.isfinite(cost) else penalty))
 
 
 def _stability(run):
-    """Return the stable fraction, the median stable cost and the mean survival of ``run``."""
+    """Return the stable fraction of ``run`` and the median cost of its stable trials."""
     stable = run.stable
-    survival = float(np.mean(np.all(np.isfinite(run.X), axis=2)))
     return (float(np.mean(stable)),
-            float(np.median(run.cost[stable])) if stable.any() else float('inf'), survival)
+            float(np.median(run.cost[stable])) if stable.any() else float('inf'))
 
 
 def _run(model, K, trials, steps, seed):
