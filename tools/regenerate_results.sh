@@ -141,8 +141,18 @@ second_plant() {  # docs/results/second_plant.md: the 4-state paper_actuator ben
     local plant=(--model paper_actuator --k0 0,0,0,0 "--yardstick-k=$K" --yardstick-cost "$cost")
     iterate_run soft_accept_actuator "${plant[@]}" --relax soft --window 2000 \
         --accept simulate --plot "$FIGURES/iterate_actuator.png"
+    iterate_run soft_accept_learned_actuator "${plant[@]}" --relax soft --window 2000 \
+        --accept simulate --vertices learned --plot "$FIGURES/iterate_learned_actuator.png"
     iterate_run ce_actuator "${plant[@]}" --window 2000 --baseline ce
     iterate_run ce_once_actuator "${plant[@]}" --window 2000 --baseline ce_once
+    for mode in strict soft; do
+        for vertices in jacobians learned; do
+            say "reproduce --model paper_actuator --mode $mode --vertices $vertices (1000 trials)"
+            "$BIN/reproduce" --model paper_actuator --mode "$mode" --vertices "$vertices" \
+                --trials 1000 --seed 0 --workers 2 --no-progress \
+                --json "$DATA/reproduce_actuator_${mode}_$vertices.json"
+        done
+    done
 }
 
 learned() {  # docs/results/learned.md: no plant equation in the design

@@ -1,8 +1,9 @@
 """Design core against closed forms and independent algorithms (no rclpy)."""
 
 from dc_designer.core.certificate import certify, spectral_radii
-from dc_designer.core.design import (design_from_data, design_from_vertices, DesignConfig,
-                                     hull_of_models, model_vertices)
+from dc_designer.core.design import (design_from_data, design_from_vertices, design_on_models,
+                                     DesignConfig, hull_of_models, hull_selection_of_models,
+                                     model_vertices)
 from dc_designer.core.moments import data_statistics, jeffreys_divergence
 from dc_designer.core.sdp.spec import dc_regulariser_value
 from dc_plant.model.models import make_model
@@ -269,3 +270,53 @@ def test_result_json_carries_provenance():
     # The scope object: the hull of every recorded point's model, all its vertices.
     assert payload['scope'] == {'kind': 'full_hull', 'points': 500, 'of_points': 500,
                                 'vertices': payload['n_vertices']}
+
+
+def high_dimensional_models(seed=3, n_models=400, spread=0.04):
+    """Return models perturbed in every entry of ``[A B]`` (rank 12) and data moments."""
+    rng = np.random.default_rng(seed)
+    A0 = np.array([[0.9, 0.2, 0.0], [0.0, 0.8, 0.1], [0.1, 0.0, 0.7]])
+    B0 = np.array([[0.0], [0.5], [1.0]])
+    A = A0 + spread * rng.uniform(-1, 1, (n_models, 3, 3))
+    B = B0 + spread * rng.uniform(-1, 1, (n_models, 3, 1))
+    X = rng.normal(size=(400, 3)) * 0.3
+    U = rng.normal(size=(400, 1)) * 0.3
+    weights = (np.eye(3), np.eye(1), 0.05 * np.eye(1), 0.01 * np.eye(3))
+    return A, B, data_statistics(X, U), weights
+
+
+@pytest.mark.parametrize('formulation, gamma', [('robust', 0.0), ('dc', 10.0)])
+def test_constraint_generation_gives_the_design_on_every_model(formulation, gamma):
+    """
+    Constraint generation gives the design on a hull too high-dimensional to enumerate.
+
+    From the support points, it equals the SDP with the LMI at every model (a superset of
+    the vertices), and is certified at every model.
+    """
+    A, B, stats, weights = high_dimensional_models()
+    config = DesignConfig(formulation=formulation, gamma=gamma)
+    indices, exact = hull_selection_of_models(A, B)
+    assert not exact
+    generated = design_on_models(A, B, indices, exact, stats, weights, config)
+    every = design_from_vertices(A, B, stats, weights, config)
+    assert every.has_gain, every.reason
+    assert generated.has_gain and generated.certified, generated.reason
+    record = generated.solver.constraint_generation
+    assert record.converged and record.of_points == len(A)
+    assert record.rounds >= 2 and record.final_points > record.initial_points
+    assert generated.n_vertices == record.final_points < len(A)
+    np.testing.assert_allclose(generated.K, every.K, atol=1e-4)
+    assert generated.objective == pytest.approx(every.objective, rel=1e-5)
+    assert np.all(certify(generated.K, generated.Sigma, A, B, weights[2], weights[3]).passed)
+
+
+def test_constraint_generation_reports_an_infeasible_subset_as_infeasible():
+    """Models no gain stabilises together: the first subset is already infeasible."""
+    A, B, stats, weights = high_dimensional_models(spread=2.0)
+    indices, exact = hull_selection_of_models(A, B)
+    result = design_on_models(A, B, indices, exact, stats, weights,
+                              DesignConfig(formulation='robust'))
+    assert result.status == 'infeasible' and result.K is None
+    assert result.solver.constraint_generation.rounds == 1
+    assert design_from_vertices(A, B, stats, weights,
+                                DesignConfig(formulation='robust')).status == 'infeasible'

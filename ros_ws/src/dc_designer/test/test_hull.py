@@ -97,3 +97,23 @@ def test_the_joggled_fallback_when_qhull_refuses(monkeypatch):
                                   np.unique(points[expected], axis=0))
     assert np.all(indices < 300)
     assert_is_vertex_set(points, indices)
+
+
+def test_above_the_qhull_rank_the_support_points_are_vertices_and_say_so():
+    """Rank 12 > QHULL_MAX_RANK: no Qhull, some vertices (each one, by the LP), exact False."""
+    rng = np.random.default_rng(9)
+    points = rng.normal(size=(150, 12))
+    assert np.linalg.matrix_rank(points - points.mean(axis=0)) > hull.QHULL_MAX_RANK
+    indices, exact = hull.hull_selection(points)
+    assert not exact
+    assert 24 <= len(indices) < len(points)
+    for index in indices:
+        assert not in_hull_lp(np.delete(points, index, axis=0), points[index], tol=1e-9)
+    np.testing.assert_array_equal(hull_vertex_indices(points), indices)
+
+
+def test_up_to_the_qhull_rank_the_selection_is_exact():
+    points = np.random.default_rng(10).normal(size=(80, hull.QHULL_MAX_RANK - 4))
+    indices, exact = hull.hull_selection(points)
+    assert exact
+    assert_is_vertex_set(points, indices)

@@ -200,3 +200,31 @@ def test_certainty_equivalence_recovers_the_riccati_gain_of_a_linear_plant():
     # 4000 transitions with noise 0.01: the fitted entries within 1e-3, the gain within 1e-2.
     np.testing.assert_allclose(A_fit, A, atol=1e-3)
     np.testing.assert_allclose(K, K_true, atol=1e-2)
+
+
+def test_the_normal_equations_agree_with_the_svd_and_defer_to_it_when_ill_conditioned():
+    from dc_designer.core.identification import _fit_features, _weighted_fit, least_squares
+    rng = np.random.default_rng(12)
+    library = PolynomialLibrary.of(2, 1, 3)
+    Z = rng.normal(size=(800, 3))
+    Phi = library.features(Z)
+    Y = rng.normal(size=(800, 2))
+    Theta, rank = least_squares(Phi, Y)
+    reference = np.linalg.lstsq(Phi, Y, rcond=None)[0]
+    assert rank == library.size
+    np.testing.assert_allclose(Theta, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
+    # A constant input makes the features rank deficient: the SVD's rank is reported.
+    Z_flat = Z.copy()
+    Z_flat[:, 2] = 0.5
+    _, rank = least_squares(library.features(Z_flat), Y)
+    assert rank < library.size
+    # Weighted by bootstrap counts: the fit on the drawn rows.
+    rows = rng.integers(0, 800, 800)
+    counts = np.bincount(rows, minlength=800)
+    weighted = _weighted_fit(library, Phi, Z, Y, counts)
+    drawn = _fit_features(library, Phi[rows], Z[rows], Y[rows])
+    np.testing.assert_allclose(weighted.coefficients, drawn.coefficients, atol=1e-12)
+    np.testing.assert_allclose(weighted.residual_covariance, drawn.residual_covariance,
+                               atol=1e-12)
+    np.testing.assert_array_equal(weighted.z_low, drawn.z_low)
+    assert weighted.n_transitions == drawn.n_transitions == 800

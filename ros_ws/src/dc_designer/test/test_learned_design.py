@@ -184,3 +184,58 @@ def test_a_relaxed_learned_certificate_names_the_learned_inclusion(relax):
     result = load_relaxation(relax).design(problem, strict)
     assert result.certified, result.reason
     assert 'learned inclusion' in result.scope.text, result.scope
+
+
+def test_a_four_state_learned_design_is_certified_at_every_point_without_enumerating_the_hull():
+    """
+    Four states: the learned models span all 20 entries of ``[A B]``, above Qhull's rank.
+
+    The strict design runs on the support points with constraint generation and is
+    certified at every one of the 21 x 500 models; the scope says the vertices were not
+    enumerated. The robust gain is near the true Riccati gain (measured: 0.14 relative).
+    """
+    A = np.array([[1.0, 0.1, 0, 0], [0, 0.95, 0.1, 0], [0, 0, 0.9, 0.1], [0.05, 0, 0, 0.8]])
+    B = np.array([[0.0], [0.0], [0.0], [1.0]])
+    model = make_model('linear', A=A, B=B)
+    X, U, X_next = transitions(model, 500, seed=4)
+    result = design_from_data(X, U, None, learned_config(model, formulation='robust'),
+                              X_next=X_next)
+    assert result.has_gain and result.certified, result.reason
+    assert result.n_points == 21 * 500
+    assert result.scope.text.startswith('full hull (all 500 recorded points, vertices not '
+                                        'enumerated)')
+    assert result.solver.constraint_generation.converged
+    body = json.loads(json.dumps(result.to_json_dict()))
+    assert body['solver']['constraint_generation']['of_points'] == 21 * 500
+    assert 'hull not enumerated: %d models constrained' % result.n_vertices \
+        in design_cli.summary(result, 'data.npz')
+    P = scipy.linalg.solve_discrete_are(A, B, model.Q, model.R)
+    K_true = -np.linalg.solve(model.R + B.T @ P @ B, B.T @ P @ A)
+    assert np.linalg.norm(result.K - K_true) / np.linalg.norm(K_true) < 0.3
+
+
+def test_many_learned_models_the_strict_design_generates_and_soft_gets_the_exact_hull():
+    """
+    Over GENERATION_MIN_MODELS models, strict designs generate and relaxations get the hull.
+
+    21 x 500 learned models: the strict design runs by constraint generation, with the
+    verdict of the SDP on the hull's vertices (as Qhull finds them); a relaxation is given
+    exactly those vertices.
+    """
+    from dc_designer.core.design import (design_from_vertices, GENERATION_MIN_MODELS,
+                                         hull_of_models, learned_model_for, model_vertices)
+    from dc_designer.core.moments import data_statistics
+    model = make_model('paper_example')
+    X, U, X_next = transitions(model, 500, seed=1)
+    config = learned_config(model)
+    strict = design_from_data(X, U, None, config, X_next=X_next)
+    assert strict.n_points == 21 * 500 > GENERATION_MIN_MODELS
+    assert strict.solver.constraint_generation is not None
+    learned = learned_model_for(X, U, X_next, config)
+    A_all, B_all = model_vertices(learned, X, U, 'dc')
+    vertices = hull_of_models(A_all, B_all)
+    on_hull = design_from_vertices(A_all[vertices], B_all[vertices], data_statistics(X, U),
+                                   config.weights(learned), config)
+    assert strict.status == on_hull.status == 'infeasible'
+    soft = design_from_data(X, U, None, learned_config(model, relax='soft'), X_next=X_next)
+    np.testing.assert_array_equal(soft.vertex_indices, vertices)

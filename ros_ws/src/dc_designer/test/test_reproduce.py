@@ -265,3 +265,39 @@ def test_learned_vertices_are_refused_in_the_published_mode(capsys):
         main(['--mode', 'published', '--vertices', 'learned', '--trials', '1'])
     assert "--vertices learned: the published mode is the authors' notebook" in \
         capsys.readouterr().err
+
+
+def test_the_protocol_runs_on_the_second_plant(tmp_path):
+    """
+    ``--model paper_actuator``: 4-state grids and gains; the trials simulate that plant.
+
+    A trial's robust gain (stable on this plant in 19 of the first 20 trials), simulated
+    independently on the plant with the trial's noise, has the verdict and cost of the
+    trial's outcome.
+    """
+    report = run(tmp_path, 'actuator', '--model', 'paper_actuator', '--mode', 'soft',
+                 '--vertices', 'learned', '--trials', '2', '--workers', '1')
+    assert report['protocol']['model'] == 'paper_actuator'
+    assert report['vertices'] == 'learned' and report['trials'] == 2
+    assert np.shape(report['gains']['lqr']) == (1, 4)
+    protocol = experiment.prepare_protocol('soft', 0, (10.0,), model_name='paper_actuator')
+    plant = make_model('paper_actuator')
+    outcome = experiment.run_trial(plant, protocol, 0)
+    X, U = experiment.sample_grid(plant, 0, 0)
+    assert X.shape == (experiment.GRID_POINTS, 4)
+    design = experiment.design_gain(plant, X, U, protocol, 'robust', trial=0)
+    assert design.designed and np.shape(design.K) == (1, 4)
+    alone = experiment.simulate_gains(plant, design.K[None], experiment.trial_rng(0, 0, 1))
+    stable, strictly = experiment.closed_loop_verdicts(alone)
+    assert stable[0] and strictly[0] and outcome.robust.stable
+    assert outcome.robust.cost == pytest.approx(float(alone.cost[0]))
+
+
+@pytest.mark.parametrize('extra, message', [
+    (['--mode', 'published'], '--model paper_actuator: --mode published and --plot'),
+    (['--plot', 'f.png'], '--model paper_actuator: --mode published and --plot'),
+    (['--model-params', '{a: 1}'], '--model-params: only used with a user model class')])
+def test_the_paper_only_options_are_refused_on_another_plant(capsys, extra, message):
+    with pytest.raises(SystemExit):
+        main(['--model', 'paper_actuator', '--trials', '1'] + extra)
+    assert message in capsys.readouterr().err

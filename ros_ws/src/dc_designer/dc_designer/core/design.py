@@ -7,11 +7,14 @@ gain of a linear model is ``K = -(R + B'PB)^-1 B'PA``.
 :func:`design_from_data` is the design core's entry: it checks the data, takes the model's
 Jacobians at the recorded points as candidate models (the gain-scheduling case, paper eq.
 "samples2vertex"), their hull, and solves the strict SDP on the hull's vertices
-(:func:`design_from_vertices`). A gain is returned only when the solver reports ``optimal``
-and the independent certificate (:mod:`dc_designer.core.certificate`) holds on every
-vertex; otherwise ``K`` is ``None`` and ``reason`` says why. When the strict design has no
-gain and ``config.relax`` names a relaxation, that relaxation
-(:mod:`dc_designer.core.relaxations`) is given the problem and the strict attempt.
+(:func:`design_from_vertices`); where the hull is not enumerated (more than
+:data:`GENERATION_MIN_MODELS` models, or a rank above 8) by constraint generation
+(:func:`design_on_models`), certified at every model all the same. A gain is returned
+only when the solver reports ``optimal`` and the independent certificate
+(:mod:`dc_designer.core.certificate`) holds on every vertex; otherwise ``K`` is ``None``
+and ``reason`` says why. When the strict design has no gain and ``config.relax`` names a
+relaxation, that relaxation (:mod:`dc_designer.core.relaxations`) is given the problem and
+the strict attempt.
 """
 
 from dataclasses import dataclass, replace
@@ -21,7 +24,7 @@ from dc_common.validation import check_psd
 from dc_designer.core.certificate import certify, spectral_radii
 from dc_designer.core.config import DesignConfig
 from dc_designer.core.evidence import coverage_if_reported
-from dc_designer.core.hull import hull_vertex_indices
+from dc_designer.core.hull import hull_selection, support_point_indices
 from dc_designer.core.identification import learn_model, LearnedModel
 from dc_designer.core.moments import (check_data, data_statistics, design_covariance,
                                       jeffreys_divergence)
@@ -30,12 +33,13 @@ from dc_designer.core.results import (DesignResult, failed_design, full_hull_sco
                                       ORIGIN_SCOPE, RELAXABLE_STATUSES, RelaxationReport,
                                       Timings)
 from dc_designer.core.sdp import solve_spec
-from dc_designer.core.sdp.spec import dc_regulariser_value, SdpSpec
+from dc_designer.core.sdp.spec import ConstraintGeneration, dc_regulariser_value, SdpSpec
 import numpy as np
 
 __all__ = ['DesignConfig', 'DesignResult', 'RelaxationProblem', 'design_from_data',
-           'design_from_vertices', 'design_on_points', 'hull_of_models', 'judged_on_points',
-           'model_vertices', 'relaxation_report', 'solve_vertices', 'verdict_at_points']
+           'design_from_vertices', 'design_on_models', 'design_on_points', 'hull_of_models',
+           'hull_selection_of_models', 'judged_on_points', 'model_vertices',
+           'relaxation_report', 'solve_vertices', 'verdict_at_points']
 
 
 @dataclass(frozen=True)
@@ -58,9 +62,12 @@ class RelaxationProblem:
     A_all, B_all : ndarray
         The candidate models at every recorded point, ``(N, n_x, n_x)``, ``(N, n_x, n_u)``.
     hull_indices : ndarray
-        The points whose models are the vertices of their hull.
+        The points whose models are the vertices of their hull (``hull_exact``), or some of
+        them and the constraints the strict design's rounds added (``design_on_models``).
     started : float
         ``time.perf_counter()`` at the start of the design.
+    hull_exact : bool
+        Whether ``hull_indices`` are all the hull's vertices.
 
     """
 
@@ -74,6 +81,7 @@ class RelaxationProblem:
     B_all: np.ndarray
     hull_indices: np.ndarray
     started: float
+    hull_exact: bool = True
 
     @property
     def n_points(self):
@@ -107,18 +115,42 @@ def model_vertices(model, X, U, formulation):
     return model.jacobians(X, U) if candidates is None else candidates(X, U)
 
 
-def hull_of_models(A, B, candidates=None):
+def hull_selection_of_models(A, B, candidates=None):
     """
-    Return the indices of the models that are vertices of the hull of ``[A_i B_i]``.
+    Return ``(indices, exact)``: the hull vertices of ``[A_i B_i]``, and whether all of them.
 
     ``candidates``: indices known to include every vertex (:func:`hull_candidates`); the
-    hull is then found among them only.
+    hull is then found among them only. ``exact`` is false when the models span more than
+    :data:`~dc_designer.core.hull.QHULL_MAX_RANK` dimensions: ``indices`` are then some of
+    the vertices (:func:`~dc_designer.core.hull.support_point_indices`), which
+    :func:`design_on_models` completes.
     """
     points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
     if candidates is None:
-        return hull_vertex_indices(points)
+        return hull_selection(points)
     candidates = np.asarray(candidates, dtype=int)
-    return candidates[hull_vertex_indices(points[candidates])]
+    indices, exact = hull_selection(points[candidates])
+    return candidates[indices], exact
+
+
+def support_points_of_models(A, B):
+    """
+    Return the support points of ``[A_i B_i]`` (``hull.support_point_indices``).
+
+    In the varying entries scaled by their ranges: a point that maximises a linear
+    functional does so in any affine coordinates, so the span's SVD is not needed.
+    """
+    points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
+    spread = points.max(axis=0) - points.min(axis=0)
+    varying = np.flatnonzero(spread > 1e-12 * max(1.0, float(np.max(np.abs(points)))))
+    if not varying.size:
+        return np.array([0])
+    return support_point_indices(points[:, varying], scale=spread[varying])
+
+
+def hull_of_models(A, B, candidates=None):
+    """Return the indices of :func:`hull_selection_of_models` (some vertices if not exact)."""
+    return hull_selection_of_models(A, B, candidates)[0]
 
 
 def hull_candidates(model, X, U, formulation):
@@ -231,28 +263,40 @@ def design_from_data(X, U, model, config, X_next=None):
                              n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
     t_stats = time.perf_counter()
     A_all, B_all = model_vertices(model, X, U, config.formulation)
-    indices = hull_of_models(A_all, B_all, hull_candidates(model, X, U, config.formulation))
+    candidates = hull_candidates(model, X, U, config.formulation)
+    if config.formulation != 'lqr' and A_all.shape[0] > GENERATION_MIN_MODELS:
+        # Many models (a learned inclusion): the strict design needs no vertex enumeration.
+        indices, exact = support_points_of_models(A_all, B_all), False
+    else:
+        indices, exact = hull_selection_of_models(A_all, B_all, candidates)
     t_hull = time.perf_counter()
-    strict = design_from_vertices(A_all[indices], B_all[indices], stats, weights, config,
-                                  started=started, check=(A_all, B_all))
+    strict = design_on_models(A_all, B_all, indices, exact, stats, weights, config, started)
     n_points = A_all.shape[0]
     if config.formulation == 'lqr':
         scope = ORIGIN_SCOPE if strict.certified else NO_SCOPE
     elif strict.certified:
-        scope = full_hull_scope(strict.n_vertices, len(X), inclusion_of(model))
+        scope = full_hull_scope(strict.n_vertices if exact else None, len(X),
+                                inclusion_of(model))
     else:
         scope = NO_SCOPE
-    strict = replace(strict, n_points=n_points, vertex_indices=indices, scope=scope,
-                     learned_model=learned)
+    strict = replace(strict, n_points=n_points, scope=scope, learned_model=learned)
     if config.relax == NONE or config.formulation == 'lqr':
         return replace(strict, timings=replace(strict.timings, statistics_s=t_stats - started,
                                                vertices_hull_s=t_hull - t_stats))
     if strict.has_gain or strict.status not in RELAXABLE_STATUSES:
         return replace(strict, relaxation_report=RelaxationReport(strict.status),
                        timings=replace(strict.timings, statistics_s=t_stats - started))
+    hull_indices, hull_exact = strict.vertex_indices, exact
+    if not exact:
+        # The relaxations take the hull's vertices, or where they cannot be enumerated the
+        # support points and the constraints the strict rounds added (docs/numerics.md §3).
+        hull_indices, hull_exact = hull_selection_of_models(A_all, B_all, candidates)
+        if not hull_exact:
+            hull_indices = np.union1d(hull_indices, strict.vertex_indices)
     problem = RelaxationProblem(X=X, U=U, model=model, config=config, stats=stats,
                                 weights=weights, A_all=A_all, B_all=B_all,
-                                hull_indices=indices, started=started)
+                                hull_indices=hull_indices, started=started,
+                                hull_exact=hull_exact)
     result = load_relaxation(config.relax).design(problem, strict)
     return replace(result, n_points=problem.n_points, learned_model=learned).finished(
         started, statistics_s=t_stats - started)
@@ -333,20 +377,103 @@ def design_from_vertices(A, B, stats, weights, config, started=None, check=None)
 
     """
     started = time.perf_counter() if started is None else started
-    V, W = weights[2], weights[3]
+    solution, K, certificate = _solve_and_certify(A, B, stats, weights, config,
+                                                  (A, B) if check is None else check)
+    return _design_result(solution, K, certificate, A.shape[0], stats, weights, config,
+                          started)
+
+
+# Constraint generation (design_on_models): the most violated models added per round, the
+# rounds allowed, and the number of models above which the strict design uses it even where
+# the hull could be enumerated (a learned inclusion: 21 models per point; Qhull took 300 ms
+# on 42,000 of them in 6 dimensions).
+GENERATION_BATCH = 16
+GENERATION_MAX_ROUNDS = 40
+GENERATION_MIN_MODELS = 5000
+
+
+def design_on_models(A_all, B_all, indices, exact, stats, weights, config, started=None):
+    r"""
+    Solve the strict SDP on the hull of all models ``A_all, B_all``, certified at each.
+
+    With ``exact`` (``indices`` are all the hull's vertices) one solve on them. Otherwise
+    (a hull not enumerated, :func:`hull_selection_of_models`) by constraint generation: solve
+    on the working set ``S`` (first ``indices``), certify the gain at every model, add the
+    :data:`GENERATION_BATCH` models that fail worst, and repeat until the gain passes at every
+    model. The result is the strict design on the whole hull: the problem on ``S`` is a
+    relaxation of it (fewer LMIs), so its optimum, once feasible at every model (hence on
+    their hull, the LMI being affine in ``(A, B)``), is optimal for the whole; and a subset
+    that is infeasible makes the whole infeasible.
+
+    Returns
+    -------
+    DesignResult
+        ``vertex_indices`` the models the last solve constrained; ``solver`` with a
+        :class:`~dc_designer.core.sdp.spec.ConstraintGeneration` record when not ``exact``.
+        A gain only if certified at every model; the rounds running out (it says how many
+        models still fail) leaves none.
+
+    """
+    started = time.perf_counter() if started is None else started
+    working = np.unique(np.asarray(indices, dtype=int))
+    if exact:
+        result = design_from_vertices(A_all[working], B_all[working], stats, weights, config,
+                                      started=started, check=(A_all, B_all))
+        return replace(result, vertex_indices=working)
+    initial, rounds, build_s, solve_s, failing = working.size, 0, 0.0, 0.0, np.zeros(0, int)
+    while True:
+        rounds += 1
+        solution, K, certificate = _solve_and_certify(A_all[working], B_all[working], stats,
+                                                      weights, config, (A_all, B_all))
+        build_s += solution.setup_time_s or 0.0
+        solve_s += solution.solve_time_s or 0.0
+        if solution.status != 'optimal' or certificate.certified \
+                or not certificate.lmi_margin.size:
+            break
+        failing = np.setdiff1d(np.flatnonzero(~certificate.passed), working)
+        if not failing.size or rounds >= GENERATION_MAX_ROUNDS:
+            break  # fails at its own constraints (solver accuracy), or out of rounds
+        shortfall = np.minimum(certificate.lmi_margin + certificate.rel_tol,
+                               certificate.decrease_margin - certificate.margin)
+        worst = failing[np.argsort(shortfall[failing], kind='stable')[:GENERATION_BATCH]]
+        working = np.union1d(working, worst)
+    record = ConstraintGeneration(
+        rounds=rounds, initial_points=int(initial), final_points=int(working.size),
+        of_points=int(A_all.shape[0]),
+        converged=bool(solution.status != 'optimal' or certificate.certified))
+    solution = replace(solution, setup_time_s=build_s, solve_time_s=solve_s,
+                       stats=replace(solution.stats, constraint_generation=record))
+    result = _design_result(solution, K, certificate, working.size, stats, weights, config,
+                            started)
+    if not record.converged and solution.status == 'optimal':
+        result = replace(result, reason='%s (constraint generation: %d rounds, %d of %d '
+                                        'models constrained, %d more failing)'
+                         % (result.reason, rounds, working.size, A_all.shape[0],
+                            failing.size))
+    return replace(result, vertex_indices=working)
+
+
+def _solve_and_certify(A, B, stats, weights, config, check):
+    """Solve on ``A, B``; return ``(solution, K, certificate at check)`` (``None``: unsolved)."""
     solution = solve_vertices(A, B, stats, weights, config)
-    n_vertices = A.shape[0]
-    common = {'n_samples': stats.n_samples, 'n_vertices': n_vertices,
+    if solution.status != 'optimal':
+        return solution, None, None
+    K = solution.L @ np.linalg.inv(solution.Sigma)
+    certificate = certify(K, solution.Sigma, check[0], check[1], weights[2], weights[3],
+                          rel_tol=config.cert_tol, margin=config.cert_margin)
+    return solution, K, certificate
+
+
+def _design_result(solution, K, certificate, n_vertices, stats, weights, config, started):
+    """Return the :class:`DesignResult` of a strict solve and its certificate."""
+    V = weights[2]
+    common = {'n_samples': stats.n_samples, 'n_vertices': int(n_vertices),
               'Gamma_data': stats.Gamma, 'solver': solution.stats, 'Sigma': solution.Sigma,
               'objective': solution.objective,
               'timings': Timings(build_s=solution.setup_time_s, solve_s=solution.solve_time_s)}
     if solution.status != 'optimal':
         return failed_design(config, solution.status,
                              unsolved_reason(solution, config, n_vertices), started, **common)
-    K = solution.L @ np.linalg.inv(solution.Sigma)
-    A_check, B_check = (A, B) if check is None else check
-    certificate = certify(K, solution.Sigma, A_check, B_check, V, W, rel_tol=config.cert_tol,
-                          margin=config.cert_margin)
     Gamma_des = design_covariance(solution.Sigma, K, V)
     # What the DC SDP minimises (the paper's surrogate), beside the exact divergence.
     surrogate = (dc_regulariser_value(solution.Sigma, solution.L, stats, V,
@@ -388,15 +515,14 @@ def design_on_points(problem, keep, stats=None):
 
     """
     kept = np.flatnonzero(keep)
-    local = hull_of_models(problem.A_all[kept], problem.B_all[kept])
+    local, exact = hull_selection_of_models(problem.A_all[kept], problem.B_all[kept])
     config = problem.config
     if stats is None:
         stats = data_statistics(problem.points_X[kept], problem.points_U[kept],
                                 config.resolved_normalisation)
-    vertices = kept[local]
-    result = design_from_vertices(problem.A_all[vertices], problem.B_all[vertices], stats,
-                                  problem.weights, config, started=problem.started,
-                                  check=(problem.A_all[kept], problem.B_all[kept]))
+    result = design_on_models(problem.A_all[kept], problem.B_all[kept], local, exact, stats,
+                              problem.weights, config, started=problem.started)
+    vertices = kept[result.vertex_indices]
     return replace(result, vertex_indices=vertices), vertices
 
 
@@ -429,8 +555,13 @@ def judged_on_points(result, K, Sigma, A, B, weights, config, data='recorded',
 
     """
     certificate, whole, coverage = verdict_at_points(K, Sigma, A, B, weights, config, data)
-    scope = (full_hull_scope(len(hull_of_models(A, B)), len(A), inclusion) if whole
-             else NO_SCOPE)
+    if whole and len(A) > GENERATION_MIN_MODELS:
+        scope = full_hull_scope(None, len(A), inclusion)  # every model checked: no count
+    elif whole:
+        vertices, exact = hull_selection_of_models(A, B)
+        scope = full_hull_scope(len(vertices) if exact else None, len(A), inclusion)
+    else:
+        scope = NO_SCOPE
     return replace(
         result, status='optimal', K=K, Sigma=Sigma, certified=whole, scope=scope,
         lyapunov_scope=coverage, max_spectral_radius=certificate.max_spectral_radius,

@@ -8,11 +8,17 @@ span (SVD of the centred cloud), and the hull is taken there:
 
 * rank 0 (all points equal): one vertex;
 * rank 1 (collinear): the two extreme points along the line;
-* rank r >= 2: ``scipy.spatial.ConvexHull`` in r dimensions; should Qhull's precision
-  checks still fail (a nearly flat cloud the rank test kept), the hull of the distinct points
-  joggled by Qhull's ``QJ`` (a vertex it can miss lies within the joggle, about ``1e-11`` of
-  the cloud's extent, of that hull: far inside the SDP solver's tolerances, and every
-  certificate is checked at every point independently).
+* rank ``2 <= r <=`` :data:`QHULL_MAX_RANK`: ``scipy.spatial.ConvexHull`` in r dimensions;
+  should Qhull's precision checks still fail (a nearly flat cloud the rank test kept), the
+  hull of the distinct points joggled by Qhull's ``QJ`` (a vertex it can miss lies within
+  the joggle, about ``1e-11`` of the cloud's extent, of that hull: far inside the SDP
+  solver's tolerances, and every certificate is checked at every point independently);
+* rank above :data:`QHULL_MAX_RANK` (a learned model of 4 states spans ``r = 20``): the
+  vertices are not enumerated, since Qhull's facets grow as ``N^(r/2)`` (40 s at ``r = 8``
+  on 2000 points). :func:`support_point_indices` gives the points that maximise a set of
+  linear functionals instead: vertices of the hull, but not all of them (an *inner* hull),
+  from which the designs complete their constraints by constraint generation
+  (:func:`dc_designer.core.design.design_on_models`).
 
 Only the vertices enter the SDPs: the vertex LMI is affine in ``(A, B)``
 (``docs/numerics.md``), so it holds on the whole hull when it holds at the vertices.
@@ -21,6 +27,11 @@ Only the vertices enter the SDPs: the vertex LMI is affine in ``(A, B)``
 import numpy as np
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, QhullError
+
+# The largest affine rank whose hull Qhull enumerates (docs/numerics.md §3 and §12).
+QHULL_MAX_RANK = 8
+# Random directions of the support points, beyond the 2 r coordinate directions.
+SUPPORT_RANDOM_DIRECTIONS = 64
 
 
 def affine_coordinates(points, rel_tol=1e-9):
@@ -37,13 +48,26 @@ def affine_coordinates(points, rel_tol=1e-9):
     centred = points - points.mean(axis=0)
     if points.shape[0] < 2:
         return np.zeros((points.shape[0], 0))
-    _, singular, vt = np.linalg.svd(centred, full_matrices=False)
+    # The singular values and right vectors of the centred cloud are those of its QR
+    # factor R (d x d): the same numbers from a small SVD, twice as fast on a tall cloud
+    # (the 42,000 models of a learned inclusion).
+    _, singular, vt = np.linalg.svd(np.linalg.qr(centred, mode='r'), full_matrices=False)
     scale = max(float(np.max(np.abs(points))), 1.0)
     rank = int(np.sum(singular > rel_tol * scale * np.sqrt(points.shape[0])))
     return centred @ vt[:rank].T
 
 
 def hull_vertex_indices(points, rel_tol=1e-9):
+    """
+    Return the indices of :func:`hull_selection`: all the vertices, or some above rank 8.
+
+    Above :data:`QHULL_MAX_RANK` a design must complete them (constraint generation) or
+    check every point: :func:`hull_selection` says which case it is.
+    """
+    return hull_selection(points, rel_tol)[0]
+
+
+def hull_selection(points, rel_tol=1e-9):
     """
     Return the sorted indices of the points that are vertices of their convex hull.
 
@@ -57,8 +81,11 @@ def hull_vertex_indices(points, rel_tol=1e-9):
 
     Returns
     -------
-    ndarray of int
+    indices : ndarray of int
         Indices into ``points``; among duplicate points, one representative.
+    exact : bool
+        Whether ``indices`` are all the vertices; ``False`` above :data:`QHULL_MAX_RANK`,
+        where they are the support points (:func:`support_point_indices`), some of them.
 
     """
     points = np.asarray(points, dtype=float)
@@ -70,14 +97,39 @@ def hull_vertex_indices(points, rel_tol=1e-9):
     coords = affine_coordinates(points, rel_tol)
     rank = coords.shape[1]
     if rank == 0:
-        return np.array([0])
+        return np.array([0]), True
     if rank == 1:
         line = coords[:, 0]
-        return np.unique([int(np.argmin(line)), int(np.argmax(line))])
+        return np.unique([int(np.argmin(line)), int(np.argmax(line))]), True
+    if rank > QHULL_MAX_RANK:
+        return support_point_indices(coords), False
     try:
-        return np.sort(ConvexHull(coords).vertices.astype(int))
+        return np.sort(ConvexHull(coords).vertices.astype(int)), True
     except QhullError:
-        return joggled_hull_vertex_indices(points, coords)
+        return joggled_hull_vertex_indices(points, coords), True
+
+
+def support_point_indices(coords, n_random=SUPPORT_RANDOM_DIRECTIONS, seed=0, scale=None):
+    """
+    Return the sorted indices of the points that maximise ``d' p`` over a set of directions.
+
+    The directions are the ``2 r`` signed coordinate axes of ``coords (N, r)`` (affine
+    coordinates, :func:`affine_coordinates`, or the varying entries themselves) and
+    ``n_random`` Gaussian ones from ``seed`` (fixed, so that a design is repeatable), each
+    divided by ``scale`` (per coordinate, e.g. its range) when given. A point maximising a
+    direction no other point ties with is a vertex of the hull; a tie picks the first such
+    point, on the hull's boundary. Their hull lies inside the cloud's, so an SDP on them is
+    a relaxation that constraint generation completes.
+    """
+    coords = np.asarray(coords, dtype=float)
+    rank = coords.shape[1]
+    rng = np.random.default_rng(seed)
+    directions = np.vstack([np.eye(rank), -np.eye(rank),
+                            rng.standard_normal((int(n_random), rank))])
+    if scale is not None:
+        directions = directions / np.asarray(scale, dtype=float)
+    # (D, N) so that each direction's maximum runs along contiguous memory.
+    return np.unique(np.argmax(directions @ coords.T, axis=1))
 
 
 def joggled_hull_vertex_indices(points, coords):

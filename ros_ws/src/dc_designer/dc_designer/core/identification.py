@@ -11,7 +11,9 @@ most ``d`` (the constant included), the model is
     \hat\Theta = \arg\min_\Theta \sum_k \lVert x_{k+1} - \Theta'\phi(z_k) \rVert^2
     + \lambda \lVert \Theta \rVert_F^2,
 
-solved by ``numpy.linalg.lstsq`` on the stacked features (``lambda = 0``) or its ridge form.
+solved by the normal equations of the column-scaled features where they are well
+conditioned and by ``numpy.linalg.lstsq`` otherwise (``lambda = 0``, :func:`least_squares`),
+or its ridge form.
 Its Jacobians are analytic, :math:`[A\ B](z) = \Theta' \partial\phi/\partial z`, so the
 candidate models at the recorded points come from the fit exactly as from ``f`` in the
 gain-scheduling case. The residual covariance of the fit estimates the process noise ``W``.
@@ -32,7 +34,7 @@ import itertools
 import time
 
 from dc_common.validation import check_psd
-from dc_designer.core.hull import hull_vertex_indices
+from dc_designer.core.hull import hull_selection
 from dc_plant.model.models import PlantModel
 import numpy as np
 import scipy.linalg
@@ -236,6 +238,47 @@ def fit_transitions(X, U, X_next, degree, ridge=0.0):
     return _fit_features(library, library.features(Z), Z, X_next, ridge)
 
 
+# The normal equations serve a fit whose column-scaled Gram matrix has a condition number
+# below this (the features' below 1e5): their solution then agrees with the SVD's to about
+# 1e-16 x 1e10 relative, far below the noise. Otherwise numpy's SVD least squares decides.
+NORMAL_EQUATIONS_MAX_CONDITION = 1e10
+
+
+def gram_solution(gram, moment):
+    """
+    Return ``Theta`` solving the normal equations ``gram Theta = moment``, or ``None``.
+
+    ``gram = Phi' C Phi`` and ``moment = Phi' C Y`` (``C`` a diagonal of weights, e.g.
+    bootstrap counts). ``None`` when a feature has no weight or the column-scaled ``gram``
+    is conditioned beyond :data:`NORMAL_EQUATIONS_MAX_CONDITION`: the caller then solves
+    by the SVD.
+    """
+    diagonal = np.diag(gram)
+    if not np.all(diagonal > 0):
+        return None
+    scale = 1.0 / np.sqrt(diagonal)
+    scaled = gram * np.outer(scale, scale)
+    eigenvalues = np.linalg.eigvalsh(scaled)
+    if not eigenvalues[0] > eigenvalues[-1] / NORMAL_EQUATIONS_MAX_CONDITION:
+        return None
+    return np.linalg.solve(scaled, moment * scale[:, None]) * scale[:, None]
+
+
+def least_squares(Phi, Y):
+    """
+    Return ``(Theta, rank)``: the least-squares solution of ``Phi Theta = Y`` and its rank.
+
+    By the normal equations where they are well conditioned (:func:`gram_solution`; several
+    times faster than the SVD at 2000 x 20, and a redesign fits 36 times), else by
+    ``numpy.linalg.lstsq`` (the SVD, and its rank rule).
+    """
+    Theta = gram_solution(Phi.T @ Phi, Phi.T @ Y)
+    if Theta is not None:
+        return Theta, Phi.shape[1]
+    Theta, _, rank, _ = np.linalg.lstsq(Phi, Y, rcond=None)
+    return Theta, int(rank)
+
+
 def _fit_features(library, Phi, Z, X_next, ridge=0.0):
     """Fit on the features ``Phi`` of the points ``Z``; see :func:`fit_transitions`."""
     n, size, degree = Phi.shape[0], library.size, library.degree
@@ -247,7 +290,7 @@ def _fit_features(library, Phi, Z, X_next, ridge=0.0):
     if ridge < 0 or not np.isfinite(ridge):
         raise ValueError('ridge: expected a finite number >= 0 but found %r' % (ridge,))
     if ridge == 0:
-        Theta, _, rank, _ = np.linalg.lstsq(Phi, X_next, rcond=None)
+        Theta, rank = least_squares(Phi, X_next)
         if rank < size:
             raise ValueError('transitions: the %d features have rank %d on these data (an '
                              'input or a state that does not vary, e.g. no exploration '
@@ -269,11 +312,16 @@ def cross_validation_error(X, U, X_next, degree, folds=5, seed=0):
     Z = np.concatenate([X, U], axis=1)
     Phi = library.features(Z)
     order = np.random.default_rng(seed).permutation(X.shape[0])
+    gram, moment = Phi.T @ Phi, Phi.T @ X_next
     errors = []
     for held in np.array_split(order, folds):
-        train = np.setdiff1d(order, held, assume_unique=True)
-        model = _fit_features(library, Phi[train], Z[train], X_next[train])
-        errors.append(np.mean((X_next[held] - Phi[held] @ model.coefficients) ** 2))
+        # The training part's normal equations: all of them less the held part's.
+        Theta = gram_solution(gram - Phi[held].T @ Phi[held],
+                              moment - Phi[held].T @ X_next[held])
+        if Theta is None:
+            train = np.setdiff1d(order, held, assume_unique=True)
+            Theta = _fit_features(library, Phi[train], Z[train], X_next[train]).coefficients
+        errors.append(np.mean((X_next[held] - Phi[held] @ Theta) ** 2))
     return float(np.mean(errors))
 
 
@@ -346,11 +394,34 @@ def bootstrap_fits(X, U, X_next, degree, refits=DEFAULT_REFITS, seed=0):
             raise ValueError('bootstrap: only %d of %d refits were identifiable in %d draws'
                              % (len(fits), refits, draws - 1))
         rows = rng.integers(0, X.shape[0], X.shape[0])
-        try:
-            fits.append(_fit_features(library, Phi[rows], Z[rows], X_next[rows]))
-        except ValueError:
-            continue
+        fit = _weighted_fit(library, Phi, Z, X_next, np.bincount(rows, minlength=len(Z)))
+        if fit is None:  # ill-conditioned: the SVD on the drawn rows decides
+            try:
+                fit = _fit_features(library, Phi[rows], Z[rows], X_next[rows])
+            except ValueError:
+                continue
+        fits.append(fit)
     return fits
+
+
+def _weighted_fit(library, Phi, Z, X_next, counts):
+    """
+    Return the fit on the transitions drawn ``counts`` times each, or ``None``.
+
+    The same fit as on the drawn rows, by normal equations weighted by the counts (no copy
+    of the rows); ``None`` where :func:`gram_solution` declines.
+    """
+    weighted = Phi * counts[:, None]
+    Theta = gram_solution(Phi.T @ weighted, weighted.T @ X_next)
+    if Theta is None:
+        return None
+    n = int(counts.sum())
+    residual = X_next - Phi @ Theta
+    covariance = (residual * counts[:, None]).T @ residual / (n - library.size)
+    drawn = Z[counts > 0]
+    return FittedModel(library=library, coefficients=Theta,
+                       residual_covariance=0.5 * (covariance + covariance.T), n_transitions=n,
+                       z_low=drawn.min(axis=0), z_high=drawn.max(axis=0))
 
 
 def bootstrap_jacobians(X, U, X_next, degree, at_X, at_U, refits=DEFAULT_REFITS, seed=0):
@@ -454,7 +525,9 @@ class LearnedModel(PlantModel):
         Z = np.concatenate([np.atleast_2d(X), np.atleast_2d(U)], axis=1)
         # One box for all members: the features' gradients once, then each member's.
         G = self.fitted.library.gradients(np.clip(Z, self.fitted.z_low, self.fitted.z_high))
-        J = np.einsum('mfi,nfk->mnik', self._coefficients, G).reshape(
+        # optimize: the contraction over f as one matrix product (0.5 ms instead of 32 ms
+        # for 21 members at 2000 points).
+        J = np.einsum('mfi,nfk->mnik', self._coefficients, G, optimize=True).reshape(
             -1, self.n_x, self.n_x + self.n_u)
         return J[:, :, :self.n_x], J[:, :, self.n_x:]
 
@@ -467,8 +540,9 @@ class LearnedModel(PlantModel):
         the image of the hull of the ``z_c``: its vertices are among the images of those
         points' hull vertices (found once, in the ``n_x + n_u`` dimensions of ``z``).
 
-        From degree 3 ``None``: search every model. A member's Jacobians then lie on a
-        curved surface, where nearly every point is a vertex of that member's own hull and
+        ``None`` (search every model) when the ``z`` hull is not enumerated
+        (``hull_selection``), and from degree 3. A member's Jacobians then lie on a curved
+        surface, where nearly every point is a vertex of that member's own hull and
         Qhull takes seconds per member (8 to 28 s each at 2,500 transitions of the paper's
         example); most of them are inside the union's hull, which Qhull finds directly in
         0.3 s (1.5 s at 20,000 transitions).
@@ -477,7 +551,9 @@ class LearnedModel(PlantModel):
             return None
         Z = np.concatenate([np.atleast_2d(X), np.atleast_2d(U)], axis=1)
         n = Z.shape[0]
-        base = hull_vertex_indices(np.clip(Z, self.fitted.z_low, self.fitted.z_high))
+        base, exact = hull_selection(np.clip(Z, self.fitted.z_low, self.fitted.z_high))
+        if not exact:  # z itself spans too many dimensions for its hull to be enumerated
+            return None
         return np.concatenate([index * n + base for index in range(self.n_members)])
 
     @property

@@ -45,7 +45,7 @@ class CertificateScope:
     of_points : int
         The points the scope was chosen from.
     vertices : int
-        Vertices of the scope's hull.
+        Vertices of the scope's hull (0: not enumerated).
 
     """
 
@@ -79,13 +79,18 @@ def full_hull_scope(n_vertices, n_points=None, inclusion='sampled-Jacobian inclu
     Return the scope of a certificate at every recorded point (``n_points``, if known).
 
     The sentence says what is proven: quadratic stability of the difference inclusion of
-    the sampled Jacobians, not of the nonlinear plant.
+    the sampled Jacobians, not of the nonlinear plant. ``n_vertices`` ``None``: the hull's
+    vertices were not enumerated (``hull_selection``); ``vertices`` is then 0.
     """
     points = '' if n_points is None else 'all %d recorded points, ' % n_points
-    text = ('full hull (%s%d of %d vertices): quadratic stability of the %s'
-            % (points, n_vertices, n_vertices, inclusion))
+    if n_vertices is None:  # a hull too high-dimensional to enumerate: every point checked
+        text = ('full hull (%svertices not enumerated): quadratic stability of the %s'
+                % (points, inclusion))
+    else:
+        text = ('full hull (%s%d of %d vertices): quadratic stability of the %s'
+                % (points, n_vertices, n_vertices, inclusion))
     return CertificateScope('full_hull', text, points=n_points or 0, of_points=n_points or 0,
-                            vertices=n_vertices)
+                            vertices=n_vertices or 0)
 
 
 ORIGIN_SCOPE = CertificateScope(

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 from dc_designer.core.certificate import (Certificate, certify, DEFAULT_DECREASE_MARGIN,
                                           spectral_radii)
-from dc_designer.core.design import hull_of_models
+from dc_designer.core.design import (GENERATION_BATCH, GENERATION_MAX_ROUNDS,
+                                     hull_selection_of_models)
 from dc_designer.core.sdp import solve_fixed_gain
 from dc_designer.core.sdp.spec import FixedGainProblem
 import numpy as np
@@ -35,11 +36,13 @@ class GainScope:
     points : ndarray of int
         The points of the prefix (indices into the recorded points).
     vertices : ndarray of int
-        Those of them whose models are the vertices of the prefix's hull.
+        Those of them whose models are the vertices of the prefix's hull (not enumerated
+        above rank 8: the models the last solve constrained, :func:`lyapunov_on_hull`).
     Sigma : ndarray
         The Lyapunov matrix.
     certificate : Certificate
-        The independent certificate of ``(K, Sigma)`` on those vertices.
+        The independent certificate of ``(K, Sigma)`` on those vertices (on every point of
+        the prefix when the hull was not enumerated).
 
     """
 
@@ -74,6 +77,40 @@ def fixed_gain_lyapunov(K, A, B, weights, cert_tol, backend='clarabel',
         return None
     certificate = certify(K, solution.Sigma, A, B, V, W, rel_tol=cert_tol, margin=margin)
     return (solution.Sigma, certificate) if certificate.certified else None
+
+
+def lyapunov_on_hull(K, A, B, weights, config):
+    """
+    Find a Lyapunov matrix of ``K`` on the hull of the models ``A, B``; or ``None``.
+
+    On the hull's vertices when they are enumerated; otherwise by constraint generation as
+    in :func:`dc_designer.core.design.design_on_models`, from the support points: the models
+    at which ``(K, Sigma)`` fails worst are added until it passes at every model.
+
+    Returns
+    -------
+    (vertices, found) : (ndarray of int, tuple or None)
+        The models the last solve constrained, and ``(Sigma, certificate)`` or ``None``.
+
+    """
+    vertices, exact = hull_selection_of_models(A, B)
+    for _ in range(GENERATION_MAX_ROUNDS):
+        found = fixed_gain_lyapunov(K, A[vertices], B[vertices], weights, config.cert_tol,
+                                    backend=config.backend, margin=config.cert_margin)
+        if found is None or exact:
+            return vertices, found
+        certificate = certify(K, found[0], A, B, weights[2], weights[3],
+                              rel_tol=config.cert_tol, margin=config.cert_margin)
+        if certificate.certified:
+            return vertices, (found[0], certificate)
+        failing = np.setdiff1d(np.flatnonzero(~certificate.passed), vertices)
+        if not failing.size:
+            return vertices, None
+        shortfall = np.minimum(certificate.lmi_margin + certificate.rel_tol,
+                               certificate.decrease_margin - certificate.margin)
+        vertices = np.union1d(vertices, failing[np.argsort(shortfall[failing],
+                                                           kind='stable')[:GENERATION_BATCH]])
+    return vertices, None
 
 
 def largest_feasible_prefix(attempt, low, high):
@@ -126,10 +163,8 @@ def certify_gain_scope(K, A_all, B_all, weights, config):
 
     def attempt(count):
         points = order[:count]
-        vertices = points[hull_of_models(A_all[points], B_all[points])]
-        found = fixed_gain_lyapunov(K, A_all[vertices], B_all[vertices], weights,
-                                    config.cert_tol, backend=config.backend,
-                                    margin=config.cert_margin)
+        local, found = lyapunov_on_hull(K, A_all[points], B_all[points], weights, config)
+        vertices = points[local]
         if found is None:
             return _Attempt(False, None)
         return _Attempt(True, GainScope(points=points, vertices=vertices, Sigma=found[0],

@@ -84,10 +84,14 @@ def build_parser():
 
 def summary(result, path):
     """Return a human-readable multi-line summary of a design result."""
+    generation = getattr(result.solver, 'constraint_generation', None)
+    vertices = ('hull vertices %d' % result.n_vertices if generation is None else
+                'hull not enumerated: %d models constrained after %d constraint-generation '
+                'rounds' % (generation.final_points, generation.rounds))
     lines = ['design of %s: formulation %s, variant %s, relax %s, gamma %g'
              % (path, result.formulation, result.variant, result.relax, result.gamma),
-             '  samples %d, candidate models %d, hull vertices %d'
-             % (result.n_samples, result.n_points, result.n_vertices),
+             '  samples %d, candidate models %d, %s'
+             % (result.n_samples, result.n_points, vertices),
              '  status %s, basis %s: %s'
              % (result.status, result.basis, result.statement())]
     if result.has_gain:

@@ -166,6 +166,8 @@ class Protocol:
         ``'jacobians'``: the plant's Jacobians at the grid are the candidate models;
         ``'learned'``: each trial fits a model to its grid's transitions
         (:func:`sample_transitions`) and designs on it, using no equation of the plant.
+    model_name, model_params : str, dict
+        The plant (``make_model`` arguments); the published mode runs the paper's only.
 
     """
 
@@ -178,6 +180,12 @@ class Protocol:
     path: dict = field(default_factory=lambda: dict(PUBLISHED_PATH))
     record_trial: int = 0
     vertices: str = 'jacobians'
+    model_name: str = MODEL_NAME
+    model_params: dict = field(default_factory=dict)
+
+    def model(self):
+        """Build the plant model of the run."""
+        return make_model(self.model_name, **self.model_params)
 
     @property
     def published(self):
@@ -415,7 +423,7 @@ def trial_design_model(model, protocol, X, U, X_next, trial):
 
 
 def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0, path=None,
-                     vertices='jacobians'):
+                     vertices='jacobians', model_name=MODEL_NAME, model_params=None):
     """
     Return the :class:`Protocol` of a run: the once-per-run designs done here.
 
@@ -424,7 +432,8 @@ def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0, path=N
     mode with ``first_hull_dc`` the hull of the first trial's grid is kept: every trial's
     DC gain is designed on it (with that trial's moments). ``path`` is the published mode's
     solver path (default :data:`PUBLISHED_PATH`). With ``vertices='learned'`` the LQR gain is
-    that of the first trial's learned model at the origin.
+    that of the first trial's learned model at the origin. ``model_name``, ``model_params``:
+    the plant (``make_model``); the published mode runs the authors' plant only.
     """
     if mode not in MODES:
         raise ValueError('mode: expected one of %s but found %r' % (MODES, mode))
@@ -440,12 +449,16 @@ def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0, path=N
                          % (DEPARTURES, sorted(departures)))
     if mode != 'published' and any(departures.values()):
         raise ValueError('departures: only the published mode departs from the paper')
-    model = make_model(MODEL_NAME)
-    X, U = sample_grid(model, seed, 0)
+    if mode == 'published' and model_name != MODEL_NAME:
+        raise ValueError("model: the published mode runs the authors' plant (%s) only but "
+                         'found %r' % (MODEL_NAME, model_name))
     protocol = Protocol(mode=mode, seed=int(seed), gammas=tuple(float(g) for g in gammas),
                         departures=departures, lqr=GainDesign(status='pending'),
                         path=check_path(path or PUBLISHED_PATH),
-                        record_trial=int(record_trial), vertices=vertices)
+                        record_trial=int(record_trial), vertices=vertices,
+                        model_name=str(model_name), model_params=dict(model_params or {}))
+    model = protocol.model()
+    X, U = sample_grid(model, seed, 0)
     design_model = trial_design_model(model, protocol, X, U,
                                       sample_transitions(model, X, U, seed, 0), 0)
     protocol.lqr = design_gain(design_model, X, U, protocol, 'lqr')
@@ -549,7 +562,7 @@ def run_trial(model, protocol, trial):
 
 def run_chunk(protocol, trials):
     """Run the trials ``trials`` (an iterable of indices); the unit of work of a process."""
-    model = make_model(MODEL_NAME)
+    model = protocol.model()
     outcomes = []
     for trial in trials:
         outcomes.append(run_trial(model, protocol, int(trial)))

@@ -4,6 +4,7 @@
 Usage::
 
     ros2 run dc_designer reproduce [--mode strict|published|soft|scenario|trim|fixedpoint]
+        [--vertices jacobians|learned] [--model paper_example|paper_actuator|...]
         [--trials 1000] [--seed 0] [--workers 1] [--gamma 10] [--json FILE]
         [--plot FILE.png] [--sweep [--sweep-json FILE] [--sweep-plot FILE.png]]
         [--no-w-zero] [--no-z1-published] [--no-first-hull-dc] [--no-normalise-n]
@@ -14,7 +15,9 @@ processes (:mod:`dc_designer.experiments.parallel`), in chunks; every trial's ra
 comes from ``(seed, trial index)``, so the numbers do not depend on the number of workers.
 ``--sweep`` also runs the gamma sweep 0, 0.1, 1, 10, 100 (in the same trials) and writes its
 own JSON and PNG (the ``--json`` and ``--plot`` names with a ``_sweep`` suffix unless
-given). Exit status 0, 1 when a worker fails, 2 on bad options, 130 when interrupted.
+given). ``--model`` runs the protocol on another plant (the same grid, steps and bound;
+``published`` and ``--plot`` are the paper's plant's only). Exit status 0, 1 when a worker
+fails, 2 on bad options, 130 when interrupted.
 """
 
 import argparse
@@ -23,7 +26,8 @@ import sys
 import time
 
 from dc_designer.experiments import protocol as paper_protocol
-from dc_designer.experiments.arguments import integer, number
+from dc_designer.experiments.arguments import (add_model_arguments, integer,
+                                               model_from_arguments, number)
 from dc_designer.experiments.parallel import run_tasks
 from dc_designer.experiments.plots import plot_figure1, plot_sweep
 from dc_designer.experiments.progress import Progress
@@ -54,6 +58,7 @@ def build_parser():
                         help="candidate models: the plant's Jacobians at the grid, or a model "
                         "learned from the grid's transitions (one noisy step per point; no "
                         'plant equation is used in the design)')
+    add_model_arguments(parser)
     parser.add_argument('--trials', type=integer(1), default=1000)
     parser.add_argument('--seed', type=integer(0), default=0)
     parser.add_argument('--workers', type=integer(1), default=1,
@@ -197,7 +202,8 @@ def build_report(args, protocol, outcomes, elapsed, workers):
         'paper': dict(PAPER_TABLE1),
         'protocol': {'grid_points': paper_protocol.GRID_POINTS,
                      'grid_variance': paper_protocol.GRID_VARIANCE, 'steps': paper_protocol.STEPS,
-                     'bound': paper_protocol.BOUND, 'model': paper_protocol.MODEL_NAME,
+                     'bound': paper_protocol.BOUND, 'model': protocol.model_name,
+                     'model_params': dict(protocol.model_params),
                      'noise': 'common random numbers across the controllers of a trial',
                      'median_cost': 'median over the stable trials (finite runs) of the '
                                     "trial's mean x'Qx + u'Ru"},
@@ -261,16 +267,19 @@ def format_table(report):
     stable, no_design = report['stable_pct'], report['no_design_pct']
     names = [name for name in CONTROLLERS + ('ce',) if name in stable]
     titles = {'lqr': 'LQR', 'robust': 'robust', 'dc': 'DC', 'ce': 'CE'}
-    lines = ['reproduce --mode %s --vertices %s: %d trials, seed %d, gamma %g, %d worker(s), '
-             '%.1f s' % (report['mode'], report.get('vertices', 'jacobians'), report['trials'],
-                         report['seed'], report['gamma'], report['workers'],
-                         report['elapsed_s']),
+    lines = ['reproduce --mode %s --vertices %s --model %s: %d trials, seed %d, gamma %g, %d '
+             'worker(s), %.1f s' % (report['mode'], report.get('vertices', 'jacobians'),
+                                    report['protocol']['model'], report['trials'],
+                                    report['seed'], report['gamma'], report['workers'],
+                                    report['elapsed_s']),
              row('', (titles[name] for name in names)),
              row('stable %', (_fmt(stable[name]) for name in names)),
              row('no design %', ('-', _fmt(no_design['robust']), _fmt(no_design['dc']))),
              row('median cost (stable)',
-                 (_fmt(report['median_cost'][name], '%.3f') for name in names)),
-             row('paper Table 1 stable %', (_fmt(PAPER_TABLE1.get(name)) for name in names))]
+                 (_fmt(report['median_cost'][name], '%.3f') for name in names))]
+    if report['protocol']['model'] == paper_protocol.MODEL_NAME:
+        lines.append(row('paper Table 1 stable %',
+                         (_fmt(PAPER_TABLE1.get(name)) for name in names)))
     if 'distance_to_paper' in report:
         distance = report['distance_to_paper']
         lines.append(row('ours - paper (se), pp',
@@ -314,6 +323,13 @@ def main(argv=None):
     if args.vertices == 'learned' and args.mode == 'published':
         parser.error("--vertices learned: the published mode is the authors' notebook, on "
                      'the Jacobians; choose another --mode')
+    try:
+        _, model_params = model_from_arguments(args)
+    except ValueError as error:
+        parser.error(str(error))
+    if args.model != paper_protocol.MODEL_NAME and (args.mode == 'published' or args.plot):
+        parser.error("--model %s: --mode published and --plot (Figure 1) are the paper's plant's "
+                     '(%s) only' % (args.model, paper_protocol.MODEL_NAME))
     if args.sweep_json and not args.sweep or args.sweep_plot and not args.sweep:
         parser.error('--sweep-json and --sweep-plot need --sweep')
     for option in ('plot', 'sweep_plot'):
@@ -327,7 +343,9 @@ def main(argv=None):
     progress = Progress(args.trials, enabled=not args.no_progress)
     try:
         protocol = paper_protocol.prepare_protocol(args.mode, args.seed, gammas, departures,
-                                                   path=path, vertices=args.vertices)
+                                                   path=path, vertices=args.vertices,
+                                                   model_name=args.model,
+                                                   model_params=model_params)
         outcomes = run_trials(protocol, args.trials, workers, progress)
     except KeyboardInterrupt:
         print('\nreproduce: interrupted', file=sys.stderr)

@@ -57,8 +57,8 @@ from typing import Optional
 
 from dc_designer.core.acceptance import AcceptanceConfig, fit_gain_in_force, validate_gain
 from dc_designer.core.certificate import lyapunov_margins
-from dc_designer.core.design import (hull_candidates, hull_of_models, judged_on_points,
-                                     model_vertices)
+from dc_designer.core.design import (hull_candidates, hull_selection_of_models,
+                                     judged_on_points, model_vertices)
 from dc_designer.core.moments import data_statistics, design_covariance, jeffreys_divergence
 from dc_designer.core.redesign import Acceptance, KnownGain, redesign_step
 from dc_designer.core.results import without_gain
@@ -269,9 +269,12 @@ def _judged(problem, base, rounds, K, report):
     V, W = problem.weights[2], problem.weights[3]
     n_points = len(A_all)
     # How far the gain's own closed loop is from a certificate: the LMI violation of
-    # (K, Sigma) at the hull vertices of all its closed-loop samples.
-    all_vertices = hull_of_models(A_all, B_all,
-                                  hull_candidates(model, data_X, data_U, config.formulation))
+    # (K, Sigma) at the hull vertices of all its closed-loop samples (at every sample when
+    # that hull is not enumerated).
+    all_vertices, exact = hull_selection_of_models(
+        A_all, B_all, hull_candidates(model, data_X, data_U, config.formulation))
+    if not exact:
+        all_vertices = np.arange(n_points)
     Gamma_data = data_statistics(data_X, data_U, config.resolved_normalisation).Gamma
     if Sigma is None:  # the last round's soft solve failed: nothing to judge with
         margins, Gamma_des, divergence = np.zeros(0), None, None
@@ -282,7 +285,8 @@ def _judged(problem, base, rounds, K, report):
     failing = margins < -config.cert_tol
     max_violation = float(-np.min(margins)) if np.any(failing) else 0.0
     violated = int(np.sum(failing))
-    own = {'violated_vertices': violated, 'closed_loop_hull_vertices': int(len(all_vertices)),
+    own = {'violated_vertices': violated,
+           'closed_loop_hull_vertices': int(len(all_vertices)) if exact else None,
            'scope_point_count': None if scope is None else int(scope.points.size),
            'closed_loop_samples': int(n_points)}
     if scope is not None:

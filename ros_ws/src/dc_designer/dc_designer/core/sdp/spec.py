@@ -180,6 +180,38 @@ class Fallback:
 
 
 @dataclass(frozen=True)
+class ConstraintGeneration:
+    """
+    The rounds of a design whose hull was not enumerated (``design_on_models``).
+
+    Attributes
+    ----------
+    rounds : int
+        SDP solves.
+    initial_points, final_points : int
+        Models the first and the last solve constrained.
+    of_points : int
+        Models checked after every solve (all of the data's).
+    converged : bool
+        The last solve's gain passed at every model checked, or no solve was optimal
+        (then the first unsolved subset settles the verdict: more constraints cannot help).
+
+    """
+
+    rounds: int
+    initial_points: int
+    final_points: int
+    of_points: int
+    converged: bool
+
+    def to_json_dict(self):
+        """Return the fields as a dict."""
+        return {'rounds': self.rounds, 'initial_points': self.initial_points,
+                'final_points': self.final_points, 'of_points': self.of_points,
+                'converged': self.converged}
+
+
+@dataclass(frozen=True)
 class SolverStats:
     """
     What the solver said about one solve (``None`` fields were not reported).
@@ -196,6 +228,7 @@ class SolverStats:
     assembly: Optional[str] = None
     cost_scale: Optional[float] = None
     fallback: Optional[Fallback] = None
+    constraint_generation: Optional[ConstraintGeneration] = None
 
     def to_json_dict(self):
         """Return the statistics as a dict, in a fixed order, without unreported fields."""
@@ -205,7 +238,9 @@ class SolverStats:
                   ('compile_time_s', self.compile_time_s), ('assembly', self.assembly),
                   ('cost_scale', self.cost_scale),
                   ('fallback', None if self.fallback is None else
-                   self.fallback.to_json_dict()))
+                   self.fallback.to_json_dict()),
+                  ('constraint_generation', None if self.constraint_generation is None else
+                   self.constraint_generation.to_json_dict()))
         return {key: value for key, value in fields if value is not None}
 
 
