@@ -141,11 +141,15 @@ def support_points_of_models(A, B):
     functional does so in any affine coordinates, so the span's SVD is not needed.
     """
     points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
-    spread = points.max(axis=0) - points.min(axis=0)
-    varying = np.flatnonzero(spread > 1e-12 * max(1.0, float(np.max(np.abs(points)))))
+    high, low = points.max(axis=0), points.min(axis=0)
+    spread = high - low
+    size = max(1.0, float(np.max(high)), -float(np.min(low)))
+    varying = np.flatnonzero(spread > 1e-12 * size)
     if not varying.size:
         return np.array([0])
-    return support_point_indices(points[:, varying], scale=spread[varying])
+    if varying.size < points.shape[1]:
+        points = points[:, varying]
+    return support_point_indices(points, scale=spread[varying])
 
 
 def hull_of_models(A, B, candidates=None):
