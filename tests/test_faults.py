@@ -27,6 +27,10 @@ PAIRS_BEFORE_SOLVE = 2500  # scenario relaxation on the paper example: a solve o
 IN_FLIGHT_S = 0.4
 
 
+# How long a node's diagnostics may be missing after a kill and restart.
+AFTER_KILL_S = 30.0
+
+
 def restart_designer(loop, tag):
     """Restart the designer; return ``(restored, recorded in all)`` from its log line."""
     process = loop.restart('designer', tag)
@@ -65,7 +69,7 @@ def designer_kill_run(start_loop):
     run['kill1_code'] = loop.kill('designer')
     run['persisted1'] = persisted_samples(output_dir)
     run['steps_without1'] = plant_progress(loop)
-    run['controller_without1'] = loop.diagnostics('dc_controller')
+    run['controller_without1'] = loop.diagnostics('dc_controller', AFTER_KILL_S)
     run['restored1'] = restart_designer(loop, 'restart1')
     # 2. Killed in the middle of a solve.
     target = run['restored1'][1] + PAIRS_BEFORE_SOLVE
@@ -84,16 +88,19 @@ def designer_kill_run(start_loop):
         time.sleep(0.1)
     run['children_left'] = [pid for pid in run['children'] if alive(pid)]
     run['steps_without2'] = plant_progress(loop)
-    run['controller_without2'] = loop.diagnostics('dc_controller')
+    run['controller_without2'] = loop.diagnostics('dc_controller', AFTER_KILL_S)
     run['restored2'] = restart_designer(loop, 'restart2')
     run['answered_after_kill'] = done.is_set()
     # 3. The restarted designer serves redesigns; the soft relaxation (set at run time)
     # solves in a fraction of the scenario's time and gives a gain on closed-loop data.
     run['set_soft'] = loop.probe.set_parameter('dc_designer', 'relax', 'soft')
-    version = controller_gain(loop.diagnostics('dc_controller'))[0]
+    # The controller's 1 Hz diagnostics once went missing for 5 s after the second restart
+    # in CI (the transient stall of the remaining participants after a SIGKILL): wait longer.
+    version = controller_gain(loop.diagnostics('dc_controller', AFTER_KILL_S))[0]
     run['success'], run['body'] = loop.probe.redesign(timeout_s=120.0)
-    loop.wait_for(lambda: controller_gain(loop.diagnostics('dc_controller'))[0] > version,
-                  15.0, 'the controller to take the new gain')
+    loop.wait_for(lambda: controller_gain(
+        loop.diagnostics('dc_controller', AFTER_KILL_S))[0] > version,
+        AFTER_KILL_S, 'the controller to take the new gain')
     run['designer_final'] = loop.diagnostics('dc_designer')
     run['final_steps'] = plant_steps_on(loop, 1.0)
     return run
