@@ -184,6 +184,9 @@ def test_a_relaxed_learned_certificate_names_the_learned_inclusion(relax):
     result = load_relaxation(relax).design(problem, strict)
     assert result.certified, result.reason
     assert 'learned inclusion' in result.scope.text, result.scope
+    # The scope counts the recorded points, not the 21 models at each.
+    assert result.scope.points == len(X) == problem.n_points // 21
+    assert result.scope.text.startswith('full hull (all %d recorded points' % len(X))
 
 
 def test_a_four_state_learned_design_is_certified_at_every_point_without_enumerating_the_hull():

@@ -531,7 +531,7 @@ def design_on_points(problem, keep, stats=None):
 
 
 def judged_on_points(result, K, Sigma, A, B, weights, config, data='recorded',
-                     inclusion='sampled-Jacobian inclusion'):
+                     inclusion='sampled-Jacobian inclusion', n_recorded=None):
     """
     Return ``result`` with the gain ``K``, judged with ``Sigma`` at every point's model.
 
@@ -556,14 +556,18 @@ def judged_on_points(result, K, Sigma, A, B, weights, config, data='recorded',
         What the points are (:data:`dc_designer.core.evidence.COVERAGE_DATA`).
     inclusion : str
         What the models form, as the scope names it (:func:`inclusion_of`).
+    n_recorded : int, optional
+        The recorded points the models are taken at (a learned inclusion has several
+        models per point); default: one model per point.
 
     """
     certificate, whole, coverage = verdict_at_points(K, Sigma, A, B, weights, config, data)
+    points = len(A) if n_recorded is None else int(n_recorded)
     if whole and len(A) > GENERATION_MIN_MODELS:
-        scope = full_hull_scope(None, len(A), inclusion)  # every model checked: no count
+        scope = full_hull_scope(None, points, inclusion)  # every model checked: no count
     elif whole:
         vertices, exact = hull_selection_of_models(A, B)
-        scope = full_hull_scope(len(vertices) if exact else None, len(A), inclusion)
+        scope = full_hull_scope(len(vertices) if exact else None, points, inclusion)
     else:
         scope = NO_SCOPE
     return replace(

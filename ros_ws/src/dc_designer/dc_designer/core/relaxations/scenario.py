@@ -180,7 +180,8 @@ def design(problem, strict):
                               core=None if grew else core_details)
     result = judged_on_points(result, result.K, result.Sigma, problem.A_all, problem.B_all,
                               problem.weights, problem.config,
-                              inclusion=inclusion_of(problem.model))
+                              inclusion=inclusion_of(problem.model),
+                              n_recorded=len(problem.X))
     return replace(result, discarded=int(discarded.size),
                    max_violation=float(max(0.0, -np.min(margins))) if violated else 0.0,
                    relaxation_report=relaxation_report(problem, strict, result.K, details))

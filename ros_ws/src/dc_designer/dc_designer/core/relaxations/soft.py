@@ -127,7 +127,8 @@ def design(problem, strict):
     Sigma = result.Sigma if gain_scope is None else gain_scope.Sigma
     judged = judged_on_points(result, soft.K, Sigma, problem.A_all, problem.B_all,
                               problem.weights, problem.config,
-                              inclusion=inclusion_of(problem.model))
+                              inclusion=inclusion_of(problem.model),
+                              n_recorded=len(problem.X))
     if gain_scope is not None:
         details = replace(details, scope_point_count=int(gain_scope.points.size))
     # Soft LMIs keep every vertex: nothing is discarded.

@@ -72,6 +72,7 @@ def design(problem, strict):
     if result.has_gain:
         result = judged_on_points(result, result.K, result.Sigma, problem.A_all,
                                   problem.B_all, problem.weights, problem.config,
-                                  inclusion=inclusion_of(problem.model))
+                                  inclusion=inclusion_of(problem.model),
+                                  n_recorded=len(problem.X))
     return replace(result, relaxation_report=relaxation_report(problem, strict, result.K,
                                                                details))
