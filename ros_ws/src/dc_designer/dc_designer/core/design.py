@@ -62,12 +62,11 @@ class RelaxationProblem:
     A_all, B_all : ndarray
         The candidate models at every recorded point, ``(N, n_x, n_x)``, ``(N, n_x, n_u)``.
     hull_indices : ndarray
-        The points whose models are the vertices of their hull (``hull_exact``), or some of
-        them and the constraints the strict design's rounds added (``design_on_models``).
+        The points whose models are the vertices of their hull, or where it cannot be
+        enumerated some of them and the constraints the strict design's rounds added
+        (``design_on_models``).
     started : float
         ``time.perf_counter()`` at the start of the design.
-    hull_exact : bool
-        Whether ``hull_indices`` are all the hull's vertices.
 
     """
 
@@ -81,7 +80,6 @@ class RelaxationProblem:
     B_all: np.ndarray
     hull_indices: np.ndarray
     started: float
-    hull_exact: bool = True
 
     @property
     def n_points(self):
@@ -115,6 +113,11 @@ def model_vertices(model, X, U, formulation):
     return model.jacobians(X, U) if candidates is None else candidates(X, U)
 
 
+def model_points(A, B):
+    """Return each model ``[A_i B_i]`` flattened to a row: shape ``(m, n_x (n_x + n_u))``."""
+    return np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
+
+
 def hull_selection_of_models(A, B, candidates=None):
     """
     Return ``(indices, exact)``: the hull vertices of ``[A_i B_i]``, and whether all of them.
@@ -125,7 +128,7 @@ def hull_selection_of_models(A, B, candidates=None):
     the vertices (:func:`~dc_designer.core.hull.support_point_indices`), which
     :func:`design_on_models` completes.
     """
-    points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
+    points = model_points(A, B)
     if candidates is None:
         return hull_selection(points)
     candidates = np.asarray(candidates, dtype=int)
@@ -140,7 +143,7 @@ def support_points_of_models(A, B):
     In the varying entries scaled by their ranges: a point that maximises a linear
     functional does so in any affine coordinates, so the span's SVD is not needed.
     """
-    points = np.concatenate([A.reshape(A.shape[0], -1), B.reshape(B.shape[0], -1)], axis=1)
+    points = model_points(A, B)
     high, low = points.max(axis=0), points.min(axis=0)
     spread = high - low
     size = max(1.0, float(np.max(high)), -float(np.min(low)))
@@ -290,7 +293,7 @@ def design_from_data(X, U, model, config, X_next=None):
     if strict.has_gain or strict.status not in RELAXABLE_STATUSES:
         return replace(strict, relaxation_report=RelaxationReport(strict.status),
                        timings=replace(strict.timings, statistics_s=t_stats - started))
-    hull_indices, hull_exact = strict.vertex_indices, exact
+    hull_indices = strict.vertex_indices
     if not exact:
         # The relaxations take the hull's vertices, or where they cannot be enumerated the
         # support points and the constraints the strict rounds added (docs/numerics.md §3).
@@ -299,8 +302,7 @@ def design_from_data(X, U, model, config, X_next=None):
             hull_indices = np.union1d(hull_indices, strict.vertex_indices)
     problem = RelaxationProblem(X=X, U=U, model=model, config=config, stats=stats,
                                 weights=weights, A_all=A_all, B_all=B_all,
-                                hull_indices=hull_indices, started=started,
-                                hull_exact=hull_exact)
+                                hull_indices=hull_indices, started=started)
     result = load_relaxation(config.relax).design(problem, strict)
     return replace(result, n_points=problem.n_points, learned_model=learned).finished(
         started, statistics_s=t_stats - started)
@@ -434,12 +436,9 @@ def design_on_models(A_all, B_all, indices, exact, stats, weights, config, start
         if solution.status != 'optimal' or certificate.certified \
                 or not certificate.lmi_margin.size:
             break
-        failing = np.setdiff1d(np.flatnonzero(~certificate.passed), working)
+        failing, worst = worst_failing(certificate, working)
         if not failing.size or rounds >= GENERATION_MAX_ROUNDS:
             break  # fails at its own constraints (solver accuracy), or out of rounds
-        shortfall = np.minimum(certificate.lmi_margin + certificate.rel_tol,
-                               certificate.decrease_margin - certificate.margin)
-        worst = failing[np.argsort(shortfall[failing], kind='stable')[:GENERATION_BATCH]]
         working = np.union1d(working, worst)
     record = ConstraintGeneration(
         rounds=rounds, initial_points=int(initial), final_points=int(working.size),
@@ -455,6 +454,20 @@ def design_on_models(A_all, B_all, indices, exact, stats, weights, config, start
                          % (result.reason, rounds, working.size, A_all.shape[0],
                             failing.size))
     return replace(result, vertex_indices=working)
+
+
+def worst_failing(certificate, working):
+    """
+    Return ``(failing, worst)``: the models outside ``working`` the certificate fails at.
+
+    ``worst``: the :data:`GENERATION_BATCH` of them with the largest shortfall (the
+    certificate's LMI or decrease condition, whichever misses more), the next round's
+    constraints in a constraint generation.
+    """
+    failing = np.setdiff1d(np.flatnonzero(~certificate.passed), working)
+    shortfall = np.minimum(certificate.lmi_margin + certificate.rel_tol,
+                           certificate.decrease_margin - certificate.margin)
+    return failing, failing[np.argsort(shortfall[failing], kind='stable')[:GENERATION_BATCH]]
 
 
 def _solve_and_certify(A, B, stats, weights, config, check):

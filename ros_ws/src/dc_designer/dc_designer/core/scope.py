@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 from dc_designer.core.certificate import (Certificate, certify, DEFAULT_DECREASE_MARGIN,
                                           spectral_radii)
-from dc_designer.core.design import (GENERATION_BATCH, GENERATION_MAX_ROUNDS,
-                                     hull_selection_of_models)
+from dc_designer.core.design import (GENERATION_MAX_ROUNDS, hull_selection_of_models,
+                                     worst_failing)
 from dc_designer.core.sdp import solve_fixed_gain
 from dc_designer.core.sdp.spec import FixedGainProblem
 import numpy as np
@@ -103,13 +103,10 @@ def lyapunov_on_hull(K, A, B, weights, config):
                               rel_tol=config.cert_tol, margin=config.cert_margin)
         if certificate.certified:
             return vertices, (found[0], certificate)
-        failing = np.setdiff1d(np.flatnonzero(~certificate.passed), vertices)
+        failing, worst = worst_failing(certificate, vertices)
         if not failing.size:
             return vertices, None
-        shortfall = np.minimum(certificate.lmi_margin + certificate.rel_tol,
-                               certificate.decrease_margin - certificate.margin)
-        vertices = np.union1d(vertices, failing[np.argsort(shortfall[failing],
-                                                           kind='stable')[:GENERATION_BATCH]])
+        vertices = np.union1d(vertices, worst)
     return vertices, None
 
 
