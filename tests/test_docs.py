@@ -133,7 +133,8 @@ def test_nothing_cites_a_file_outside_the_repository():
 def test_interfaces_names_every_topic_service_parameter_and_key():
     text = read(INTERFACES)
     names = [contract.STATE_TOPIC, contract.INPUT_TOPIC, contract.GAIN_TOPIC,
-             contract.DIAGNOSTICS_TOPIC, contract.REDESIGN_SERVICE, contract.PLANT_NODE,
+             contract.DIAGNOSTICS_TOPIC, contract.REDESIGN_SERVICE,
+             contract.EXPORT_BAG_SERVICE, contract.PLANT_NODE,
              contract.CONTROLLER_NODE, contract.DESIGNER_NODE]
     for schema in (PLANT_PARAMETERS, CONTROLLER_PARAMETERS, DESIGNER_PARAMETERS,
                    COMMON_PARAMETERS):

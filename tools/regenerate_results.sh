@@ -4,7 +4,7 @@
 # behind each figure; this script runs them all (or the topics given) in that order:
 #
 #   tools/regenerate_results.sh [reproduction] [sensitivity] [relaxations] [iterate] [speed]
-#                               [live_demo] [soak] [learned] [second_plant]
+#                               [live_demo] [soak] [learned] [second_plant] [bags]
 #
 # About 80 minutes on 2 cores for all of them. Run it on an otherwise idle machine (the speed
 # figures need one), after `make build`. DDS stays on this machine; every loop takes a ROS
@@ -20,7 +20,7 @@ DATA=docs/results/data
 FIGURES=docs/results
 mkdir -p "$DATA"
 topics=("$@")
-[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned second_plant)
+[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned second_plant bags)
 
 say() { echo "[$(date +%H:%M:%S)] $*"; }
 
@@ -178,6 +178,11 @@ json.dump(measure_learned_redesign(20), sys.stdout, indent=1)" > "$DATA/bench_le
     python tools/run_demo.py --vertices learned --json "$DATA/live_demo_learned.json" \
         --plot "$FIGURES/live_demo_learned.png" --log-dir out/live_demo_learned_run \
         | tee "$DATA/live_demo_learned.txt"
+}
+
+bags() {  # docs/results/bags.md: design from a 100,000-pair rosbag2
+    say 'bench --bags-only: design BAG on 100,000 pairs beside the bare rosbags read'
+    "$BIN/bench" --bags-only --json "$DATA/bench_bags.json" | tee "$DATA/bench_bags.txt"
 }
 
 for topic in "${topics[@]}"; do

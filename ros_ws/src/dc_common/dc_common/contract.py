@@ -33,6 +33,8 @@ DESIGNER_SERVICE_NODE = 'dc_designer_service'
 # Relative to the designer's namespace: /dc_designer/redesign for the default name.
 REDESIGN_SERVICE_SUFFIX = '/redesign'
 REDESIGN_SERVICE = '/' + DESIGNER_NODE + REDESIGN_SERVICE_SUFFIX
+EXPORT_BAG_SERVICE_SUFFIX = '/export_bag'
+EXPORT_BAG_SERVICE = '/' + DESIGNER_NODE + EXPORT_BAG_SERVICE_SUFFIX
 PLANT_RESET_SERVICE = '~/reset'
 
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,

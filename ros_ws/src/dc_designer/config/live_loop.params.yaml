@@ -60,6 +60,7 @@ dc_designer:
     # latest.json; the data set is reloaded from there after a restart.
     output_dir: ''
     persist_every: 500
+    export_bag_on_persist: false
     auto_redesign_period_s: 0.0
     # Recorded states and inputs beyond these magnitudes are refused and counted.
     state_bound: 1000000.0

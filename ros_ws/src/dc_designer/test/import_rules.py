@@ -333,7 +333,7 @@ ROS_PACKAGES = ROS_CLIENT + ('launch', 'launch_ros', 'ament_index_python', 'amen
                              'ament_pep257')
 # No rosdep key installs these at the pinned versions: package.xml names them in a comment
 # ``<!-- pip: name ... -->`` and the README gives the pip command.
-PIP_ONLY = ('cvxpy', 'clarabel')
+PIP_ONLY = ('cvxpy', 'clarabel', 'rosbags', 'mcap', 'mcap_ros2')
 
 
 def dependency_key(name):
@@ -350,13 +350,15 @@ def dependency_key(name):
 
 
 def declared_dependencies(package_xml):
-    """Return ``(run, test)`` keys of a package.xml; ``pip:`` names from its pip comment."""
+    """Return ``(run, test)`` keys of a package.xml; ``pip:`` names from its pip comments."""
     with open(package_xml) as handle:
         text = handle.read()
     run = set(re.findall(r'<(?:exec_)?depend>([^<]+)</(?:exec_)?depend>', text))
     test = set(re.findall(r'<test_depend>([^<]+)</test_depend>', text))
     for comment in re.findall(r'<!--\s*pip:(.*?)-->', text, re.S):
         run |= {'pip:' + word for word in comment.split('(')[0].split()}
+    for comment in re.findall(r'<!--\s*pip test:(.*?)-->', text, re.S):
+        test |= {'pip:' + word for word in comment.split('(')[0].split()}
     return run, test
 
 

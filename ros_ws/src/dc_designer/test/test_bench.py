@@ -20,7 +20,7 @@ REQUIRED_KEYS = ('redesign_ms_median', 'redesign_ms_p90', 'cvxpy_ms_median',
                  'acceptance_worst_case_ms')
 TARGET_NAMES = ('redesign_median_ms', 'speedup_vs_cvxpy', 'loop_hz', 'loop_p99_ms',
                 'loop_p99_during_redesign', 'acceptance_test_worst_case',
-                'learned_redesign_median_ms')
+                'learned_redesign_median_ms', 'bag_design_100k_ms')
 
 
 @pytest.fixture(scope='module')
@@ -140,6 +140,9 @@ def test_targets_compare_with_their_bounds():
     assert not targets['learned_redesign_median_ms']['met']  # not measured
     results['learned_redesign_ms_median'] = 31.0
     assert not bench.evaluate_targets(results)['learned_redesign_median_ms']['met']
+    assert not targets['bag_design_100k_ms']['met']  # not measured
+    results['bag_design_ms_median'] = 1999.0
+    assert bench.evaluate_targets(results)['bag_design_100k_ms']['met']
 
 
 def test_acceptance_timing_counts_the_batches_of_the_test():
@@ -173,3 +176,18 @@ def test_quick_run_with_the_loop_writes_the_json(tmp_path, capsys):
     assert {row['case'] for row in results['scaling']} == {'samples', 'state_dim'}
     table = captured.out
     assert 'speedup_vs_cvxpy' in table and 'targets:' in table
+
+
+def test_bags_only_quick_writes_the_bag_measurement(tmp_path, capsys):
+    path = tmp_path / 'bags.json'
+    assert bench.main(['--bags-only', '--quick', '--json', str(path)]) == 0
+    out = json.loads(path.read_text())
+    bags = out['bag_design']
+    assert bags['n_pairs'] == bench.QUICK_BAG_PAIRS == bags['pairs']
+    assert bags['messages'] >= 2 * bags['n_pairs'] and bags['method'] == 'vectorised'
+    for key in ('total', 'read_pair', 'design', 'floor', 'design_soft', 'total_soft'):
+        assert bags[key]['n'] == 1 and bags[key]['median'] > 0
+    assert bags['total']['median'] >= bags['read_pair']['median']
+    assert bags['status_soft'] == 'optimal'
+    assert set(out['targets']) == {'bag_design_100k_ms'}
+    assert 'design BAG median' in capsys.readouterr().out

@@ -605,3 +605,45 @@ def test_killed_designer_keeps_its_data_and_leaves_no_solver_behind(driver, tmp_
             process.kill()
             process.wait(timeout=10)
         log.close()
+
+
+def test_export_bag_writes_the_kept_pairs_and_the_published_gain(make_designer, driver,
+                                                                 tmp_path):
+    from dc_common.contract import EXPORT_BAG_SERVICE
+    from dc_designer.recording.bags import dataset_from_bag
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    designer = make_designer(**linear_overrides(formulation='dc', gamma=10.0,
+                                                export_bag_on_persist=True,
+                                                persist_every=100))
+    export = driver.create_client(Trigger, EXPORT_BAG_SERVICE)
+    assert export.wait_for_service(timeout_sec=10.0), 'no export_bag service'
+    future = export.call_async(Trigger.Request())
+    wait_until(future.done, 30, 'the export_bag response')
+    assert future.result().success is False  # nothing recorded yet: said, nothing written
+    assert 'no recorded pair' in json.loads(future.result().message)['reason']
+
+    X, U = linear_data(300, seed=5)
+    driver.feed(designer, X, U)
+    response, body = driver.call_redesign()
+    assert response.success and body['published'], body
+    future = export.call_async(Trigger.Request())
+    wait_until(future.done, 60, 'the export_bag response')
+    reply = json.loads(future.result().message)
+    assert future.result().success is True and reply['exported'] is True, reply
+    path = reply['path']
+    assert os.path.dirname(path) == str(tmp_path / 'out') and reply['gains'] == 1
+    snapshot = designer.recorder.snapshot()
+    data, report = dataset_from_bag(path)
+    for key, array in zip(('X', 'U', 'X_next', 'stamps'), snapshot):
+        np.testing.assert_array_equal(data[key], array)
+    # The published gain, at the stamp of the newest pair recorded when it went out.
+    with open(os.path.join(path, os.path.basename(path) + '.mcap'), 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        gains = [(message.log_time, list(decoded.data)) for _, channel, message, decoded
+                 in reader.iter_decoded_messages() if channel.topic == GAIN_TOPIC]
+    assert gains == [(designer.provenance.gains[0]['stamp'], list(np.ravel(body['K'])))]
+    assert 0 < gains[0][0] <= snapshot.stamps[-1]
+    # export_bag_on_persist: the redesign persisted, so dataset_bag holds the pairs too.
+    persisted, _ = dataset_from_bag(tmp_path / 'out' / 'dataset_bag')
+    assert len(persisted['X']) >= 300

@@ -44,13 +44,15 @@ def test_runs_gains_and_the_runs_a_design_used():
     record = Provenance(identity=linear_identity())
     assert record.start_run('t1', {'gamma': 1.0}) == 1
     record.note_pairs(100, 4000, 40)
-    record.note_gain([[-0.1, -0.2]], 'certificate', at_pair=40)
+    record.note_gain([[-0.1, -0.2]], 'certificate', at_pair=40, stamp=4000,
+                     published_utc='2026-12-20T17:00:00+00:00')
     assert record.start_run('t2', {'gamma': 2.0}) == 2
     record.note_pairs(5000, 5900, 10)
     assert record.runs_of_newest(10) == [2]
     assert record.runs_of_newest(11) == [1, 2]
     assert record.gains == [{'published': 1, 'K': [[-0.1, -0.2]], 'basis': 'certificate',
-                             'run': 1, 'at_pair': 40}]
+                             'run': 1, 'at_pair': 40, 'stamp': 4000,
+                             'published_utc': '2026-12-20T17:00:00+00:00'}]
     assert record.configuration == {'gamma': 2.0}
 
 

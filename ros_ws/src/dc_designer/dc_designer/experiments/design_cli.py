@@ -6,6 +6,12 @@ Usage::
     ros2 run dc_designer design DATA.npz [--formulation dc] [--gamma 10] [--json]
     ros2 run dc_designer design DATA.npz --gain K11,K12 [--rollouts 300] [--horizon 1000]
     ros2 run dc_designer design DATA.npz --vertices learned --Q 1,0,0,.5 --R 1 --V .05
+    ros2 run dc_designer design BAG [--state-topic /dc/state] [--input-topic /dc/input]
+
+``BAG`` is a rosbag2 directory (sqlite3 or MCAP, as ``ros2 bag record /dc/state /dc/input``
+writes it) or a bare ``.mcap`` file: its states and inputs are paired by stamp with the
+designer node's rules (:mod:`dc_designer.recording.pairing`) and what was skipped is
+reported with counts.
 
 ``--vertices learned`` uses no equation of the plant: the candidate models are those of a
 model fitted to the file's transitions (``X_next``), ``--Q``, ``--R``, ``--V`` are required
@@ -31,6 +37,8 @@ from dc_designer.core.sdp.spec import FORMULATIONS
 from dc_designer.experiments.arguments import (add_model_arguments, integer,
                                                join_negative_lists, model_from_arguments,
                                                MODEL_LIST_OPTIONS, number, parse_numbers)
+from dc_designer.recording.bags import (dataset_from_bag, INPUT_TOPIC, is_bag, report_json,
+                                        skipped_sentence, STATE_TOPIC)
 from dc_designer.recording.datafiles import DataFileError, load_dataset
 from dc_designer.recording.provenance import Provenance
 import numpy as np
@@ -53,7 +61,15 @@ def build_parser():
         prog='design',
         description='Design a state-feedback gain u = K x + v from recorded data (LQR about '
                     'the origin, robust LQR, or data-conforming robust LQR).')
-    parser.add_argument('data', help='.npz with X (N, n_x), U (N, n_u), optional X_next')
+    parser.add_argument('data', help='.npz with X (N, n_x), U (N, n_u), optional X_next; or a '
+                        'rosbag2 directory or .mcap file with the state and input topics')
+    parser.add_argument('--state-topic', default=STATE_TOPIC,
+                        help='state topic of a bag (default %(default)s)')
+    parser.add_argument('--input-topic', default=INPUT_TOPIC,
+                        help='input topic of a bag (default %(default)s)')
+    parser.add_argument('--state-effort', choices=('applied', 'ignore'), default='applied',
+                        help="a bag's state effort: the input the plant applied (dc_plant) or "
+                        'measured torques to ignore (default %(default)s)')
     parser.add_argument('--formulation', choices=FORMULATIONS, default='dc')
     parser.add_argument('--gamma', type=number(0.0), default=10.0,
                         help='DC regularisation weight (default 10)')
@@ -174,10 +190,21 @@ def main(argv=None):
                               vertices=args.vertices, learn_refits=args.refits, **weights)
         if args.vertices == 'learned' and args.gain is not None:
             raise ValueError('--gain: judges a gain on the model; not with --vertices learned')
-        data = load_dataset(args.data)
+        bag = None
+        if is_bag(args.data):
+            sizes = (None, None) if args.vertices == 'learned' else (model.n_x, model.n_u)
+            data, bag = dataset_from_bag(args.data, *sizes, state_topic=args.state_topic,
+                                         input_topic=args.input_topic,
+                                         state_effort=args.state_effort)
+        else:
+            data = load_dataset(args.data)
     except (ValueError, DataFileError) as error:
         print('design: bad input: %s' % error, file=sys.stderr)
         return EXIT_BAD_INPUT
+    if bag is not None and not args.json:
+        print('bag %s (%s): %d states, %d inputs -> %d pairs (%s pairing)\n  %s'
+              % (bag.path, bag.storage, bag.states, bag.inputs, bag.pairs, bag.method,
+                 skipped_sentence(bag)))
     if args.gain is not None:
         return _judge(args, model, config, data)
     result = design_from_data(data['X'], data['U'],
@@ -187,6 +214,8 @@ def main(argv=None):
     if args.json:
         payload = result.to_json_dict()
         payload['data_runs'] = runs
+        if bag is not None:
+            payload['bag'] = report_json(bag)
         print(json.dumps(payload, allow_nan=False))
     else:
         print(summary(result, args.data))

@@ -45,6 +45,7 @@ they are met or not, and 1 only if a measurement could not be made.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import struct
@@ -63,6 +64,7 @@ from dc_designer.core.moments import data_statistics
 from dc_designer.harness.acceptance_timing import measure_acceptance
 from dc_designer.harness.processes import (find_install_root, LoopStartError, start_loop,
                                            stop_all)
+from dc_designer.recording.bags import dataset_from_bag, JOINT_STATE, write_bag
 from dc_designer.recording.datafiles import save_json
 from dc_plant.model.models import make_model
 import numpy as np
@@ -71,6 +73,8 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -104,6 +108,9 @@ LEARNED_PAIRS = 2000
 # The live loop's divergence bound (tests/test_learned_loop.py): resets every few hundred steps.
 LEARNED_BOUND = 4.0
 LEARNED_REPEATS = 20
+BAG_PAIRS = 100_000
+QUICK_BAG_PAIRS = 5_000
+BAG_REPEATS = 7
 
 LOOP_STEPS = 20000
 QUICK_LOOP_STEPS = 6000
@@ -125,6 +132,8 @@ TARGETS = {
     'learned_redesign_median_ms': ('learned_redesign_ms_median', '<=', 30.0,
                                    'learned redesign (2000 pairs: fit, selection, bootstrap, '
                                    'hull, DC SDP, certificate) median <= 30 ms'),
+    'bag_design_100k_ms': ('bag_design_ms_median', '<=', 2000.0,
+                           'design BAG, 100,000 pairs (read, pair, DC design) <= 2 s'),
     'acceptance_test_worst_case': ('acceptance_worst_case_ms', '<=', 1000.0,
                                    'acceptance test (300 x 1000, incumbent + 4 steps + fresh '
                                    'validation) <= 1 s'),
@@ -382,6 +391,73 @@ def measure_learned_redesign(repeats, n_pairs=LEARNED_PAIRS):
         progress('  median %.1f ms, p90 %.1f ms (%s, %d vertices)'
                  % (entry['median'], entry['p90'], entry['status'], entry['n_vertices']))
     out['ratio'] = out['learned']['median'] / out['jacobians']['median']
+    return out
+
+
+def measure_bag_design(repeats, n_pairs=BAG_PAIRS):
+    """
+    Time ``design BAG`` on an MCAP bag of ``n_pairs`` loop pairs, beside its floor.
+
+    The bag is the designer's export (:func:`dc_designer.recording.bags.write_bag`) of a
+    record of the paper example's open loop (:func:`learned_dataset`, resets included). The
+    whole is read and deserialised (rosbags), paired (vectorised) and designed (DC, strict,
+    ``gamma = 10``, Jacobian vertices), as the CLI does by default; the same pairs are also
+    designed with ``relax: soft`` (the shipped designer's setting), timed apart. The floor,
+    measured in the same run, is reading and deserialising the same messages with rosbags
+    and nothing else.
+
+    Returns
+    -------
+    dict
+        ``n_pairs``, ``messages``, ``total``, ``read_pair``, ``design``, ``design_soft``,
+        ``total_soft`` and ``floor`` (:func:`summary` of the times in ms), ``status``,
+        ``status_soft``, ``pairs``, ``method`` and ``total_over_floor`` (medians).
+
+    """
+    model = make_model('paper_example')
+    X, U, X_next = learned_dataset(n_pairs + 1)
+    X, U, X_next = X[:n_pairs], U[:n_pairs], X_next[:n_pairs]
+    stamps = np.arange(n_pairs, dtype=np.int64) * 10_000_000
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with tempfile.TemporaryDirectory(prefix='dc_bench_bag_') as scratch:
+        path = os.path.join(scratch, 'bag')
+        progress('bag: writing %d pairs as MCAP' % n_pairs)
+        written = write_bag(path, X, U, X_next, stamps, 10_000_000)
+        read_pair, design, total, floor, soft, total_soft = [], [], [], [], [], []
+        result = report = soft_result = None
+        soft_config = dataclasses.replace(dc_config(), relax='soft')
+        for run in range(repeats + 1):  # the first run warms the caches up, not counted
+            started = time.perf_counter()
+            data, report = dataset_from_bag(path, model.n_x, model.n_u)
+            paired = time.perf_counter()
+            result = design_from_data(data['X'], data['U'], model, dc_config(),
+                                      X_next=data['X_next'])
+            done = time.perf_counter()
+            with Reader(path) as reader:
+                for _, _, raw in reader.messages():
+                    typestore.deserialize_cdr(raw, JOINT_STATE)
+            floor_done = time.perf_counter()
+            soft_result = design_from_data(data['X'], data['U'], model, soft_config,
+                                           X_next=data['X_next'])
+            soft_done = time.perf_counter()
+            if run:
+                read_pair.append(1000.0 * (paired - started))
+                design.append(1000.0 * (done - paired))
+                total.append(1000.0 * (done - started))
+                floor.append(1000.0 * (floor_done - done))
+                soft.append(1000.0 * (soft_done - floor_done))
+                total_soft.append(read_pair[-1] + soft[-1])
+    out = {'n_pairs': int(n_pairs), 'messages': written['states'] + written['inputs'],
+           'total': summary(total), 'read_pair': summary(read_pair),
+           'design': summary(design), 'floor': summary(floor), 'status': result.status,
+           'design_soft': summary(soft), 'total_soft': summary(total_soft),
+           'status_soft': soft_result.status, 'pairs': report.pairs, 'method': report.method}
+    out['total_over_floor'] = out['total']['median'] / out['floor']['median']
+    progress('  design BAG median %.0f ms (read and pair %.0f, design %.0f, %s); rosbags '
+             'read alone %.0f ms; with relax soft %.0f ms (%s)'
+             % (out['total']['median'], out['read_pair']['median'], out['design']['median'],
+                out['status'], out['floor']['median'], out['total_soft']['median'],
+                out['status_soft']))
     return out
 
 
@@ -862,6 +938,10 @@ TABLE_ROWS = (
     ('jacobians_redesign_2000_ms_median', 'jacobians redesign median, same 2000 pairs (ms)',
      1),
     ('learned_over_jacobians', '  learned / jacobians (x)', 2),
+    ('bag_design_ms_median', 'design BAG median, read + pair + design (ms)', 0),
+    ('bag_design_soft_ms_median', '  the same with relax soft (ms)', 0),
+    ('bag_read_floor_ms_median', '  rosbags read + deserialise alone (ms)', 0),
+    ('bag_over_floor', '  design BAG / read alone (x)', 2),
     ('acceptance_batch_ms', 'acceptance: one batch 300 x 1000 (ms)', 1),
     ('acceptance_test_ms', 'acceptance: whole test, 2000 pairs (ms)', 1),
     ('acceptance_worst_case_ms', 'acceptance: worst case, 6 batches (ms)', 1),
@@ -1084,6 +1164,13 @@ def run_bench(quick=False, loop=True, steps=None, log_dir=None, executor='events
     results['learned_redesign_ms_median'] = learned['learned']['median']
     results['jacobians_redesign_2000_ms_median'] = learned['jacobians']['median']
     results['learned_over_jacobians'] = learned['ratio']
+    bags = measure_bag_design(1 if quick else BAG_REPEATS,
+                              QUICK_BAG_PAIRS if quick else BAG_PAIRS)
+    results['bag_design'] = bags
+    results['bag_design_ms_median'] = bags['total']['median']
+    results['bag_design_soft_ms_median'] = bags['total_soft']['median']
+    results['bag_read_floor_ms_median'] = bags['floor']['median']
+    results['bag_over_floor'] = bags['total_over_floor']
     acceptance = measure_acceptance(QUICK_REPEATS if quick else ACCEPTANCE_REPEATS)
     results['acceptance'] = acceptance
     for key in ('batch_ms', 'test_ms', 'worst_case_ms'):
@@ -1122,6 +1209,8 @@ def build_parser():
                         '(default events; then a baseline run with single follows)')
     parser.add_argument('--log-dir', help='keep the logs of the nodes here (default: a '
                         'temporary directory)')
+    parser.add_argument('--bags-only', action='store_true',
+                        help='only the design BAG measurement (100,000 pairs, 7 runs)')
     parser.add_argument('--no-pin', action='store_true',
                         help='do not pin the loop to its own CPU (by default plant and '
                         'controller get the last CPU, the designer and the bench the others)')
@@ -1133,6 +1222,20 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     if args.steps is not None and args.steps < 400:
         build_parser().error('--steps: expected at least 400')
+    if args.bags_only:
+        bags = measure_bag_design(1 if args.quick else BAG_REPEATS,
+                                  QUICK_BAG_PAIRS if args.quick else BAG_PAIRS)
+        results = {'quick': bool(args.quick), 'cpus': os.cpu_count(), 'bag_design': bags,
+                   'bag_design_ms_median': bags['total']['median'],
+                   'bag_design_soft_ms_median': bags['total_soft']['median'],
+                   'bag_read_floor_ms_median': bags['floor']['median'],
+                   'bag_over_floor': bags['total_over_floor']}
+        results['targets'] = {name: value for name, value in
+                              evaluate_targets(results).items() if name.startswith('bag')}
+        print('\n'.join(_measurement_lines(results)))
+        if args.json:
+            save_json(args.json, results)
+        return 0
     try:
         results = run_bench(quick=args.quick, loop=not args.no_loop, steps=args.steps,
                             log_dir=args.log_dir, executor=args.executor, pin=not args.no_pin)

@@ -14,7 +14,10 @@ Files in ``output_dir`` (default ``$ROS_HOME/dc_designer``, i.e. ``~/.ros/dc_des
 ``dataset.npz`` (the kept pairs and the recorder's counters; written atomically every
 ``persist_every`` new pairs, at every redesign and at a clean shutdown, and reloaded at
 start-up), ``design_NNNN.json`` (one per redesign, numbering continues after a restart) and
-``latest.json`` (a copy of the newest).
+``latest.json`` (a copy of the newest). The service ``/dc_designer/export_bag``
+(std_srvs/Trigger) writes the kept pairs and the published gains as a rosbag2 (MCAP) into
+``output_dir/bag_<UTC time>``; with ``export_bag_on_persist`` every persist also rewrites
+``output_dir/dataset_bag`` (:mod:`dc_designer.recording.bags`).
 """
 
 from concurrent.futures.process import BrokenProcessPool
@@ -22,13 +25,16 @@ import datetime
 import json
 import os
 import re
+import secrets
+import shutil
 import threading
 import time
 
 from dc_common.contract import (DESIGNER_DIAGNOSTICS, DESIGNER_NODE, DESIGNER_SERVICE_NODE,
                                 DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC,
-                                GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC, RECORDER_QOS,
-                                REDESIGN_SERVICE_SUFFIX, stamp_ns, STATE_TOPIC)
+                                EXPORT_BAG_SERVICE_SUFFIX, GAIN_QOS, GAIN_TOPIC,
+                                INPUT_TOPIC, RECORDER_QOS, REDESIGN_SERVICE_SUFFIX, stamp_ns,
+                                STATE_TOPIC)
 from dc_common.gain_wire import gain_message
 from dc_common.jsonable import json_ready
 from dc_common.node_parameters import accepted, changes, refused
@@ -38,6 +44,7 @@ from dc_designer.core.redesign import publish_statement
 from dc_designer.core.results import failed_design
 from dc_designer.node.settings import DESIGNER_PARAMETERS, designer_settings
 from dc_designer.node.worker import redesign_reply, RedesignRequest, start_solver
+from dc_designer.recording.bags import BagError, write_bag
 from dc_designer.recording.datafiles import (DataFileError, load_dataset, save_dataset,
                                              save_json, set_aside)
 from dc_designer.recording.provenance import Provenance, PROVENANCE_KEY, resume_decision
@@ -51,6 +58,7 @@ from std_srvs.srv import Trigger
 
 DATASET_FILE = 'dataset.npz'
 LATEST_FILE = 'latest.json'
+DATASET_BAG = 'dataset_bag'
 AUTO_TICK_S = 0.1
 _READ_ONLY = tuple(spec.name for spec in DESIGNER_PARAMETERS if spec.read_only)
 
@@ -160,6 +168,8 @@ class DesignerNode(Node):
                                  start_parameter_services=False)
         self.redesign_service = self.service_node.create_service(
             Trigger, self.get_name() + REDESIGN_SERVICE_SUFFIX, self._on_redesign)
+        self.export_bag_service = self.service_node.create_service(
+            Trigger, self.get_name() + EXPORT_BAG_SERVICE_SUFFIX, self._on_export_bag)
         self._auto_timer = self.service_node.create_timer(AUTO_TICK_S, self._on_auto_tick)
         sizes = 'no model: n_x, n_u from the data' if model is None else \
             'model %s (n_x=%d, n_u=%d)' % (settings.model_name, self.n_x, self.n_u)
@@ -261,13 +271,83 @@ class DesignerNode(Node):
     # -- persistence ----------------------------------------------------------------------
 
     def persist(self):
-        """Write ``output_dir/dataset.npz`` atomically, with its provenance; return the path."""
+        """
+        Write ``output_dir/dataset.npz`` atomically, with its provenance; return the path.
+
+        With ``export_bag_on_persist`` the same data also go to ``output_dir/dataset_bag``.
+        """
         with self._persist_lock:
             arrays = self.recorder.dataset_arrays()
             self.provenance.note_pairs(*self.recorder.recorded_range())
             arrays[PROVENANCE_KEY] = self.provenance.to_json()
             save_dataset(self.dataset_path, **arrays)
+            gains = [dict(gain) for gain in self.provenance.gains]
+        if self.settings.export_bag_on_persist and len(arrays['stamps']):
+            try:
+                self._replace_bag(os.path.join(self.output_dir, DATASET_BAG), arrays, gains)
+            except BagError as error:
+                self.get_logger().error('cannot export %s: %s' % (DATASET_BAG, error))
         return self.dataset_path
+
+    def _bag_metadata(self):
+        return {'dc_designer_node': self.get_fully_qualified_name(),
+                'dc_designer_provenance': self.provenance.to_json()}
+
+    def _replace_bag(self, target, arrays, gains):
+        """Write the bag beside ``target``, then swap it in (the old one is removed after)."""
+        token = secrets.token_hex(4)
+        fresh = os.path.join(self.output_dir, '.%s.new-%s' % (os.path.basename(target), token))
+        write_bag(fresh, arrays['X'], arrays['U'], arrays['X_next'], arrays['stamps'],
+                  arrays.get('step_ns'), gains, self._bag_metadata())
+        old = None
+        if os.path.exists(target):
+            old = os.path.join(self.output_dir, '.%s.old-%s' % (os.path.basename(target),
+                                                                token))
+            os.replace(target, old)
+        os.replace(fresh, target)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+
+    def export_bag(self):
+        """
+        Write the kept pairs and the published gains as a rosbag2 (MCAP) in ``output_dir``.
+
+        Returns
+        -------
+        dict
+            :func:`dc_designer.recording.bags.write_bag`'s summary (``path``, ``pairs``, ...).
+
+        Raises
+        ------
+        BagError
+            No pair is kept yet, the step is not known, or the bag cannot be written.
+
+        """
+        with self._persist_lock:
+            arrays = self.recorder.dataset_arrays()
+            gains = [dict(gain) for gain in self.provenance.gains]
+        if not len(arrays['stamps']):
+            raise BagError('no recorded pair to export yet')
+        if arrays.get('step_ns') is None:
+            raise BagError('the step of the loop is not known yet (no two consecutive states)')
+        when = datetime.datetime.now(datetime.timezone.utc).strftime('%Y%m%dT%H%M%S.%fZ')
+        path = os.path.join(self.output_dir, 'bag_%s' % when)
+        return write_bag(path, arrays['X'], arrays['U'], arrays['X_next'], arrays['stamps'],
+                         arrays['step_ns'], gains, self._bag_metadata())
+
+    def _on_export_bag(self, request, response):
+        try:
+            summary = self.export_bag()
+        except (BagError, OSError) as error:
+            response.success = False
+            response.message = json.dumps({'exported': False, 'reason': str(error)})
+            self.get_logger().error('export_bag: %s' % error)
+            return response
+        response.success = True
+        response.message = json.dumps(dict(summary, exported=True))
+        self.get_logger().info('exported %d pairs and %d gains to %s'
+                               % (summary['pairs'], summary['gains'], summary['path']))
+        return response
 
     def _persist_loop(self):
         while not self._closing:
@@ -360,7 +440,10 @@ class DesignerNode(Node):
             # The n pairs of the snapshot, counted from the newest pair recorded now.
             runs = self.provenance.runs_of_newest(n + self.recorder.samples - samples)
             if publish:
-                self.provenance.note_gain(K, result.get('publish_basis', 'none'), samples)
+                self.provenance.note_gain(
+                    K, result.get('publish_basis', 'none'), samples,
+                    stamp=self.recorder.recorded_range()[1],
+                    published_utc=datetime.datetime.now(datetime.timezone.utc).isoformat())
         body = json_ready(dict(result, iteration=iteration, samples=samples, data_runs=runs,
                                published=publish, trigger=trigger))
         try:

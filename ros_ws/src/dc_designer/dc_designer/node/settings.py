@@ -56,6 +56,8 @@ DESIGNER_PARAMETERS = model_parameters('plant model whose Jacobians are the cand
            read_only=True),
     integer('persist_every', 500, 'persist the data set every this many new pairs (0: only at '
             'redesign and shutdown)'),
+    flag('export_bag_on_persist', False, 'at every persist, also write the data set and the '
+         'published gains as a rosbag2 (MCAP) in output_dir/dataset_bag'),
     number('auto_redesign_period_s', 0.0, 'redesign this long after the previous one ended '
            '(0: off)', 'a finite number >= 0 (0 = off)', open_low=False),
     choice('state_effort', 'applied', "what a /dc/state message's effort is: 'applied' (the "
@@ -102,6 +104,7 @@ class DesignerSettings:
     output_dir: str
     persist_every: int
     auto_redesign_period_s: float
+    export_bag_on_persist: bool = False
     state_bound: float = DEFAULT_BOUND
     input_bound: float = DEFAULT_BOUND
     accept: Optional[tuple] = None
@@ -247,6 +250,7 @@ def designer_settings(values):
         window=p['window'],
         min_samples=p['min_samples'], output_dir=_output_dir(p['output_dir']),
         persist_every=p['persist_every'], auto_redesign_period_s=p['auto_redesign_period_s'],
+        export_bag_on_persist=p['export_bag_on_persist'],
         state_bound=p['state_bound'], input_bound=p['input_bound'], accept=accept,
         publish_unproven=p['publish_unproven'], resume=p['resume'],
         state_effort=p['state_effort'], step_tolerance=p['step_tolerance'], warnings=warnings)

@@ -98,7 +98,9 @@ class Provenance:
     runs : list of dict
         ``run``, ``started``, ``first_stamp``, ``last_stamp``, ``pairs``.
     gains : list of dict
-        ``published`` (count), ``K``, ``basis``, ``run``, ``at_pair``.
+        ``published`` (count), ``K``, ``basis``, ``run``, ``at_pair``, ``stamp`` (of the
+        newest pair recorded at publication; the gain's time in an exported bag) and
+        ``published_utc``.
 
     """
 
@@ -135,12 +137,14 @@ class Provenance:
                    last_stamp=None if last_stamp is None else int(last_stamp),
                    pairs=int(pairs))
 
-    def note_gain(self, K, basis, at_pair):
+    def note_gain(self, K, basis, at_pair, stamp=None, published_utc=None):
         """Record a published gain."""
         self.gains.append({'published': len(self.gains) + 1,
                            'K': np.asarray(K, dtype=float).tolist(), 'basis': basis,
                            'run': self.runs[-1]['run'] if self.runs else None,
-                           'at_pair': int(at_pair)})
+                           'at_pair': int(at_pair),
+                           'stamp': None if stamp is None else int(stamp),
+                           'published_utc': published_utc})
 
     def runs_of_newest(self, kept):
         """Return the numbers of the runs the newest ``kept`` pairs were recorded in."""

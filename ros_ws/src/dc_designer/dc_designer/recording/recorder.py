@@ -96,6 +96,19 @@ known) and ``stamps (N,)`` int64 nanoseconds, oldest first.
 """
 
 COUNTER_NAMES = ('samples', 'unpaired', 'dropped_late', 'refused')
+REFUSAL_CATEGORIES = ('bad_stamp', 'not_numbers', 'wrong_size', 'empty', 'non_finite',
+                      'out_of_bounds', 'duplicate')
+
+
+class Refusal(str):
+    """The sentence of a refused message, with its ``category`` (:data:`REFUSAL_CATEGORIES`)."""
+
+    def __new__(cls, text, category):
+        refusal = super().__new__(cls, text)
+        refusal.category = category
+        return refusal
+
+
 DEFAULT_BOUND = 1e6
 
 
@@ -108,6 +121,8 @@ class _Rows:
             np.empty((64, width) if width else (64,), dtype=dtype)
         self._start = 0
         self._stop = 0
+        # Rows appended so far (less the removed ones): row ``i`` is the i-th appended row.
+        self.appended = 0
         self.window = window
 
     def set_width(self, width):
@@ -124,6 +139,7 @@ class _Rows:
             self._compact(grow=True)
         self._data[self._stop] = row
         self._stop += 1
+        self.appended += 1
         if self.window > 0 and self._stop - self._start > 2 * self.window:
             self._start = self._stop - self.window
 
@@ -143,14 +159,28 @@ class _Rows:
             return np.empty((0, 0), dtype=self._dtype)
         return self._data[self._stop - len(self):self._stop]
 
-    def set_last(self, row):
-        self._data[self._stop - 1] = row
+    def _position(self, index):
+        """Return where row ``index`` (its append number) is held, or None if not kept."""
+        position = self._stop - (self.appended - index)
+        return position if self._stop - len(self) <= position < self._stop else None
 
-    def last(self):
-        return self._data[self._stop - 1]
+    def get_at(self, index):
+        position = self._position(index)
+        return None if position is None else self._data[position]
 
-    def pop_last(self):
+    def set_at(self, index, row):
+        position = self._position(index)
+        if position is not None:
+            self._data[position] = row
+
+    def remove_at(self, index):
+        """Remove row ``index``; the rows appended after it move up by one."""
+        position = self._position(index)
+        if position is None:
+            return
+        self._data[position:self._stop - 1] = self._data[position + 1:self._stop].copy()
         self._stop -= 1
+        self.appended -= 1
         self._start = min(self._start, self._stop)
 
     def set_window(self, window):
@@ -230,8 +260,10 @@ class PairRecorder:
         self._applied = {}
         # Whether the plant reports applied inputs (learned from the states).
         self._expect_applied = False
-        # Stamp of the newest pair recorded before that was known, to check it afterwards.
-        self._unconfirmed_stamp = None
+        # (stamp, row) of a pair recorded before that was known, to check it afterwards.
+        self._unconfirmed = None
+        # (stamp, row) of the pair of the newest state: the next state is its X_next.
+        self._successor_row = None
         self._newest_state_stamp = None
         self._last_pair_stamp = None
         # Stamps of the first and the newest pair recorded here (restored pairs aside).
@@ -302,26 +334,27 @@ class PairRecorder:
         try:
             stamp = int(stamp_ns)
         except (TypeError, ValueError):
-            return None, None, '%s: expected an integer stamp in ns but found %r' % (
-                what, stamp_ns)
+            return None, None, Refusal('%s: expected an integer stamp in ns but found %r'
+                                       % (what, stamp_ns), 'bad_stamp')
         try:
             vector = np.array(values, dtype=float).reshape(-1)
         except (TypeError, ValueError):
-            return None, None, '%s at stamp %d: expected numbers' % (what, stamp)
+            return None, None, Refusal('%s at stamp %d: expected numbers' % (what, stamp),
+                                       'not_numbers')
         size = getattr(self, dimension)
         if size is not None and vector.size != size:
-            return None, None, '%s at stamp %d: expected %d values but found %d' % (
-                what, stamp, size, vector.size)
+            return None, None, Refusal('%s at stamp %d: expected %d values but found %d'
+                                       % (what, stamp, size, vector.size), 'wrong_size')
         if vector.size == 0:
-            return None, None, '%s at stamp %d: expected at least 1 value but found 0' % (
-                what, stamp)
+            return None, None, Refusal('%s at stamp %d: expected at least 1 value but found 0'
+                                       % (what, stamp), 'empty')
         largest = np.max(np.abs(vector))
         if not largest <= bound:  # one reduction on the hot path; NaN fails it too
             if not np.all(np.isfinite(vector)):
-                return None, None, '%s at stamp %d: expected finite values but found NaN ' \
-                    'or Inf' % (what, stamp)
-            return None, None, '%s at stamp %d: max |value| = %.6g exceeds the bound %.6g' % (
-                what, stamp, largest, bound)
+                return None, None, Refusal('%s at stamp %d: expected finite values but found '
+                                           'NaN or Inf' % (what, stamp), 'non_finite')
+            return None, None, Refusal('%s at stamp %d: max |value| = %.6g exceeds the bound '
+                                       '%.6g' % (what, stamp, largest, bound), 'out_of_bounds')
         if size is None:  # sizes from the data: the first sound message fixes them
             self._fix_size(dimension, vector.size)
         return stamp, vector, None
@@ -339,8 +372,9 @@ class PairRecorder:
             return None, None
         _, vector, reason = self._check('state', stamp, applied, 'n_u', self.input_bound)
         if reason is not None:
-            return None, reason.replace('state at stamp %d:' % stamp,
-                                        'state at stamp %d: effort (applied input):' % stamp)
+            return None, Refusal(reason.replace(
+                'state at stamp %d:' % stamp, 'state at stamp %d: effort (applied input):'
+                % stamp), reason.category)
         return vector, None
 
     def _add_pending(self, table, stamp, vector, kind):
@@ -360,7 +394,9 @@ class PairRecorder:
         self._last_pair_stamp = stamp
         first = self._recorded_range[0]
         self._recorded_range = (stamp if first is None else first, stamp)
-        self._unconfirmed_stamp = None
+        if stamp == self._newest_state_stamp:
+            # A late input's pair may be recorded after this one: keep the row, not "the last".
+            self._successor_row = (stamp, self._stamps.appended - 1)
         return Outcome('paired', None)
 
     def _match(self, stamp, x, u):
@@ -369,7 +405,7 @@ class PairRecorder:
             self._matched[stamp] = (x, u)
             return Outcome('pending', None)
         outcome = self._record(stamp, x, u)
-        self._unconfirmed_stamp = stamp
+        self._unconfirmed = (stamp, self._stamps.appended - 1)
         return outcome
 
     def _drop(self, stamp, why, state_too):
@@ -380,18 +416,23 @@ class PairRecorder:
             self._counts['unpaired'] += 1
         return Outcome('dropped_late', 'input at stamp %d %s' % (stamp, why))
 
-    def _retract_last(self):
-        """Withdraw the newest pair: the plant did not apply its input."""
+    def _retract_unconfirmed(self):
+        """Withdraw the unconfirmed pair: the plant did not apply its input."""
+        stamp, index = self._unconfirmed
         for rows in (self._X, self._U, self._X_next, self._stamps):
-            rows.pop_last()
+            rows.remove_at(index)
         self._counts['samples'] -= 1
-        self._last_pair_stamp = None
+        if self._last_pair_stamp == stamp:
+            self._last_pair_stamp = None
+        if self._successor_row is not None and self._successor_row[1] >= index:
+            self._successor_row = None if self._successor_row[1] == index else \
+                (self._successor_row[0], self._successor_row[1] - 1)
         if self._counts['samples'] == 0:
             self._recorded_range = (None, None)
         elif len(self._stamps):
-            self._recorded_range = (self._recorded_range[0], int(self._stamps.view()[-1]))
-        self._drop(self._unconfirmed_stamp, 'was not applied', state_too=True)
-        self._unconfirmed_stamp = None
+            self._recorded_range = (self._recorded_range[0], int(self._stamps.view().max()))
+        self._drop(stamp, 'was not applied', state_too=True)
+        self._unconfirmed = None
 
     def _flush(self, table, kind, stale):
         for key in stale:
@@ -441,11 +482,11 @@ class PairRecorder:
                 self._record(previous, x_prev, u_prev)
             else:
                 self._drop(previous, 'was not applied', state_too=True)
-        elif previous == self._unconfirmed_stamp and previous == self._last_pair_stamp:
-            if np.array_equal(self._U.last(), applied):
-                self._unconfirmed_stamp = None
+        elif self._unconfirmed is not None and previous == self._unconfirmed[0]:
+            if np.array_equal(self._U.get_at(self._unconfirmed[1]), applied):
+                self._unconfirmed = None
             else:
-                self._retract_last()
+                self._retract_unconfirmed()
         elif previous in self._pending_states:
             self._applied[previous] = (applied, x)
             return previous
@@ -474,7 +515,8 @@ class PairRecorder:
                 return self._refuse(reason)
             newest = self._newest_state_stamp
             if newest is not None and stamp == newest:
-                return self._refuse('state at stamp %d: duplicate stamp' % stamp)
+                return self._refuse(Refusal('state at stamp %d: duplicate stamp' % stamp,
+                                            'duplicate'))
             if newest is not None and stamp < newest:
                 # The plant restarted its counter: nothing pending can be matched any more,
                 # except an input that already answered this very state (old inputs all
@@ -483,7 +525,7 @@ class PairRecorder:
                 self._flush_before(newest + 1)
                 self._flush(self._pending_inputs, 'unpaired_inputs',
                             [key for key in self._pending_inputs if key != stamp])
-                self._last_pair_stamp = self._unconfirmed_stamp = None
+                self._last_pair_stamp = self._unconfirmed = self._successor_row = None
             else:
                 consecutive = newest is not None and self._is_next_step(newest, stamp)
                 # A plant that reports applied inputs sends none with its first state after
@@ -491,9 +533,10 @@ class PairRecorder:
                 after_reset = self._expect_applied and applied is None
                 keep = self._judge_previous(newest, x, applied) if consecutive else None
                 self._flush_before(stamp, keep)
-                if consecutive and not after_reset and self._last_pair_stamp == newest and \
-                        len(self._stamps):
-                    self._X_next.set_last(x)  # x is the successor of the newest pair
+                wanted = self._successor_row
+                if consecutive and not after_reset and wanted is not None and \
+                        wanted[0] == newest:
+                    self._X_next.set_at(wanted[1], x)  # x is the successor of that pair
             self._newest_state_stamp = stamp
             u = self._pending_inputs.pop(stamp, None)
             if u is not None:
@@ -533,7 +576,8 @@ class PairRecorder:
             newest = self._newest_state_stamp
             if (stamp == self._last_pair_stamp or stamp in self._pending_inputs
                     or stamp in self._matched):
-                return self._refuse('input at stamp %d: duplicate stamp' % stamp)
+                return self._refuse(Refusal('input at stamp %d: duplicate stamp' % stamp,
+                                            'duplicate'))
             if newest is not None and stamp <= newest:
                 # Its state was seen and judged (it is no longer pending: the plant moved
                 # past it) or, for stamp == newest, it cannot be: the newest state is pending,
@@ -542,6 +586,21 @@ class PairRecorder:
                                   'moved on' % newest, state_too=False)
             self._add_pending(self._pending_inputs, stamp, u, 'unpaired_inputs')
             return Outcome('pending', None)
+
+    def end_of_stream(self):
+        """
+        Settle everything pending: no message will follow (the end of a bag).
+
+        Matched pairs still waiting for the plant's verdict are recorded by the arrival rule
+        (both messages came before any later state: there is none); pending states and
+        inputs are counted unpaired.
+        """
+        with self._lock:
+            for key in list(self._matched):
+                self._record(key, *self._matched.pop(key))
+            self._flush(self._pending_states, 'unpaired_states', list(self._pending_states))
+            self._flush(self._pending_inputs, 'unpaired_inputs', list(self._pending_inputs))
+            self._applied.clear()
 
     # -- data -----------------------------------------------------------------------------
 
