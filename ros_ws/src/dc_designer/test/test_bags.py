@@ -130,7 +130,7 @@ def test_the_export_pairs_back_into_the_data_set_it_came_from(exported):
 @pytest.mark.parametrize('storage', [StoragePlugin.SQLITE3, StoragePlugin.MCAP])
 @pytest.mark.parametrize('seed', [1, 2])
 def test_a_bag_recorded_like_ros2_bag_record_pairs_as_the_designer_does(
-        tmp_path, storage, seed):
+        tmp_path, capsys, storage, seed):
     streams = simulated_streams(seed, steps=500, swap=0.08, lag=0.02, duplicate=0.01)
     path = tmp_path / 'recorded'
     record_like_ros2_bag(path, streams, storage)
@@ -143,6 +143,13 @@ def test_a_bag_recorded_like_ros2_bag_record_pairs_as_the_designer_does(
     assert report.counts == counters
     assert report.storage == ('sqlite3' if storage == StoragePlugin.SQLITE3 else 'mcap')
     assert report.refusals.get('non_finite', 0) > 0 and report.refusals['duplicate'] > 0
+    # And designed from: LQR about the origin of the paper's model on these pairs.
+    assert design_cli.main([str(path), '--formulation', 'lqr', '--json']) == 0
+    assert np.shape(json.loads(capsys.readouterr().out)['K']) == (1, 2)
+    if storage == StoragePlugin.SQLITE3:
+        database = next(path.glob('*.db3'))
+        with pytest.raises(BagError, match='read from its directory'):
+            read_bag(database)
 
 
 def test_design_from_a_bag_is_the_design_from_the_same_data_file(tmp_path, capsys):

@@ -109,6 +109,9 @@ def read_bag(path, state_topic=STATE_TOPIC, input_topic=INPUT_TOPIC, state_effor
     path = os.fspath(path)
     if not os.path.exists(path):
         raise BagError('bag %s: no such file or directory' % path)
+    if os.path.isfile(path) and path.lower().endswith('.db3'):
+        raise BagError('bag %s: a sqlite3 bag is read from its directory (the one with '
+                       'metadata.yaml): pass %s' % (path, os.path.dirname(path) or '.'))
     applied = state_effort == 'applied'
     try:
         with Reader(path) as reader:
