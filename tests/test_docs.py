@@ -134,7 +134,8 @@ def test_interfaces_names_every_topic_service_parameter_and_key():
     text = read(INTERFACES)
     names = [contract.STATE_TOPIC, contract.INPUT_TOPIC, contract.GAIN_TOPIC,
              contract.DIAGNOSTICS_TOPIC, contract.REDESIGN_SERVICE,
-             contract.EXPORT_BAG_SERVICE, contract.PLANT_NODE,
+             contract.EXPORT_BAG_SERVICE, contract.APPROVE_SERVICE,
+             contract.REJECT_SERVICE, contract.PROPOSAL_TOPIC, contract.PLANT_NODE,
              contract.CONTROLLER_NODE, contract.DESIGNER_NODE]
     for schema in (PLANT_PARAMETERS, CONTROLLER_PARAMETERS, DESIGNER_PARAMETERS,
                    COMMON_PARAMETERS):

@@ -35,6 +35,13 @@ REDESIGN_SERVICE_SUFFIX = '/redesign'
 REDESIGN_SERVICE = '/' + DESIGNER_NODE + REDESIGN_SERVICE_SUFFIX
 EXPORT_BAG_SERVICE_SUFFIX = '/export_bag'
 EXPORT_BAG_SERVICE = '/' + DESIGNER_NODE + EXPORT_BAG_SERVICE_SUFFIX
+# Operator approval (publish: approve): the last proposal, and its verdict.
+APPROVE_SERVICE_SUFFIX = '/approve'
+REJECT_SERVICE_SUFFIX = '/reject'
+APPROVE_SERVICE = '/' + DESIGNER_NODE + APPROVE_SERVICE_SUFFIX
+REJECT_SERVICE = '/' + DESIGNER_NODE + REJECT_SERVICE_SUFFIX
+PROPOSAL_TOPIC_SUFFIX = '/proposal'
+PROPOSAL_TOPIC = '/' + DESIGNER_NODE + PROPOSAL_TOPIC_SUFFIX
 PLANT_RESET_SERVICE = '~/reset'
 
 LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -63,7 +70,7 @@ DESIGNER_DIAGNOSTICS = ('samples', 'unpaired', 'dropped_late', 'last_status', 'l
                         'redesigns',
                         'published_gains', 'kept_pairs', 'pending_states', 'pending_inputs',
                         'reordered_pairs', 'last_redesign_ms', 'redesign_running',
-                        'output_dir')
+                        'pending_proposal', 'output_dir')
 
 
 def entry_names(prefix, count):

@@ -54,6 +54,8 @@ dc_designer:
     max_divergence: 0.02
     # true would also publish a gain with neither a certificate nor a passing validation.
     publish_unproven: false
+    # 'approve': a redesign proposes on /dc_designer/proposal; /dc_designer/approve publishes.
+    publish: auto
     window: 2000
     min_samples: 20
     # '' = $ROS_HOME/dc_designer (~/.ros/dc_designer): dataset.npz, design_NNNN.json,

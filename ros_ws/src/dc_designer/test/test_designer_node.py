@@ -184,6 +184,8 @@ def linear_overrides(**extra):
     ({'output_dir': '/proc/dc_designer_cannot_be_here'}, 'output_dir'),
     ({'accept': 'maybe'}, 'accept'),
     ({'state_effort': 'measured'}, 'state_effort'),
+    ({'publish': 'sometimes'}, 'publish'),
+    ({'export_bag_on_persist': 'yes'}, 'export_bag_on_persist'),
     ({'step_tolerance': 0.5}, 'step_tolerance'),
     ({'model': 'no_such_package.models:Arm'}, 'model'),
     ({'model_params': '{mass: 1}'}, 'model_params'),
@@ -647,3 +649,56 @@ def test_export_bag_writes_the_kept_pairs_and_the_published_gain(make_designer, 
     # export_bag_on_persist: the redesign persisted, so dataset_bag holds the pairs too.
     persisted, _ = dataset_from_bag(tmp_path / 'out' / 'dataset_bag')
     assert len(persisted['X']) >= 300
+
+
+def _call(driver, name, timeout_s=30.0):
+    client = driver.create_client(Trigger, name)
+    assert client.wait_for_service(timeout_sec=10.0), 'no service %s' % name
+    future = client.call_async(Trigger.Request())
+    wait_until(future.done, timeout_s, 'the response of %s' % name)
+    return future.result().success, json.loads(future.result().message)
+
+
+def test_publish_approve_proposes_and_only_approve_publishes(make_designer, driver):
+    from dc_common.contract import APPROVE_SERVICE, PROPOSAL_TOPIC, REJECT_SERVICE
+    from std_msgs.msg import String
+    designer = make_designer(**linear_overrides(formulation='dc', gamma=10.0,
+                                                publish='approve'))
+    X, U = linear_data(300, seed=7)
+    driver.feed(designer, X, U)
+    response, body = driver.call_redesign()
+    assert response.success is False and body['published'] is False
+    assert body['proposed'] is True and body['proposal'] == 1 and body['certified'] is True
+    # Latched: a subscriber that joins after the proposal still gets it.
+    proposals = []
+    driver.create_subscription(String, PROPOSAL_TOPIC, lambda m: proposals.append(
+        json.loads(m.data)), GAIN_QOS)
+    wait_until(lambda: proposals, 10, 'the latched proposal')
+    assert proposals[-1]['status'] == 'pending' and proposals[-1]['proposal'] == 1
+    assert proposals[-1]['K'] == body['K'] and proposals[-1]['publish_basis'] == 'certificate'
+    assert 'certified_scope' in proposals[-1] and 'lyapunov_scope' in proposals[-1]
+    assert designer.diagnostics_values()['pending_proposal'] == '1'
+    time.sleep(1.0)
+    assert driver.gains == [] and designer.published_gains == 0  # nothing without the call
+
+    # A second redesign replaces the proposal; reject drops it, approve then has none.
+    driver.feed(designer, *linear_data(50, seed=8))
+    response, body = driver.call_redesign()
+    assert body['proposal'] == 2
+    assert _call(driver, REJECT_SERVICE) == (True, {'rejected': True, 'proposal': 2})
+    wait_until(lambda: proposals[-1]['status'] == 'rejected', 10, 'the rejection shown')
+    ok, reply = _call(driver, APPROVE_SERVICE)
+    assert ok is False and reply['reason'] == 'no pending proposal'
+    assert driver.gains == [] and designer.diagnostics_values()['pending_proposal'] == 'none'
+
+    response, body = driver.call_redesign()
+    assert body['proposal'] == 3
+    ok, reply = _call(driver, APPROVE_SERVICE)
+    assert ok is True and reply['proposal'] == 3 and reply['K'] == body['K']
+    wait_until(lambda: len(driver.gains) == 1, 10, 'the approved gain on /dc/gain')
+    np.testing.assert_allclose(np.array(driver.gains[0].data).reshape(1, 2), body['K'],
+                               rtol=1e-12)
+    wait_until(lambda: proposals[-1]['status'] == 'approved', 10, 'the approval shown')
+    assert designer.published_gains == 1 and len(designer.provenance.gains) == 1
+    assert _call(driver, APPROVE_SERVICE)[0] is False  # approved once, not twice
+    assert len(driver.gains) == 1

@@ -37,3 +37,12 @@ def test_a_certified_gain_names_its_scope_and_a_held_back_gain_says_why():
     assert 'REFUSED, no gain published' in text and 'the gain has no certificate' in text
     assert publish_statement({'publish_basis': 'user_override'}).startswith(
         'published on request (publish_unproven)')
+
+
+def test_approve_makes_the_designer_propose():
+    from dc_designer.harness.live_demo import build_parser, demo_parameters
+    shipped = {'plant': {'model': 'paper_example'}, 'controller': {}, 'designer': {}}
+    params = demo_parameters(build_parser().parse_args(['--approve']), shipped, 'out')
+    assert params['designer']['publish'] == 'approve'
+    params = demo_parameters(build_parser().parse_args([]), shipped, 'out')
+    assert 'publish' not in params['designer']

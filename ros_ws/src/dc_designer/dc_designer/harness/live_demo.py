@@ -26,7 +26,8 @@ import signal
 import sys
 import time
 
-from dc_common.contract import CONTROLLER_NODE, DESIGNER_NODE, PLANT_NODE
+from dc_common.contract import (APPROVE_SERVICE, CONTROLLER_NODE, DESIGNER_NODE, PLANT_NODE,
+                                PROPOSAL_TOPIC)
 from dc_designer.core.acceptance import ACCEPT_MODES
 from dc_designer.core.config import VERTICES
 from dc_designer.core.redesign import publish_statement
@@ -83,6 +84,8 @@ def demo_parameters(args, shipped, designer_dir):
     for option in ('relax', 'accept', 'gamma', 'window'):
         if getattr(args, option) is not None:
             designer[option] = getattr(args, option)
+    if getattr(args, 'approve', False):
+        designer['publish'] = 'approve'
     if args.K0 is not None:
         controller['K'] = [float(value) for value in args.K0.split(',')]
     if args.seed is not None:
@@ -112,6 +115,9 @@ def build_parser():
                         help="the designer's candidate models: the plant model's Jacobians, "
                         'or learned from the recorded transitions (the designer then gets '
                         "no model; Q, R, V are set to the paper's)")
+    parser.add_argument('--approve', action='store_true',
+                        help='designer with publish: approve: each redesign proposes, and the '
+                        'demo, playing the operator, calls /dc_designer/approve')
     parser.add_argument('--iterations', type=int, default=6, help='redesigns (default 6)')
     parser.add_argument('--steps-per-iteration', type=int, default=500,
                         help='steps of each block before a redesign (default 500)')
@@ -332,6 +338,8 @@ class Demo:
             except TimeoutError as error:
                 raise LoopError(str(error)) from None
             solve_s = time.monotonic() - started
+            if body.get('proposed'):
+                success, body = self.approve(body)
             block, X = self.block_summary(first, stop)
             self.blocks.append(('block %d, K=%s' % (iteration, format_gain(gain)), X))
             row = dict(iteration=iteration, gain_in_force=gain, gain_version=version, **block)
@@ -373,6 +381,22 @@ class Demo:
                     designer.get('samples'), designer.get('dropped_late'),
                     designer.get('unpaired')))
         self.final_counters = {'plant': plant, 'designer': designer}
+
+    def approve(self, body):
+        """Play the operator: show the proposal, call ``~/approve``; return its outcome."""
+        proposal = self.observer.proposal()
+        self.say('proposal %s on %s: K = %s, basis %s (%s); approving it'
+                 % (body.get('proposal'), PROPOSAL_TOPIC, format_gain(body.get('K')),
+                    (proposal or {}).get('publish_basis', body.get('publish_basis')),
+                    (proposal or {}).get('statement', publish_statement(body))))
+        try:
+            approved, reply = self.observer.trigger(APPROVE_SERVICE, self.args.service_timeout)
+        except TimeoutError as error:
+            raise LoopError(str(error)) from None
+        if not approved:
+            self.say('approval refused: %s' % reply.get('reason'))
+            return False, body
+        return True, dict(body, published=True, approved=True)
 
     @staticmethod
     def format_row(row):

@@ -11,13 +11,14 @@ import threading
 import time
 
 from dc_common.contract import (CONTROLLER_NODE, DESIGNER_NODE, DIAGNOSTICS_DEPTH,
-                                DIAGNOSTICS_TOPIC, INPUT_TOPIC, LOOP_QOS, REDESIGN_SERVICE,
-                                stamp_ns, STATE_TOPIC)
+                                DIAGNOSTICS_TOPIC, GAIN_QOS, INPUT_TOPIC, LOOP_QOS,
+                                PROPOSAL_TOPIC, REDESIGN_SERVICE, stamp_ns, STATE_TOPIC)
 from dc_common.runtime import BackgroundNode
 from dc_designer.harness.processes import loop_environment
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 
@@ -64,6 +65,7 @@ class LoopObserver(BackgroundNode):
         self._diagnostics_count = {}
         self.records = {'state': [], 'input': []}
         self._clients = {}
+        self._proposal = None
         super().__init__(node_name, domain_id)
         self.state_subscription = None
         if record_loop:
@@ -72,6 +74,7 @@ class LoopObserver(BackgroundNode):
             self.node.create_subscription(JointState, INPUT_TOPIC, self._on_input, LOOP_QOS)
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                       self._on_diagnostics, DIAGNOSTICS_DEPTH)
+        self.node.create_subscription(String, PROPOSAL_TOPIC, self._on_proposal, GAIN_QOS)
         self._add_subscriptions()
         self.start_spinning()
 
@@ -255,6 +258,28 @@ class LoopObserver(BackgroundNode):
         raise TimeoutError('%s did not answer within %g s (%d attempt(s))'
                            % (name, timeout_s, attempts))
 
+    def _on_proposal(self, message):
+        try:
+            record = json.loads(message.data)
+        except ValueError:
+            record = {'unparsed': message.data}
+        with self._lock:
+            self._proposal = record
+
+    def proposal(self):
+        """Return the newest record seen on ``/dc_designer/proposal`` (``None``: none yet)."""
+        with self._lock:
+            return self._proposal
+
+    def trigger(self, name, timeout_s):
+        """Call the ``std_srvs/Trigger`` service ``name``; return ``(success, JSON body)``."""
+        response = self.call(Trigger, name, Trigger.Request(), timeout_s)
+        try:
+            body = json.loads(response.message)
+        except ValueError:
+            body = {'unparsed': response.message}
+        return bool(response.success), body
+
     def redesign(self, timeout_s):
         """
         Call ``/dc_designer/redesign`` and return ``(success, body)``.
@@ -267,12 +292,7 @@ class LoopObserver(BackgroundNode):
             The service was not available, or did not answer, within ``timeout_s``.
 
         """
-        response = self.call(Trigger, REDESIGN_SERVICE, Trigger.Request(), timeout_s)
-        try:
-            body = json.loads(response.message)
-        except ValueError:
-            body = {'unparsed': response.message}
-        return bool(response.success), body
+        return self.trigger(REDESIGN_SERVICE, timeout_s)
 
 
 def observe_quiet_domain(install_root, node_name='dc_live_demo', dt=0.1, listen_s=1.5,

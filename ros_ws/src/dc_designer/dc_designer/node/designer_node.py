@@ -18,6 +18,12 @@ start-up), ``design_NNNN.json`` (one per redesign, numbering continues after a r
 (std_srvs/Trigger) writes the kept pairs and the published gains as a rosbag2 (MCAP) into
 ``output_dir/bag_<UTC time>``; with ``export_bag_on_persist`` every persist also rewrites
 ``output_dir/dataset_bag`` (:mod:`dc_designer.recording.bags`).
+
+With ``publish: approve`` a gain the rule would publish is proposed instead: it goes to the
+latched topic ``/dc_designer/proposal`` (``std_msgs/String``, JSON: the gain, its basis, the
+validation bound, the Lyapunov coverage), and only a call of ``/dc_designer/approve``
+publishes it on ``/dc/gain``; ``/dc_designer/reject`` drops it. A newer proposal replaces
+an older one; a restart forgets a pending one.
 """
 
 from concurrent.futures.process import BrokenProcessPool
@@ -30,10 +36,11 @@ import shutil
 import threading
 import time
 
-from dc_common.contract import (DESIGNER_DIAGNOSTICS, DESIGNER_NODE, DESIGNER_SERVICE_NODE,
-                                DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC,
-                                EXPORT_BAG_SERVICE_SUFFIX, GAIN_QOS, GAIN_TOPIC,
-                                INPUT_TOPIC, RECORDER_QOS, REDESIGN_SERVICE_SUFFIX, stamp_ns,
+from dc_common.contract import (APPROVE_SERVICE_SUFFIX, DESIGNER_DIAGNOSTICS, DESIGNER_NODE,
+                                DESIGNER_SERVICE_NODE, DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S,
+                                DIAGNOSTICS_TOPIC, EXPORT_BAG_SERVICE_SUFFIX, GAIN_QOS,
+                                GAIN_TOPIC, INPUT_TOPIC, PROPOSAL_TOPIC_SUFFIX, RECORDER_QOS,
+                                REDESIGN_SERVICE_SUFFIX, REJECT_SERVICE_SUFFIX, stamp_ns,
                                 STATE_TOPIC)
 from dc_common.gain_wire import gain_message
 from dc_common.jsonable import json_ready
@@ -53,7 +60,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 DATASET_FILE = 'dataset.npz'
@@ -138,6 +145,7 @@ class DesignerNode(Node):
         self.redesigns = 0
         self.published_gains = 0
         self._published_at = None  # pairs recorded in all when the last gain was published
+        self._proposal = None  # publish: approve: the last proposal, while pending
         self.last_result = None
         self.last_redesign_s = None
         self._last_redesign_end = time.monotonic()
@@ -150,6 +158,8 @@ class DesignerNode(Node):
         self._state_sub = self.create_subscription(JointState, STATE_TOPIC, self._on_state,
                                                    RECORDER_QOS)
         self.gain_publisher = self.create_publisher(Float64MultiArray, GAIN_TOPIC, GAIN_QOS)
+        self.proposal_publisher = self.create_publisher(String, '~' + PROPOSAL_TOPIC_SUFFIX,
+                                                        GAIN_QOS)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray,
                                                             DIAGNOSTICS_TOPIC, DIAGNOSTICS_DEPTH)
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S,
@@ -170,6 +180,10 @@ class DesignerNode(Node):
             Trigger, self.get_name() + REDESIGN_SERVICE_SUFFIX, self._on_redesign)
         self.export_bag_service = self.service_node.create_service(
             Trigger, self.get_name() + EXPORT_BAG_SERVICE_SUFFIX, self._on_export_bag)
+        self.approve_service = self.service_node.create_service(
+            Trigger, self.get_name() + APPROVE_SERVICE_SUFFIX, self._on_approve)
+        self.reject_service = self.service_node.create_service(
+            Trigger, self.get_name() + REJECT_SERVICE_SUFFIX, self._on_reject)
         self._auto_timer = self.service_node.create_timer(AUTO_TICK_S, self._on_auto_tick)
         sizes = 'no model: n_x, n_u from the data' if model is None else \
             'model %s (n_x=%d, n_u=%d)' % (settings.model_name, self.n_x, self.n_u)
@@ -432,20 +446,21 @@ class DesignerNode(Node):
             under_gain = None if self._published_at is None else \
                 samples - self._published_at
             result, K = self._solve(snapshot, settings, under_gain)
-        publish = bool(K is not None
-                       and np.shape(K) == (self.recorder.n_u, self.recorder.n_x)
-                       and np.all(np.isfinite(K)) and not self._closing)
+        publishable = bool(K is not None
+                           and np.shape(K) == (self.recorder.n_u, self.recorder.n_x)
+                           and np.all(np.isfinite(K)) and not self._closing)
+        propose = publishable and settings.publish == 'approve'
+        publish = publishable and not propose
         with self._persist_lock:
             self.provenance.note_pairs(*self.recorder.recorded_range())
             # The n pairs of the snapshot, counted from the newest pair recorded now.
             runs = self.provenance.runs_of_newest(n + self.recorder.samples - samples)
             if publish:
-                self.provenance.note_gain(
-                    K, result.get('publish_basis', 'none'), samples,
-                    stamp=self.recorder.recorded_range()[1],
-                    published_utc=datetime.datetime.now(datetime.timezone.utc).isoformat())
+                self._note_gain(K, result.get('publish_basis', 'none'), samples)
         body = json_ready(dict(result, iteration=iteration, samples=samples, data_runs=runs,
                                published=publish, trigger=trigger))
+        if propose:
+            body.update(proposed=True, proposal=iteration)
         try:
             self.persist()
             save_json(os.path.join(self.output_dir, 'design_%04d.json' % iteration), body)
@@ -457,6 +472,8 @@ class DesignerNode(Node):
             self.gain_publisher.publish(gain_message(K))
             self.published_gains += 1
             self._published_at = self.recorder.samples
+        if propose:
+            self._propose(iteration, K, body)
         self.last_result = body
         accept = body.get('accept')
         self.get_logger().info(
@@ -469,6 +486,96 @@ class DesignerNode(Node):
                ', acceptance test: %s' % accept['reason']
                if accept is not None and accept['accepted'] else ''))
         return body
+
+    def _note_gain(self, K, basis, samples):
+        """Record a gain about to be published in the provenance (under the persist lock)."""
+        self.provenance.note_gain(
+            K, basis, samples, stamp=self.recorder.recorded_range()[1],
+            published_utc=datetime.datetime.now(datetime.timezone.utc).isoformat())
+
+    # -- operator approval ----------------------------------------------------------------
+
+    def _propose(self, iteration, K, body):
+        """Make ``K`` the pending proposal and show it on ``~/proposal``."""
+        validation = body.get('publish_validation') or {}
+        record = {'proposal': iteration, 'status': 'pending',
+                  'K': np.asarray(K, dtype=float).tolist(),
+                  'publish_basis': body.get('publish_basis', 'none'),
+                  'statement': publish_statement(body),
+                  'certified_scope': body.get('certified_scope', 'none'),
+                  'divergence_upper': validation.get('divergence_upper'),
+                  'validation': body.get('publish_validation'),
+                  'lyapunov_scope': body.get('lyapunov_scope'),
+                  'n_samples': body.get('n_samples'),
+                  'proposed_utc': datetime.datetime.now(datetime.timezone.utc).isoformat()}
+        superseded = self._proposal
+        self._proposal = record
+        self._show_proposal(record)
+        self.get_logger().info('proposal %d: K %s, basis %s: %s; waiting for %s%s'
+                               % (iteration, np.array2string(np.asarray(K), precision=4),
+                                  record['publish_basis'], record['statement'],
+                                  self.get_name() + APPROVE_SERVICE_SUFFIX,
+                                  '' if superseded is None else ' (proposal %d superseded)'
+                                  % superseded['proposal']))
+
+    def _show_proposal(self, record):
+        self.proposal_publisher.publish(String(data=json.dumps(json_ready(record),
+                                                               allow_nan=False)))
+
+    def approve(self):
+        """
+        Publish the pending proposal on ``/dc/gain``; return the reply dict.
+
+        ``approved`` is false (and nothing is published) when no proposal is pending.
+        """
+        with self._redesign_lock:
+            record = self._proposal
+            if record is None:
+                return {'approved': False, 'reason': 'no pending proposal'}
+            K = np.asarray(record['K'], dtype=float)
+            samples = self.recorder.samples
+            with self._persist_lock:
+                self._note_gain(K, record['publish_basis'], samples)
+            self.gain_publisher.publish(gain_message(K))
+            self.published_gains += 1
+            self._published_at = self.recorder.samples
+            self._proposal = None
+            record = dict(record, status='approved',
+                          decided_utc=datetime.datetime.now(datetime.timezone.utc).isoformat())
+            self._show_proposal(record)
+        try:
+            self.persist()
+        except OSError as error:
+            self.get_logger().error('cannot persist %s: %s' % (self.dataset_path, error))
+        self.get_logger().info('proposal %d approved: K %s published'
+                               % (record['proposal'], np.array2string(K, precision=4)))
+        return {'approved': True, 'proposal': record['proposal'], 'K': record['K'],
+                'publish_basis': record['publish_basis']}
+
+    def reject(self):
+        """Drop the pending proposal; return the reply dict (``rejected`` false if none)."""
+        with self._redesign_lock:
+            record = self._proposal
+            if record is None:
+                return {'rejected': False, 'reason': 'no pending proposal'}
+            self._proposal = None
+            record = dict(record, status='rejected',
+                          decided_utc=datetime.datetime.now(datetime.timezone.utc).isoformat())
+            self._show_proposal(record)
+        self.get_logger().info('proposal %d rejected' % record['proposal'])
+        return {'rejected': True, 'proposal': record['proposal']}
+
+    def _on_approve(self, request, response):
+        reply = self.approve()
+        response.success = reply['approved']
+        response.message = json.dumps(reply)
+        return response
+
+    def _on_reject(self, request, response):
+        reply = self.reject()
+        response.success = reply['rejected']
+        response.message = json.dumps(reply)
+        return response
 
     # -- diagnostics ----------------------------------------------------------------------
 
@@ -495,6 +602,8 @@ class DesignerNode(Node):
             'last_redesign_ms': ('%.1f' % (1000 * self.last_redesign_s)
                                  if self.last_redesign_s is not None else 'nan'),
             'redesign_running': str(self._redesign_running).lower(),
+            'pending_proposal': ('none' if self._proposal is None
+                                 else str(self._proposal['proposal'])),
             'output_dir': self.output_dir,
         }
         return {key: values[key] for key in DESIGNER_DIAGNOSTICS}

@@ -26,6 +26,7 @@ from dc_plant.config import model_parameters, user_model
 from dc_plant.model.models import make_model, parse_model_params
 
 STATE_EFFORT_MODES = ('applied', 'ignore')
+PUBLISH_MODES = ('auto', 'approve')
 
 DESIGNER_PARAMETERS = model_parameters('plant model whose Jacobians are the candidate '
                                        'models') + (
@@ -83,6 +84,9 @@ DESIGNER_PARAMETERS = model_parameters('plant model whose Jacobians are the cand
            'Clopper-Pearson)', 'a probability in (0, 1)', high=1.0 - 1e-12),
     flag('publish_unproven', False, 'also publish a gain that has neither a certificate nor '
          'a passing validation (last_publish_basis: user_override)'),
+    choice('publish', 'auto', "'auto': a gain the rule allows goes to /dc/gain at once; "
+           "'approve': it is proposed on ~/proposal and published only by a ~/approve call",
+           PUBLISH_MODES),
 )
 WEIGHTS = (('Q', False), ('R', True), ('V', True), ('W', False))
 
@@ -109,6 +113,7 @@ class DesignerSettings:
     input_bound: float = DEFAULT_BOUND
     accept: Optional[tuple] = None
     publish_unproven: bool = False
+    publish: str = 'auto'
     resume: str = 'auto'
     state_effort: str = 'applied'
     step_tolerance: float = DEFAULT_STEP_TOLERANCE
@@ -143,7 +148,8 @@ class DesignerSettings:
                 'min_samples': self.min_samples,
                 'accept': None if self.accept is None else list(self.accept),
                 'max_divergence': config.max_divergence,
-                'publish_unproven': self.publish_unproven, 'resume': self.resume,
+                'publish_unproven': self.publish_unproven, 'publish': self.publish,
+                'resume': self.resume,
                 'state_effort': self.state_effort, 'step_tolerance': self.step_tolerance}
 
 
@@ -252,5 +258,5 @@ def designer_settings(values):
         persist_every=p['persist_every'], auto_redesign_period_s=p['auto_redesign_period_s'],
         export_bag_on_persist=p['export_bag_on_persist'],
         state_bound=p['state_bound'], input_bound=p['input_bound'], accept=accept,
-        publish_unproven=p['publish_unproven'], resume=p['resume'],
+        publish_unproven=p['publish_unproven'], publish=p['publish'], resume=p['resume'],
         state_effort=p['state_effort'], step_tolerance=p['step_tolerance'], warnings=warnings)
