@@ -19,6 +19,7 @@ import re
 
 from dc_common import contract
 from dc_common.parameters import COMMON_PARAMETERS
+from dc_controller.bridge import BRIDGE_PARAMETERS
 from dc_controller.config import CONTROLLER_PARAMETERS
 from dc_designer.node.settings import DESIGNER_PARAMETERS
 from dc_plant.config import PLANT_PARAMETERS
@@ -138,10 +139,11 @@ def test_interfaces_names_every_topic_service_parameter_and_key():
              contract.REJECT_SERVICE, contract.PROPOSAL_TOPIC, contract.PLANT_NODE,
              contract.CONTROLLER_NODE, contract.DESIGNER_NODE]
     for schema in (PLANT_PARAMETERS, CONTROLLER_PARAMETERS, DESIGNER_PARAMETERS,
-                   COMMON_PARAMETERS):
+                   COMMON_PARAMETERS, BRIDGE_PARAMETERS):
         names += [spec.name for spec in schema]
     names += list(contract.PLANT_DIAGNOSTICS + contract.CONTROLLER_DIAGNOSTICS
-                  + contract.DESIGNER_DIAGNOSTICS)
+                  + contract.DESIGNER_DIAGNOSTICS + contract.BRIDGE_DIAGNOSTICS)
+    names.append(contract.BRIDGE_NODE)
     missing = [name for name in names if '`%s`' % name not in text]
     assert missing == [], 'docs/interfaces.md does not name: %s' % missing
 

@@ -27,6 +27,7 @@ DIAGNOSTICS_TOPIC = '/diagnostics'
 
 PLANT_NODE = 'dc_plant'
 CONTROLLER_NODE = 'dc_controller'
+BRIDGE_NODE = 'dc_bridge'
 DESIGNER_NODE = 'dc_designer'
 # The designer's helper node that holds the redesign service (it may block on a solve).
 DESIGNER_SERVICE_NODE = 'dc_designer_service'
@@ -65,6 +66,9 @@ PLANT_DIAGNOSTICS = ('step', 'max_abs_x', 'diverged', 'late_inputs', 'refused_in
                      'halted', 'finished', 'started', 'stale_inputs', 'divergences')
 CONTROLLER_DIAGNOSTICS = ('gain_version', 'gain', 'refused_gains', 'refused_states',
                           'gain_source', 'last_refusal', 'inputs_published')
+BRIDGE_DIAGNOSTICS = ('joint_states', 'refused_joint_states', 'states_published',
+                      'missed_ticks', 'commands_forwarded', 'stale_inputs', 'refused_inputs',
+                      'last_refusal')
 DESIGNER_DIAGNOSTICS = ('samples', 'unpaired', 'dropped_late', 'last_status', 'last_solve_ms',
                         'last_certified_scope', 'last_publish_basis', 'refused_messages',
                         'redesigns',

@@ -21,7 +21,8 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.parameter import Parameter
 
 _ARRAY_TYPES = {'double_array': Parameter.Type.DOUBLE_ARRAY,
-                'integer_array': Parameter.Type.INTEGER_ARRAY}
+                'integer_array': Parameter.Type.INTEGER_ARRAY,
+                'string_array': Parameter.Type.STRING_ARRAY}
 
 
 def descriptor(spec, final=True):

@@ -20,7 +20,8 @@ from typing import Callable, Optional
 from dc_common.affinity import PARAMETER as AFFINITY_PARAMETER, parse_cpu_set
 import numpy as np
 
-KINDS = ('bool', 'integer', 'double', 'string', 'double_array', 'integer_array')
+KINDS = ('bool', 'integer', 'double', 'string', 'double_array', 'integer_array',
+         'string_array')
 INT64_MAX = 2 ** 63 - 1
 DOUBLE_MAX = float(np.finfo(float).max)
 
@@ -205,6 +206,22 @@ def floats(name, description, default=(), read_only=False, finite=True):
             raise ValueError('expected finite values but found NaN or Inf')
         return array
     return ParameterSpec(name, tuple(default), description, 'double_array', check, read_only)
+
+
+def strings(name, description, default=(), check_values_=None, read_only=False):
+    """
+    Return the spec of a string array (a list of str), checked by ``check_values_``.
+
+    ``check_values_(list of str)`` returns the value to keep (default: the list).
+    """
+    def check(value):
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
+            raise ValueError('expected an array of strings but found %r' % (value,))
+        values = list(value)
+        if not all(isinstance(item, str) for item in values):
+            raise ValueError('expected an array of strings but found %r' % (values,))
+        return values if check_values_ is None else check_values_(values)
+    return ParameterSpec(name, tuple(default), description, 'string_array', check, read_only)
 
 
 def integers(name, description, check_values_=None, read_only=False):

@@ -210,3 +210,58 @@ def test_every_parameter_is_declared_and_accepted(node_name, tmp_path, monkeypat
         context.try_shutdown()
     if node_name == 'dc_designer':
         assert os.path.isdir(os.path.join(str(tmp_path), 'dc_designer'))
+
+
+ROBOT_LAUNCH = os.path.join(PACKAGE_DIR, 'launch', 'robot.launch.py')
+ROBOT_PARAMS = os.path.join(PACKAGE_DIR, 'config', 'robot.params.yaml')
+ROBOT_NODES = {'dc_bridge': ('dc_controller', 'bridge'),
+               'dc_controller': ('dc_controller', 'controller'),
+               'dc_designer': ('dc_designer', 'designer')}
+
+
+def test_robot_launch_names_existing_executables_and_keeps_discovery_local():
+    tree = ast.parse(open(ROBOT_LAUNCH).read(), ROBOT_LAUNCH)
+    calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)]
+    seen = {}
+    for call in (call for call in calls if call_name(call) == 'Node'):
+        args = keywords(call)
+        assert args['executable'] in entry_points(args['package'])
+        assert ast.unparse(args['parameters'].elts[0]) == 'params_file'
+        seen[args['name']] = (args['package'], args['executable'])
+    assert seen == ROBOT_NODES
+    (setting,) = [call for call in calls if call_name(call) == 'SetEnvironmentVariable']
+    assert ast.literal_eval(setting.args[0]) == 'ROS_AUTOMATIC_DISCOVERY_RANGE'
+    assert keywords(setting.args[1])['default_value'] == 'LOCALHOST'
+    params = yaml.safe_load(open(ROBOT_PARAMS))
+    assert set(params) == set(ROBOT_NODES)
+    bridge = params['dc_bridge']['ros__parameters']
+    controller = params['dc_controller']['ros__parameters']
+    assert controller['n_x'] == len(bridge['joints']) * len(bridge['fields'])
+    assert controller['n_u'] == len(bridge['command_joints'])
+
+
+@pytest.mark.parametrize('node_name', sorted(ROBOT_NODES))
+def test_the_robot_template_is_declared_and_accepted(node_name, tmp_path, monkeypatch):
+    from dc_controller.bridge_node import BridgeNode
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))
+    expected = yaml.safe_load(open(ROBOT_PARAMS))[node_name]['ros__parameters']
+    classes = {'dc_bridge': BridgeNode, 'dc_controller': ControllerNode,
+               'dc_designer': DesignerNode}
+    context = Context()
+    rclpy.init(args=['--ros-args', '--params-file', ROBOT_PARAMS], context=context,
+               domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    node = None
+    try:
+        try:
+            node = classes[node_name](context=context)
+        except ParameterError as error:
+            pytest.fail('%s refused the robot template: %s' % (node_name, error))
+        for name, value in expected.items():
+            assert node.get_parameter(name).value == value or \
+                list(node.get_parameter(name).value) == list(value), name
+        if node_name == 'dc_bridge':
+            assert (node.config.n_x, node.config.n_u) == (4, 2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.shutdown(context=context)

@@ -384,11 +384,14 @@ class Demo:
 
     def approve(self, body):
         """Play the operator: show the proposal, call ``~/approve``; return its outcome."""
-        proposal = self.observer.proposal()
+        shown = self.observer.proposal() or {}
+        if shown.get('proposal') != body.get('proposal'):
+            shown = {}  # the latched record of this proposal has not arrived yet
+        # The gain proposed is the one to apply: the acceptance test's step if it ran.
+        K = shown.get('K', body.get('K_published') or body.get('K'))
         self.say('proposal %s on %s: K = %s, basis %s (%s); approving it'
-                 % (body.get('proposal'), PROPOSAL_TOPIC, format_gain(body.get('K')),
-                    (proposal or {}).get('publish_basis', body.get('publish_basis')),
-                    (proposal or {}).get('statement', publish_statement(body))))
+                 % (body.get('proposal'), PROPOSAL_TOPIC, format_gain(K),
+                    body.get('publish_basis'), publish_statement(body)))
         try:
             approved, reply = self.observer.trigger(APPROVE_SERVICE, self.args.service_timeout)
         except TimeoutError as error:
