@@ -42,6 +42,9 @@ REJECT_SERVICE_SUFFIX = '/reject'
 APPROVE_SERVICE = '/' + DESIGNER_NODE + APPROVE_SERVICE_SUFFIX
 REJECT_SERVICE = '/' + DESIGNER_NODE + REJECT_SERVICE_SUFFIX
 PROPOSAL_TOPIC_SUFFIX = '/proposal'
+# The controller's supervisor (supervise: true): its last event, latched.
+SUPERVISOR_TOPIC_SUFFIX = '/supervisor'
+SUPERVISOR_TOPIC = '/' + CONTROLLER_NODE + SUPERVISOR_TOPIC_SUFFIX
 PROPOSAL_TOPIC = '/' + DESIGNER_NODE + PROPOSAL_TOPIC_SUFFIX
 PLANT_RESET_SERVICE = '~/reset'
 
@@ -65,7 +68,8 @@ INPUT_NAME_PREFIX = 'u'
 PLANT_DIAGNOSTICS = ('step', 'max_abs_x', 'diverged', 'late_inputs', 'refused_inputs', 'mode',
                      'halted', 'finished', 'started', 'stale_inputs', 'divergences')
 CONTROLLER_DIAGNOSTICS = ('gain_version', 'gain', 'refused_gains', 'refused_states',
-                          'gain_source', 'last_refusal', 'inputs_published')
+                          'gain_source', 'last_refusal', 'inputs_published', 'supervisor',
+                          'reverts', 'last_supervisor_event')
 BRIDGE_DIAGNOSTICS = ('joint_states', 'refused_joint_states', 'states_published',
                       'missed_ticks', 'commands_forwarded', 'stale_inputs', 'refused_inputs',
                       'last_refusal')

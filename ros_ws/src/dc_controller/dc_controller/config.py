@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from dc_common.parameters import check_values, floats, integer, number, ParameterError
 from dc_common.validation import check_bound
 from dc_controller.gain import GainError, parse_covariance, validate_gain
+from dc_controller.supervisor import supervisor_config, SUPERVISOR_PARAMETERS, SupervisorConfig
 import numpy as np
 
 CONTROLLER_PARAMETERS = (
@@ -27,7 +28,7 @@ CONTROLLER_PARAMETERS = (
     number('gain_bound', 1e3, 'largest admissible |K_ij|', 'a positive finite number'),
     number('state_bound', 1e6, 'largest credible |x_i|; a larger state gets no input',
            'a positive finite number'),
-)
+) + SUPERVISOR_PARAMETERS
 RUNTIME_PARAMETERS = tuple(spec.name for spec in CONTROLLER_PARAMETERS if not spec.read_only)
 _SPECS = {spec.name: spec for spec in CONTROLLER_PARAMETERS}
 
@@ -43,6 +44,7 @@ class ControllerConfig:
     seed: int
     gain_bound: float
     state_bound: float
+    supervisor: SupervisorConfig
 
 
 def _gain(K, n_x, n_u, gain_bound):
@@ -76,7 +78,8 @@ def controller_config(values):
     n_x, n_u = p['n_x'], p['n_u']
     return ControllerConfig(n_x=n_x, n_u=n_u, K=_gain(p['K'], n_x, n_u, p['gain_bound']),
                             V=_covariance(p['V'], n_u), seed=p['seed'],
-                            gain_bound=p['gain_bound'], state_bound=p['state_bound'])
+                            gain_bound=p['gain_bound'], state_bound=p['state_bound'],
+                            supervisor=supervisor_config(p, n_x, n_u))
 
 
 def check_runtime(name, value, n_u):

@@ -8,7 +8,12 @@ Interface (docs/interfaces.md):
   ``header.stamp`` copied from the state it answers;
 - subscribes ``/dc/gain`` (``std_msgs/Float64MultiArray``, reliable, transient local, depth 1);
 - publishes ``/diagnostics`` at ~1 Hz (keys ``gain_version``, ``gain``, ``refused_gains``,
-  ``refused_states``, ``gain_source``, ``last_refusal``, ``inputs_published``).
+  ``refused_states``, ``gain_source``, ``last_refusal``, ``inputs_published``, ``supervisor``,
+  ``reverts``, ``last_supervisor_event``);
+- with ``supervise: true``, watches each new gain on probation and reverts a misbehaving one
+  to the last gain that held (:mod:`dc_controller.supervisor`), publishing each event
+  (``revert``, ``held``) as JSON on the latched ``/dc_controller/supervisor``
+  (``std_msgs/String``).
 
 Parameters: :mod:`dc_controller.config` (and the common ``executor`` and ``cpu_affinity``,
 :mod:`dc_common.runtime`). ``K`` (the gain in force), ``V``, ``gain_bound`` and
@@ -24,7 +29,8 @@ import threading
 
 from dc_common.contract import (CONTROLLER_NODE, DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S,
                                 DIAGNOSTICS_TOPIC, entry_names, GAIN_QOS, GAIN_TOPIC,
-                                INPUT_NAME_PREFIX, INPUT_TOPIC, LOOP_QOS, STATE_TOPIC)
+                                INPUT_NAME_PREFIX, INPUT_TOPIC, LOOP_QOS, stamp_ns,
+                                STATE_TOPIC, SUPERVISOR_TOPIC_SUFFIX)
 from dc_common.gain_wire import message_fields
 from dc_common.node_parameters import accepted, changes as parameter_changes, refused
 from dc_common.parameters import ParameterError
@@ -33,12 +39,13 @@ from dc_controller.config import (check_runtime, controller_config, CONTROLLER_P
                                   RUNTIME_PARAMETERS)
 from dc_controller.gain import (check_state, control_input, ExplorationNoise, GainState,
                                 StateError)
+from dc_controller.supervisor import event_json, Supervisor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
 
 class ControllerNode(Node):
@@ -80,8 +87,11 @@ class ControllerNode(Node):
         self._syncing_parameter = False
         self._refused_states = 0
         self._inputs_published = 0
-        self._reported_refusals = (0, 0)
+        self._reported_refusals = (0, 0, 0)
         self._input_names = entry_names(INPUT_NAME_PREFIX, self.n_u)
+        self.supervisor = Supervisor(config.supervisor, self.gain_state.gain)
+        self._supervisor_pub = self.create_publisher(String, '~' + SUPERVISOR_TOPIC_SUFFIX,
+                                                     GAIN_QOS)
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._input_pub = self.create_publisher(JointState, INPUT_TOPIC, LOOP_QOS)
@@ -118,6 +128,7 @@ class ControllerNode(Node):
                         return self._refuse_parameters(ParameterError('K', reason),
                                                        count_gain=False)
                     self._log_accepted()
+                    self.supervisor.on_switch(self.gain_state.version)
                 elif gain_bound is not None:
                     try:
                         self.gain_state.set_gain_bound(gain_bound)
@@ -160,16 +171,41 @@ class ControllerNode(Node):
                 self.get_logger().warn('refused gain from /dc/gain: %s' % reason)
                 return
             self._log_accepted()
-            self._syncing_parameter = True
-            try:
-                result = self.set_parameters([Parameter(
-                    'K', Parameter.Type.DOUBLE_ARRAY,
-                    self.gain_state.gain.reshape(-1).tolist())])[0]
-            finally:
-                self._syncing_parameter = False
+            self.supervisor.on_switch(self.gain_state.version)
+            self._write_back_gain()
+
+    def _write_back_gain(self):
+        """Show the gain in force in parameter ``K`` (under ``_apply_lock``)."""
+        self._syncing_parameter = True
+        try:
+            result = self.set_parameters([Parameter(
+                'K', Parameter.Type.DOUBLE_ARRAY,
+                self.gain_state.gain.reshape(-1).tolist())])[0]
+        finally:
+            self._syncing_parameter = False
         if not result.successful:
-            self.get_logger().error('could not write the accepted gain back to K: %s'
+            self.get_logger().error('could not write the gain in force back to K: %s'
                                     % result.reason)
+
+    def _revert(self, event):
+        """Restore the gain that held (the supervisor's verdict ``event``); publish why."""
+        with self._apply_lock:
+            taken, reason = self.gain_state.offer(event.restored_gain, 'supervisor')
+            if not taken:
+                self.get_logger().error('supervisor: cannot restore %s: %s'
+                                        % (event.restored_gain, reason))
+                return
+            event = self.supervisor.reverted(event, self.gain_state.version)
+            self._write_back_gain()
+        self.get_logger().warn('supervisor: reverted gain version %d after %d steps to K = %s '
+                               '(now version %d): %s'
+                               % (event.from_version, event.steps, event.restored_gain,
+                                  event.restored_version, event.reason))
+        self._publish_event(event)
+
+    def _publish_event(self, event):
+        self._supervisor_pub.publish(String(data=json.dumps(event_json(event),
+                                                            allow_nan=False)))
 
     def _on_state(self, msg):
         """Answer a state with ``u = K x + v``, or count and warn if the state is refused."""
@@ -181,8 +217,12 @@ class ControllerNode(Node):
                                    % (msg.header.stamp.sec, msg.header.stamp.nanosec, error),
                                    throttle_duration_sec=1.0)
             return
-        gain = self.gain_state.gain
-        u = control_input(gain, state, self.noise.sample())
+        if self.supervisor.config.enabled:
+            event = self.supervisor.check(state, stamp_ns(msg.header))
+            if event is not None:
+                self._revert(event)  # u_k already comes from the restored gain
+        record = self.gain_state.current
+        u = control_input(record.gain, state, self.noise.sample())
         reply = JointState()
         reply.header.stamp = msg.header.stamp
         reply.header.frame_id = msg.header.frame_id
@@ -190,13 +230,21 @@ class ControllerNode(Node):
         reply.effort = u.tolist()
         self._input_pub.publish(reply)
         self._inputs_published += 1
+        if self.supervisor.config.enabled:
+            held = self.supervisor.record(state, u, record.gain, record.version,
+                                          stamp_ns(msg.header))
+            if held is not None:
+                self.get_logger().info('supervisor: %s' % held.reason)
+                self._publish_event(held)
 
     def _publish_diagnostics(self):
         """Publish one ``DiagnosticStatus``; WARN if anything was refused since the last."""
         record = self.gain_state.current
-        refusals = (self.gain_state.refused_count, self._refused_states)
+        refusals = (self.gain_state.refused_count, self._refused_states,
+                    self.supervisor.reverts)
         new_gains = refusals[0] - self._reported_refusals[0]
         new_states = refusals[1] - self._reported_refusals[1]
+        new_reverts = refusals[2] - self._reported_refusals[2]
         self._reported_refusals = refusals
         status = DiagnosticStatus(name=self.get_name(), hardware_id=CONTROLLER_NODE)
         status.message = 'gain version %d from %s' % (record.version, record.source)
@@ -205,6 +253,9 @@ class ControllerNode(Node):
             status.level = DiagnosticStatus.WARN
             status.message += '; refused since last report: %d gain(s), %d state(s)' % (
                 new_gains, new_states)
+        if new_reverts:
+            status.level = DiagnosticStatus.WARN
+            status.message += '; supervisor reverted %d gain(s)' % new_reverts
         fields = [
             ('gain_version', record.version),
             ('gain', json.dumps(record.gain.tolist())),
@@ -213,6 +264,10 @@ class ControllerNode(Node):
             ('gain_source', record.source),
             ('last_refusal', self.gain_state.last_refusal),
             ('inputs_published', self._inputs_published),
+            ('supervisor', self.supervisor.state),
+            ('reverts', self.supervisor.reverts),
+            ('last_supervisor_event', '' if self.supervisor.last_event is None else
+             '%s: %s' % (self.supervisor.last_event.kind, self.supervisor.last_event.reason)),
         ]
         status.values = [KeyValue(key=key, value=str(value)) for key, value in fields]
         array = DiagnosticArray(status=[status])

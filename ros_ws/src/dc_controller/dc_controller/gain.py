@@ -18,7 +18,7 @@ from dc_common.gain_wire import gain_from_fields, GainError
 from dc_common.validation import check_bound, check_psd, psd_factor
 import numpy as np
 
-SOURCES = ('initial', 'parameter', 'topic')
+SOURCES = ('initial', 'parameter', 'topic', 'supervisor')
 
 
 class StateError(ValueError):

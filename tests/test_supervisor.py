@@ -1,0 +1,100 @@
+"""
+The controller's supervisor on the real loop: a gain that diverges on the plant is pushed on
+purpose and reverted.
+
+The plant (linear, open-loop unstable) runs under a stabilising gain; the probe publishes a
+gain under which the closed loop grows by 1.3 per step. The supervisor (state bound 20, margin
+0.5: it reverts once ``|x_i| > 10``) must restore the first gain at the first state beyond
+10, before the state reaches 20, with that very state's input already from the restored gain;
+and the designer must account for every step: recorded, or dropped because the plant did not
+apply that input (a late input in real time, which the plant counts too).
+"""
+
+import json
+
+import numpy as np
+from probes import counter, gain_msg, K_START, LINEAR, LINEAR_W, plant_progress, Probe, \
+    wait_until
+import pytest
+
+K_BAD = [0.0, 0.7]  # A + B K_BAD = [[1.02, 0.1], [0, 1.30]]: grows by 1.3 per step
+STATE_BOUND, MARGIN = 20.0, 0.5
+STEPS = 1500
+TRIGGER = STATE_BOUND * MARGIN
+GAIN_DIMS = [('rows', 1, 2), ('cols', 2, 2)]
+
+
+@pytest.fixture(scope='class')
+def revert_run(start_loop):
+    """Run the loop, push K_BAD, wait for the revert and 300 more steps; stop the plant."""
+    loop = start_loop(
+        'supervisor',
+        plant=dict(LINEAR, model='linear', W=LINEAR_W, seed=51, mode='realtime',
+                   rate_hz=100.0, divergence_bound=1000.0, max_steps=STEPS),
+        controller={'K': K_START, 'V': [0.0], 'supervise': True,
+                    'supervise_state_bound': STATE_BOUND, 'supervise_margin': MARGIN,
+                    'supervise_steps': 2000, 'supervise_window': 100},
+        designer=dict(LINEAR, model='linear', persist_every=0),
+        probe=Probe)
+    plant_progress(loop, steps=300)
+    loop.probe.inject('/dc/gain', [gain_msg(K_BAD, GAIN_DIMS)], readers=2)
+    loop.wait_for(lambda: (loop.observer.diagnostics('dc_controller') or {}).get('reverts')
+                  == '1', 30.0, 'the supervisor to revert')
+    loop.wait_for(lambda: (loop.observer.diagnostics('dc_plant') or {}).get('finished')
+                  == 'true', 60.0, 'the plant to finish its %d steps' % STEPS)
+
+    def accounted():
+        designer = loop.diagnostics('dc_designer')
+        return counter(designer, 'samples') + counter(designer, 'dropped_late') >= STEPS
+
+    wait_until(accounted, 15.0, 'the designer to account for every step')
+    run = {'loop': loop, 'plant': loop.diagnostics('dc_plant')}
+    run['steps'], run['X'], _ = loop.probe.node_states()
+    run['inputs'] = loop.probe.node_inputs()
+    run['controller'] = loop.diagnostics('dc_controller')
+    run['designer'] = loop.diagnostics('dc_designer')
+    with loop.probe._lock:
+        run['events'] = list(loop.probe.supervisor_events)
+    return run
+
+
+class TestSupervisorRevert:
+    """A diverging gain pushed on purpose: reverted in time, inside the bound, nothing lost."""
+
+    def test_the_revert_restored_the_gain_that_held(self, revert_run):
+        (event,) = [e for e in revert_run['events'] if e['kind'] == 'revert']
+        assert event['restored_gain'] == [K_START] and event['from_version'] == 1
+        assert event['restored_version'] == 2 and 'exceeds 10' in event['reason']
+        assert json.loads(revert_run['controller']['gain']) == [K_START]
+        assert revert_run['controller']['gain_source'] == 'supervisor'
+
+    def test_the_state_never_crossed_the_stated_bound(self, revert_run):
+        X = np.abs(np.array(revert_run['X']))
+        assert X.max() < STATE_BOUND
+        assert X.max() > TRIGGER  # the bad gain did push the state past the trigger
+
+    def test_the_revert_came_at_the_first_state_beyond_the_trigger(self, revert_run):
+        (event,) = [e for e in revert_run['events'] if e['kind'] == 'revert']
+        dt_ns = revert_run['loop'].probe.dt_ns
+        steps, X, inputs = revert_run['steps'], revert_run['X'], revert_run['inputs']
+        beyond = [k for k, x in zip(steps, X) if np.max(np.abs(x)) > TRIGGER]
+        assert event['stamp'] == beyond[0] * dt_ns
+        x = dict(zip(steps, X))
+        k = beyond[0]
+        # V = 0: every input is exactly K x. The crossing state's input is the restored one.
+        np.testing.assert_allclose(inputs[k], np.dot(K_START, x[k]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(inputs[k - 1], np.dot(K_BAD, x[k - 1]), rtol=0, atol=1e-12)
+        # The probation counted every state from the switch (the first input from K_BAD).
+        switch = min(step for step in steps if step in inputs and step <= k and np.allclose(
+            inputs[step], np.dot(K_BAD, x[step]), rtol=0, atol=1e-12)
+            and not np.allclose(inputs[step], np.dot(K_START, x[step]), rtol=0, atol=1e-12))
+        assert event['steps'] == k - switch + 1 and event['steps'] < 100
+
+    def test_nothing_was_lost_from_the_recording(self, revert_run):
+        # Steps 0 .. STEPS-1 each gave a pair: recorded, or dropped as not applied, exactly
+        # when the plant stepped with its held input (late_inputs).
+        designer, plant = revert_run['designer'], revert_run['plant']
+        assert counter(designer, 'samples') + counter(designer, 'dropped_late') == STEPS
+        assert designer['dropped_late'] == designer['unpaired'] == plant['late_inputs']
+        assert designer['refused_messages'] == '0'
+        assert len(revert_run['steps']) == STEPS + 1  # the probe saw every state
