@@ -11,8 +11,7 @@ import os
 import re
 import time
 
-from dc_common.contract import (GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC, LOOP_QOS, STATE_TOPIC,
-                                SUPERVISOR_TOPIC)
+from dc_common.contract import GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC, LOOP_QOS, STATE_TOPIC
 from dc_designer.harness.observer import LoopObserver
 import numpy as np
 import pytest
@@ -20,7 +19,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.duration import Duration
 from rclpy.parameter import Parameter, parameter_value_to_python
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 NS_PER_S = 1_000_000_000
 INJECTED = 'dc_probe_injected'  # header.frame_id of every JointState the probe sends
@@ -55,18 +54,12 @@ class Probe(LoopObserver):
     def __init__(self, domain_id, dt=0.1):
         self.gains = []  # (data, dims, data_offset)
         self.injected_gains = []
-        self.supervisor_events = []  # JSON records of /dc_controller/supervisor
         self._publishers = {}
         super().__init__(domain_id, dt, node_name='dc_system_test_probe')
         self.states, self.inputs = self.records['state'], self.records['input']
 
     def _add_subscriptions(self):
         self.node.create_subscription(Float64MultiArray, GAIN_TOPIC, self._on_gain, GAIN_QOS)
-        self.node.create_subscription(String, SUPERVISOR_TOPIC, self._on_supervisor, GAIN_QOS)
-
-    def _on_supervisor(self, msg):
-        with self._lock:
-            self.supervisor_events.append(json.loads(msg.data))
 
     def ready(self):
         """

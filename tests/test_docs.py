@@ -134,6 +134,7 @@ def test_nothing_cites_a_file_outside_the_repository():
 def test_interfaces_names_every_topic_service_parameter_and_key():
     text = read(INTERFACES)
     names = [contract.STATE_TOPIC, contract.INPUT_TOPIC, contract.GAIN_TOPIC,
+             contract.SUPERVISOR_TOPIC,
              contract.DIAGNOSTICS_TOPIC, contract.REDESIGN_SERVICE,
              contract.EXPORT_BAG_SERVICE, contract.APPROVE_SERVICE,
              contract.REJECT_SERVICE, contract.PROPOSAL_TOPIC, contract.PLANT_NODE,

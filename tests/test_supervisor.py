@@ -1,11 +1,12 @@
 """
-The controller's supervisor on the real loop: a gain that diverges on the plant is pushed on
-purpose and reverted.
+The controller's supervisor on the real loop: a diverging gain pushed on purpose is reverted.
 
 The plant (linear, open-loop unstable) runs under a stabilising gain; the probe publishes a
 gain under which the closed loop grows by 1.3 per step. The supervisor (state bound 20, margin
-0.5: it reverts once ``|x_i| > 10``) must restore the first gain at the first state beyond
-10, before the state reaches 20, with that very state's input already from the restored gain;
+0.25: it reverts once ``|x_i| > 5``) must restore the first gain at the first state beyond 5,
+with that very state's input already from the restored gain, and the state must stay below 20
+(the restored loop's transient after a revert grows ``|x|`` by up to about 1.8 here, measured
+in docs/results/robot.md);
 and the designer must account for every step: recorded, or dropped because the plant did not
 apply that input (a late input in real time, which the plant counts too).
 """
@@ -18,7 +19,7 @@ from probes import counter, gain_msg, K_START, LINEAR, LINEAR_W, plant_progress,
 import pytest
 
 K_BAD = [0.0, 0.7]  # A + B K_BAD = [[1.02, 0.1], [0, 1.30]]: grows by 1.3 per step
-STATE_BOUND, MARGIN = 20.0, 0.5
+STATE_BOUND, MARGIN = 20.0, 0.25
 STEPS = 1500
 TRIGGER = STATE_BOUND * MARGIN
 GAIN_DIMS = [('rows', 1, 2), ('cols', 2, 2)]
@@ -35,7 +36,7 @@ def revert_run(start_loop):
                     'supervise_state_bound': STATE_BOUND, 'supervise_margin': MARGIN,
                     'supervise_steps': 2000, 'supervise_window': 100},
         designer=dict(LINEAR, model='linear', persist_every=0),
-        probe=Probe)
+        probe=Probe, designer_last=True)  # the plant's first step waits for the probe too
     plant_progress(loop, steps=300)
     loop.probe.inject('/dc/gain', [gain_msg(K_BAD, GAIN_DIMS)], readers=2)
     loop.wait_for(lambda: (loop.observer.diagnostics('dc_controller') or {}).get('reverts')
@@ -53,8 +54,7 @@ def revert_run(start_loop):
     run['inputs'] = loop.probe.node_inputs()
     run['controller'] = loop.diagnostics('dc_controller')
     run['designer'] = loop.diagnostics('dc_designer')
-    with loop.probe._lock:
-        run['events'] = list(loop.probe.supervisor_events)
+    run['events'] = loop.probe.supervisor_events()
     return run
 
 
@@ -64,7 +64,7 @@ class TestSupervisorRevert:
     def test_the_revert_restored_the_gain_that_held(self, revert_run):
         (event,) = [e for e in revert_run['events'] if e['kind'] == 'revert']
         assert event['restored_gain'] == [K_START] and event['from_version'] == 1
-        assert event['restored_version'] == 2 and 'exceeds 10' in event['reason']
+        assert event['restored_version'] == 2 and 'exceeds 5 ' in event['reason']
         assert json.loads(revert_run['controller']['gain']) == [K_START]
         assert revert_run['controller']['gain_source'] == 'supervisor'
 

@@ -4,7 +4,7 @@
 # behind each figure; this script runs them all (or the topics given) in that order:
 #
 #   tools/regenerate_results.sh [reproduction] [sensitivity] [relaxations] [iterate] [speed]
-#                               [live_demo] [soak] [learned] [second_plant] [bags]
+#                               [live_demo] [soak] [learned] [second_plant] [bags] [robot]
 #
 # About 80 minutes on 2 cores for all of them. Run it on an otherwise idle machine (the speed
 # figures need one), after `make build`. DDS stays on this machine; every loop takes a ROS
@@ -20,7 +20,7 @@ DATA=docs/results/data
 FIGURES=docs/results
 mkdir -p "$DATA"
 topics=("$@")
-[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned second_plant bags)
+[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned second_plant bags robot)
 
 say() { echo "[$(date +%H:%M:%S)] $*"; }
 
@@ -183,6 +183,21 @@ json.dump(measure_learned_redesign(20), sys.stdout, indent=1)" > "$DATA/bench_le
 bags() {  # docs/results/bags.md: design from a 100,000-pair rosbag2
     say 'bench --bags-only: design BAG on 100,000 pairs beside the bare rosbags read'
     "$BIN/bench" --bags-only --json "$DATA/bench_bags.json" | tee "$DATA/bench_bags.txt"
+}
+
+robot() {  # docs/results/robot.md: the supervisor's revert trace, operator approval
+    for seed in 51 52 53; do
+        say "supervisor_trace --seed $seed"
+        local suffix=""
+        [ "$seed" = 51 ] || suffix="_seed$seed"
+        "$BIN/supervisor_trace" --seed "$seed" --json "$DATA/supervisor_trace$suffix.json" \
+            --plot "out/supervisor_trace$suffix.png" --log-dir "out/supervisor_trace_run$seed"
+    done
+    cp out/supervisor_trace.png "$FIGURES/supervisor_trace.png"
+    say 'live demo --approve, 2 redesigns'
+    "$BIN/live_demo" --approve --iterations 2 --steps-per-iteration 500 --seed 0 \
+        --plot out/live_demo_approve.png --json out/live_demo_approve.json \
+        --log-dir out/live_demo_approve_run > "$DATA/live_demo_approve.txt"
 }
 
 for topic in "${topics[@]}"; do

@@ -35,6 +35,7 @@ setup(
             'live_demo = dc_designer.harness.live_demo:main',
             'bench = dc_designer.harness.bench:main',
             'soak = dc_designer.harness.soak:main',
+            'supervisor_trace = dc_designer.harness.supervisor_trace:main',
         ],
     },
 )

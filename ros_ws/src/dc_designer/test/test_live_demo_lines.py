@@ -46,3 +46,11 @@ def test_approve_makes_the_designer_propose():
     assert params['designer']['publish'] == 'approve'
     params = demo_parameters(build_parser().parse_args([]), shipped, 'out')
     assert 'publish' not in params['designer']
+
+
+def test_supervise_turns_the_controllers_supervisor_on():
+    from dc_designer.harness.live_demo import build_parser, demo_parameters
+    shipped = {'plant': {'model': 'paper_example'}, 'controller': {}, 'designer': {}}
+    params = demo_parameters(build_parser().parse_args(['--supervise']), shipped, 'out')
+    assert params['controller']['supervise'] is True
+    assert params['controller']['supervise_state_bound'] == 50.0

@@ -235,3 +235,54 @@ def plot_live_run(path, blocks, steps, states, redesign_steps, title=''):
     figure.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     figure.savefig(path, dpi=110)
+
+
+def plot_supervisor_trace(path, trace):
+    """
+    Write the supervisor's revert trace: ``max_i |x_i|`` per step and the gain in force.
+
+    Three panels: the whole run (log scale), the steps around the switch and the revert
+    (linear, one marker per step), and the gain in force.
+
+    Parameters
+    ----------
+    path : str
+        PNG file to write (its directory is created).
+    trace : dict
+        :func:`dc_designer.harness.supervisor_trace.analyse`'s result: ``steps``,
+        ``max_abs_x_per_step``, ``gain_in_force``, ``trigger``, ``state_bound``,
+        ``switch_step``, ``revert_step``.
+
+    """
+    figure = Figure(figsize=(10, 7.5))
+    whole, zoom, gains = figure.subplots(3, 1, height_ratios=[2, 2, 1])
+    steps = np.asarray(trace['steps'])
+    size = np.asarray(trace['max_abs_x_per_step'])
+    switch, revert = trace['switch_step'], trace['revert_step']
+    near = (steps >= switch - 15) & (steps <= revert + 25)
+    whole.semilogy(steps, np.maximum(size, 1e-4), lw=0.8, label='max |x_i|')
+    zoom.plot(steps[near], size[near], marker='.', lw=0.8, label='max |x_i|, one dot per step')
+    for axis in (whole, zoom):
+        axis.axhline(trace['trigger'], color='tab:orange', ls='--', lw=1,
+                     label='trigger %g (margin x bound)' % trace['trigger'])
+        axis.axhline(trace['state_bound'], color='tab:red', lw=1,
+                     label='stated bound %g' % trace['state_bound'])
+    for axis in (whole, zoom, gains):
+        axis.axvline(switch, color='k', ls=':', lw=1)
+        axis.axvline(revert, color='tab:green', ls='-.', lw=1)
+    whole.set_ylabel('max |x_i| (log)')
+    whole.set_title('a diverging gain pushed at step %d (dotted), reverted at step %d '
+                    '(dash-dot): %d steps later, largest |x_i| %.3g'
+                    % (switch, revert, revert - switch, trace['max_abs_x']))
+    whole.legend(fontsize=8, loc='lower right')
+    zoom.set_ylabel('max |x_i|')
+    zoom.legend(fontsize=8, loc='upper right')
+    bad = np.array([gain == 'K_bad' for gain in trace['gain_in_force']], dtype=float)
+    gains.step(steps, bad, where='post', color='k', lw=1)
+    gains.set_yticks([0, 1], ['K_start', 'K_bad'])
+    gains.set_ylim(-0.3, 1.3)
+    gains.set_xlabel('step k')
+    gains.set_ylabel('gain in force')
+    figure.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    figure.savefig(path, dpi=110)

@@ -44,6 +44,8 @@ import yaml
 PARAMS_FILE = os.path.join('share', 'dc_designer', 'config', 'live_loop.params.yaml')
 # What the demo sets whatever the shipped file says: the run's own output, no persisting.
 RUN_LOCAL = {'designer': {'persist_every': 0}}
+# --supervise: the shipped plant restarts at |x| = 100; the supervisor reverts at 25.
+SUPERVISE_STATE_BOUND = 50.0
 
 
 def stage_costs(X, U, Q, R):
@@ -86,6 +88,10 @@ def demo_parameters(args, shipped, designer_dir):
             designer[option] = getattr(args, option)
     if getattr(args, 'approve', False):
         designer['publish'] = 'approve'
+    if getattr(args, 'supervise', False):
+        # The safety net under every new gain: a revert before the plant's divergence bound.
+        controller.update(supervise=True, supervise_state_bound=SUPERVISE_STATE_BOUND,
+                          supervise_margin=0.5)
     if args.K0 is not None:
         controller['K'] = [float(value) for value in args.K0.split(',')]
     if args.seed is not None:
@@ -118,6 +124,10 @@ def build_parser():
     parser.add_argument('--approve', action='store_true',
                         help='designer with publish: approve: each redesign proposes, and the '
                         'demo, playing the operator, calls /dc_designer/approve')
+    parser.add_argument('--supervise', action='store_true',
+                        help='controller with supervise: true (state bound %g, margin 0.5): '
+                        'a new gain that misbehaves is reverted to the last one that held'
+                        % SUPERVISE_STATE_BOUND)
     parser.add_argument('--iterations', type=int, default=6, help='redesigns (default 6)')
     parser.add_argument('--steps-per-iteration', type=int, default=500,
                         help='steps of each block before a redesign (default 500)')
@@ -380,6 +390,11 @@ class Demo:
                  % (plant.get('step'), plant.get('divergences'), plant.get('late_inputs'),
                     designer.get('samples'), designer.get('dropped_late'),
                     designer.get('unpaired')))
+        controller = self.observer.diagnostics(CONTROLLER_NODE) or {}
+        if controller.get('supervisor', 'off') != 'off':
+            self.say('supervisor: %s, %s revert(s); last event: %s'
+                     % (controller.get('supervisor'), controller.get('reverts'),
+                        controller.get('last_supervisor_event') or 'none'))
         self.final_counters = {'plant': plant, 'designer': designer}
 
     def approve(self, body):

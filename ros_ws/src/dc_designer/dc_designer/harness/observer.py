@@ -11,14 +11,16 @@ import threading
 import time
 
 from dc_common.contract import (CONTROLLER_NODE, DESIGNER_NODE, DIAGNOSTICS_DEPTH,
-                                DIAGNOSTICS_TOPIC, GAIN_QOS, INPUT_TOPIC, LOOP_QOS,
-                                PROPOSAL_TOPIC, REDESIGN_SERVICE, stamp_ns, STATE_TOPIC)
+                                DIAGNOSTICS_TOPIC, GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC, LOOP_QOS,
+                                PROPOSAL_TOPIC, REDESIGN_SERVICE, stamp_ns, STATE_TOPIC,
+                                SUPERVISOR_TOPIC)
+from dc_common.gain_wire import gain_message
 from dc_common.runtime import BackgroundNode
 from dc_designer.harness.processes import loop_environment
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 
@@ -66,6 +68,8 @@ class LoopObserver(BackgroundNode):
         self.records = {'state': [], 'input': []}
         self._clients = {}
         self._proposal = None
+        self._supervisor_events = []
+        self._gain_publisher = None
         super().__init__(node_name, domain_id)
         self.state_subscription = None
         if record_loop:
@@ -75,6 +79,7 @@ class LoopObserver(BackgroundNode):
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                       self._on_diagnostics, DIAGNOSTICS_DEPTH)
         self.node.create_subscription(String, PROPOSAL_TOPIC, self._on_proposal, GAIN_QOS)
+        self.node.create_subscription(String, SUPERVISOR_TOPIC, self._on_supervisor, GAIN_QOS)
         self._add_subscriptions()
         self.start_spinning()
 
@@ -265,6 +270,29 @@ class LoopObserver(BackgroundNode):
             record = {'unparsed': message.data}
         with self._lock:
             self._proposal = record
+
+    def _on_supervisor(self, message):
+        with self._lock:
+            self._supervisor_events.append(json.loads(message.data))
+
+    def supervisor_events(self):
+        """Return the records seen on ``/dc_controller/supervisor``, oldest first."""
+        with self._lock:
+            return list(self._supervisor_events)
+
+    def publish_gain(self, K, readers=1, timeout_s=10.0):
+        """Publish ``K`` on ``/dc/gain`` once ``readers`` subscriptions matched (a test push)."""
+        if self._gain_publisher is None:
+            self._gain_publisher = self.node.create_publisher(Float64MultiArray, GAIN_TOPIC,
+                                                              GAIN_QOS)
+        deadline = time.monotonic() + timeout_s
+        while self._gain_publisher.get_subscription_count() < readers:
+            if time.monotonic() > deadline:
+                raise TimeoutError('%s: %d of %d readers matched after %g s' % (
+                    GAIN_TOPIC, self._gain_publisher.get_subscription_count(), readers,
+                    timeout_s))
+            time.sleep(0.01)
+        self._gain_publisher.publish(gain_message(K))
 
     def proposal(self):
         """Return the newest record seen on ``/dc_designer/proposal`` (``None``: none yet)."""
