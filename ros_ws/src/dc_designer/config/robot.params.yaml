@@ -9,6 +9,7 @@ dc_bridge:
     command_joints: [joint1, joint2]
     command_controller: arm_effort_controller
     joint_state_topic: /joint_states
+    # Below the joint_state_broadcaster's rate: a period without a new joint state is a gap.
     rate_hz: 100.0
     state_bound: 1000.0
     input_bound: 100.0
