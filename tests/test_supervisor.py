@@ -7,15 +7,19 @@ gain under which the closed loop grows by 1.3 per step. The supervisor (state bo
 with that very state's input already from the restored gain, and the state must stay below 20
 (the restored loop's transient after a revert grows ``|x|`` by up to about 1.8 here, measured
 in docs/results/robot.md);
-and the designer must account for every step: recorded, or dropped because the plant did not
-apply that input (a late input in real time, which the plant counts too).
+and the designer must have recorded every step the plant took with the input sent for it, from
+before the push to the end (a step the plant took with its held input, a late input in real
+time, is not a pair; the probe tells which from the next state's ``effort``).
 """
 
 import json
+import time
+
+from dc_common.contract import EXPORT_BAG_SERVICE
+from dc_designer.recording.bags import dataset_from_bag
 
 import numpy as np
-from probes import counter, gain_msg, K_START, LINEAR, LINEAR_W, plant_progress, Probe, \
-    wait_until
+from probes import gain_msg, K_START, LINEAR, LINEAR_W, plant_progress, Probe, wait_until
 import pytest
 
 K_BAD = [0.0, 0.7]  # A + B K_BAD = [[1.02, 0.1], [0, 1.30]]: grows by 1.3 per step
@@ -43,19 +47,32 @@ def revert_run(start_loop):
                   == '1', 30.0, 'the supervisor to revert')
     loop.wait_for(lambda: (loop.observer.diagnostics('dc_plant') or {}).get('finished')
                   == 'true', 60.0, 'the plant to finish its %d steps' % STEPS)
-
-    def accounted():
-        designer = loop.diagnostics('dc_designer')
-        return counter(designer, 'samples') + counter(designer, 'dropped_late') >= STEPS
-
-    wait_until(accounted, 15.0, 'the designer to account for every step')
-    run = {'loop': loop, 'plant': loop.diagnostics('dc_plant')}
-    run['steps'], run['X'], _ = loop.probe.node_states()
+    wait_until(lambda: len(loop.probe.node_inputs()) > STEPS, 10.0, 'the last input')
+    time.sleep(1.0)  # the designer's readers drain
+    # The pairs the designer recorded, by stamp, through its bag export (no redesign: that
+    # would publish a gain).
+    exported, reply = loop.probe.trigger(EXPORT_BAG_SERVICE, 60.0)
+    assert exported, reply
+    data, _ = dataset_from_bag(reply['path'])
+    run = {'loop': loop, 'plant': loop.diagnostics('dc_plant'),
+           'recorded': set((data['stamps'] // loop.probe.dt_ns).tolist())}
+    run['steps'], run['X'], run['efforts'] = loop.probe.node_states()
     run['inputs'] = loop.probe.node_inputs()
     run['controller'] = loop.diagnostics('dc_controller')
     run['designer'] = loop.diagnostics('dc_designer')
     run['events'] = loop.probe.supervisor_events()
     return run
+
+
+def switch_step(run):
+    """Return the first step whose input came from K_BAD (and not from K_START)."""
+    x = dict(zip(run['steps'], run['X']))
+
+    def from_gain(k, K):
+        return np.allclose(run['inputs'][k], np.dot(K, x[k]), rtol=0, atol=1e-12)
+
+    return min(k for k in run['steps'] if k in run['inputs'] and from_gain(k, K_BAD)
+               and not from_gain(k, K_START))
 
 
 class TestSupervisorRevert:
@@ -85,16 +102,20 @@ class TestSupervisorRevert:
         np.testing.assert_allclose(inputs[k], np.dot(K_START, x[k]), rtol=0, atol=1e-12)
         np.testing.assert_allclose(inputs[k - 1], np.dot(K_BAD, x[k - 1]), rtol=0, atol=1e-12)
         # The probation counted every state from the switch (the first input from K_BAD).
-        switch = min(step for step in steps if step in inputs and step <= k and np.allclose(
-            inputs[step], np.dot(K_BAD, x[step]), rtol=0, atol=1e-12)
-            and not np.allclose(inputs[step], np.dot(K_START, x[step]), rtol=0, atol=1e-12))
+        switch = switch_step(revert_run)
         assert event['steps'] == k - switch + 1 and event['steps'] < 100
 
     def test_nothing_was_lost_from_the_recording(self, revert_run):
-        # Steps 0 .. STEPS-1 each gave a pair: recorded, or dropped as not applied, exactly
-        # when the plant stepped with its held input (late_inputs).
-        designer, plant = revert_run['designer'], revert_run['plant']
-        assert counter(designer, 'samples') + counter(designer, 'dropped_late') == STEPS
-        assert designer['dropped_late'] == designer['unpaired'] == plant['late_inputs']
-        assert designer['refused_messages'] == '0'
-        assert len(revert_run['steps']) == STEPS + 1  # the probe saw every state
+        # From 100 steps before the switch to the last step: each step the plant took with
+        # the input sent for it (the next state's effort is that input) is a recorded pair,
+        # and no other step is.
+        steps, inputs = revert_run['steps'], revert_run['inputs']
+        effort = dict(zip(steps, revert_run['efforts']))
+        switch = switch_step(revert_run)
+        window = range(switch - 100, STEPS)
+        applied = [k for k in window if list(effort[k + 1]) == list(inputs[k])]
+        assert len(applied) > 0.9 * len(window)
+        assert [k for k in applied if k not in revert_run['recorded']] == []
+        assert [k for k in window if k not in applied and k in revert_run['recorded']] == []
+        assert revert_run['designer']['refused_messages'] == '0'
+        assert steps == list(range(STEPS + 1))  # the probe saw every state

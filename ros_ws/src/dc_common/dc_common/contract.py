@@ -66,10 +66,11 @@ INPUT_NAME_PREFIX = 'u'
 
 # The keys of each node's DiagnosticStatus (values are strings), in the order published.
 PLANT_DIAGNOSTICS = ('step', 'max_abs_x', 'diverged', 'late_inputs', 'refused_inputs', 'mode',
-                     'halted', 'finished', 'started', 'stale_inputs', 'divergences')
+                     'halted', 'finished', 'started', 'stale_inputs', 'divergences',
+                     'saturated_steps')
 CONTROLLER_DIAGNOSTICS = ('gain_version', 'gain', 'refused_gains', 'refused_states',
                           'gain_source', 'last_refusal', 'inputs_published', 'supervisor',
-                          'reverts', 'last_supervisor_event')
+                          'reverts', 'last_supervisor_event', 'clipped_steps')
 BRIDGE_DIAGNOSTICS = ('joint_states', 'refused_joint_states', 'states_published',
                       'missed_ticks', 'commands_forwarded', 'stale_inputs', 'refused_inputs',
                       'last_refusal')

@@ -149,3 +149,44 @@ def psd_sqrt(matrix):
     """Return the symmetric square root ``S = S'``, ``S S = matrix``, of a PSD matrix."""
     values, vectors = _eigen(matrix)
     return (vectors * np.sqrt(values)) @ vectors.T
+
+
+def input_limits(u_min, u_max, n_u):
+    """
+    Return the actuator limits ``(low, high)`` as ``(n_u,)`` arrays (``-inf``/``inf``: none).
+
+    Parameters
+    ----------
+    u_min, u_max : array_like
+        ``n_u`` values each, or empty for no limit on that side.
+    n_u : int
+        The input size.
+
+    Raises
+    ------
+    ValueError
+        Naming ``u_min`` or ``u_max``: a wrong size, NaN, or ``u_min >= u_max`` somewhere.
+
+    """
+    limits = []
+    for name, value, default in (('u_min', u_min, -np.inf), ('u_max', u_max, np.inf)):
+        array = np.asarray([] if value is None else value, dtype=float).reshape(-1)
+        if array.size == 0:
+            array = np.full(n_u, default)
+        elif array.size != n_u:
+            raise DimensionError('%s: expected %d values (n_u) or none but found %d'
+                                 % (name, n_u, array.size))
+        elif np.any(np.isnan(array)):
+            raise ValueError('%s: expected numbers but found NaN' % name)
+        limits.append(array)
+    low, high = limits
+    if np.any(low >= high):
+        raise ValueError('u_max: expected every entry above u_min but found u_min %s, u_max %s'
+                         % (low.tolist(), high.tolist()))
+    return low, high
+
+
+def has_limits(limits):
+    """Tell whether ``(low, high)`` limits anything (a finite entry)."""
+    return limits is not None and bool(np.any(np.isfinite(limits[0])) or
+                                       np.any(np.isfinite(limits[1])))

@@ -10,7 +10,7 @@ including the sizes ``K`` and ``V`` must have for ``n_x`` and ``n_u``. ``K``, ``
 from dataclasses import dataclass
 
 from dc_common.parameters import check_values, floats, integer, number, ParameterError
-from dc_common.validation import check_bound
+from dc_common.validation import check_bound, input_limits
 from dc_controller.gain import GainError, parse_covariance, validate_gain
 from dc_controller.supervisor import supervisor_config, SUPERVISOR_PARAMETERS, SupervisorConfig
 import numpy as np
@@ -28,6 +28,10 @@ CONTROLLER_PARAMETERS = (
     number('gain_bound', 1e3, 'largest admissible |K_ij|', 'a positive finite number'),
     number('state_bound', 1e6, 'largest credible |x_i|; a larger state gets no input',
            'a positive finite number'),
+    floats('u_min', 'actuator lower limits, n_u values (empty: none): inputs are clipped to '
+           '[u_min, u_max] before they are published', read_only=True, finite=False),
+    floats('u_max', 'actuator upper limits, n_u values (empty: none)', read_only=True,
+           finite=False),
 ) + SUPERVISOR_PARAMETERS
 RUNTIME_PARAMETERS = tuple(spec.name for spec in CONTROLLER_PARAMETERS if not spec.read_only)
 _SPECS = {spec.name: spec for spec in CONTROLLER_PARAMETERS}
@@ -45,6 +49,7 @@ class ControllerConfig:
     gain_bound: float
     state_bound: float
     supervisor: SupervisorConfig
+    limits: tuple = None
 
 
 def _gain(K, n_x, n_u, gain_bound):
@@ -64,6 +69,14 @@ def _covariance(V, n_u):
         raise ParameterError.wrap('V', error) from None
 
 
+def _limits(p, n_u):
+    try:
+        return input_limits(p['u_min'], p['u_max'], n_u)
+    except ValueError as error:
+        name = 'u_min' if str(error).startswith('u_min') else 'u_max'
+        raise ParameterError.wrap(name, error) from None
+
+
 def controller_config(values):
     """
     Check the controller node's parameters and return them as a :class:`ControllerConfig`.
@@ -79,7 +92,8 @@ def controller_config(values):
     return ControllerConfig(n_x=n_x, n_u=n_u, K=_gain(p['K'], n_x, n_u, p['gain_bound']),
                             V=_covariance(p['V'], n_u), seed=p['seed'],
                             gain_bound=p['gain_bound'], state_bound=p['state_bound'],
-                            supervisor=supervisor_config(p, n_x, n_u))
+                            supervisor=supervisor_config(p, n_x, n_u),
+                            limits=_limits(p, n_u))
 
 
 def check_runtime(name, value, n_u):

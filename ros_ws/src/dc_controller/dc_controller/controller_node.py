@@ -35,6 +35,7 @@ from dc_common.gain_wire import message_fields
 from dc_common.node_parameters import accepted, changes as parameter_changes, refused
 from dc_common.parameters import ParameterError
 from dc_common.runtime import declare_parameters, run_node
+from dc_common.validation import has_limits
 from dc_controller.config import (check_runtime, controller_config, CONTROLLER_PARAMETERS,
                                   RUNTIME_PARAMETERS)
 from dc_controller.gain import (check_state, control_input, ExplorationNoise, GainState,
@@ -90,6 +91,10 @@ class ControllerNode(Node):
         self._reported_refusals = (0, 0, 0)
         self._input_names = entry_names(INPUT_NAME_PREFIX, self.n_u)
         self.supervisor = Supervisor(config.supervisor, self.gain_state.gain)
+        # Actuator limits: the input published (and recorded) is the one the plant applies.
+        self._limits = config.limits
+        self._limited = has_limits(config.limits)
+        self._clipped_steps = 0
         self._supervisor_pub = self.create_publisher(String, '~' + SUPERVISOR_TOPIC_SUFFIX,
                                                      GAIN_QOS)
 
@@ -223,6 +228,11 @@ class ControllerNode(Node):
                 self._revert(event)  # u_k already comes from the restored gain
         record = self.gain_state.current
         u = control_input(record.gain, state, self.noise.sample())
+        if self._limited:
+            clipped = np.clip(u, self._limits[0], self._limits[1])
+            if not np.array_equal(clipped, u):
+                self._clipped_steps += 1
+                u = clipped
         reply = JointState()
         reply.header.stamp = msg.header.stamp
         reply.header.frame_id = msg.header.frame_id
@@ -268,6 +278,7 @@ class ControllerNode(Node):
             ('reverts', self.supervisor.reverts),
             ('last_supervisor_event', '' if self.supervisor.last_event is None else
              '%s: %s' % (self.supervisor.last_event.kind, self.supervisor.last_event.reason)),
+            ('clipped_steps', self._clipped_steps),
         ]
         status.values = [KeyValue(key=key, value=str(value)) for key, value in fields]
         array = DiagnosticArray(status=[status])

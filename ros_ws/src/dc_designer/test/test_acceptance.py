@@ -89,8 +89,8 @@ def test_common_random_numbers_and_reproducibility():
     model = linear_model()
     states, _ = recorded_states(model, K_POOR)
     x0s = states[:8]
-    stable_a, cost_a = rollout_costs(model, K_POOR, x0s, 200, seed=5, bound=100.0)
-    stable_b, cost_b = rollout_costs(model, K_POOR, x0s, 200, seed=5, bound=100.0)
+    stable_a, cost_a, _ = rollout_costs(model, K_POOR, x0s, 200, seed=5, bound=100.0)
+    stable_b, cost_b, _ = rollout_costs(model, K_POOR, x0s, 200, seed=5, bound=100.0)
     np.testing.assert_array_equal(cost_a, cost_b)
     assert stable_a.all() and stable_b.all()
     first = check_gain(model, K_POOR, lqr_gain(model), states, SMALL, seed=9).to_json_dict()
@@ -191,3 +191,24 @@ def test_fewer_divergences_rule_only_matters_for_an_unstable_incumbent():
                          if key not in ('elapsed_s', 'reason')})
     assert outcomes[0]['incumbent_diverged'] == 0
     assert outcomes[0] == outcomes[1]
+
+
+def test_actuator_limits_reach_every_rollout_and_a_saturating_gain_is_reported():
+    model = make_model('paper_example')
+    states = np.tile([1.0, 1.0], (10, 1))
+    free = validate_gain(model, [[-0.1, -1.0]], states, AcceptanceConfig(rollouts=20,
+                                                                         horizon=200), 3)
+    assert free.saturated is None and 'saturates' not in free.sentence()
+    tight = validate_gain(model, [[-0.1, -1.0]], states,
+                          AcceptanceConfig(rollouts=20, horizon=200, u_min=[-0.2],
+                                           u_max=[0.2]), 3)
+    assert tight.saturated > 0.1 and tight.to_json_dict()['saturates_often'] is True
+    assert 'the gain saturates often: an input at its limit on' in tight.sentence()
+    assert 'inputs clipped to [u_min, u_max]' in tight.model
+    wide = validate_gain(model, [[-0.1, -1.0]], states,
+                         AcceptanceConfig(rollouts=20, horizon=200, u_min=[-50.0],
+                                          u_max=[50.0]), 3)
+    assert wide.saturated == 0.0 and wide.diverged == free.diverged
+    with pytest.raises(ValueError, match='u_min: expected 1 values'):
+        validate_gain(model, [[-0.1, -1.0]], states,
+                      AcceptanceConfig(u_min=[-1.0, -1.0]), 3)

@@ -185,6 +185,8 @@ def linear_overrides(**extra):
     ({'accept': 'maybe'}, 'accept'),
     ({'state_effort': 'measured'}, 'state_effort'),
     ({'publish': 'sometimes'}, 'publish'),
+    ({'u_min': [1.0], 'u_max': [0.0]}, 'u_max'),
+    ({'u_min': [1.0, 2.0]}, 'u_min'),
     ({'export_bag_on_persist': 'yes'}, 'export_bag_on_persist'),
     ({'step_tolerance': 0.5}, 'step_tolerance'),
     ({'model': 'no_such_package.models:Arm'}, 'model'),

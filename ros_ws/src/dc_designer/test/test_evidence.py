@@ -48,7 +48,8 @@ def test_a_validation_passes_only_below_its_threshold_and_says_so():
     body = validation.to_json_dict()
     assert body['divergence_upper'] == pytest.approx(0.009937, abs=1e-6)
     assert set(body) == {'rollouts', 'horizon', 'diverged', 'divergence_upper', 'confidence',
-                         'model', 'starts', 'bound'}
+                         'model', 'starts', 'bound', 'saturated', 'saturates_often'}
+    assert body['saturated'] is None and body['saturates_often'] is False
 
 
 def test_a_coverage_below_the_minimum_is_not_reported():

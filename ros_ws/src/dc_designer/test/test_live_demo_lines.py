@@ -54,3 +54,12 @@ def test_supervise_turns_the_controllers_supervisor_on():
     params = demo_parameters(build_parser().parse_args(['--supervise']), shipped, 'out')
     assert params['controller']['supervise'] is True
     assert params['controller']['supervise_state_bound'] == 50.0
+
+
+def test_a_gain_that_saturates_often_says_so():
+    body = {'publish_basis': 'validation',
+            'publish_validation': dict(VALIDATION, saturated=0.35, saturates_often=True)}
+    assert publish_statement(body).endswith('the gain saturates often (an input at its '
+                                            'limit on 35 % of the steps)')
+    body['publish_validation'] = dict(VALIDATION, saturated=0.02, saturates_often=False)
+    assert 'saturates' not in publish_statement(body)

@@ -8,12 +8,12 @@ returns a :class:`PlantConfig`. Only :data:`RUNTIME_PARAMETERS` may change while
 runs.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 import math
 
 from dc_common.parameters import (check_values, choice, flag, floats, integer, number,
                                   ParameterError, ParameterSpec)
-from dc_common.validation import check_psd
+from dc_common.validation import check_psd, input_limits
 from dc_plant.model.models import (check_model_name, is_user_model, make_model,
                                    MODEL_NAMES_TEXT, parse_model_params)
 import numpy as np
@@ -97,6 +97,10 @@ PLANT_PARAMETERS = model_parameters('plant model') + (
            'a positive finite bound', read_only=True),
     integer('max_steps', 0, 'stop stepping once k reaches this (0: unlimited)',
             read_only=True),
+    floats('u_min', 'actuator lower limits, n_u values (empty: none); the plant applies '
+           'clip(u, u_min, u_max)', read_only=True, finite=False),
+    floats('u_max', 'actuator upper limits, n_u values (empty: none)', read_only=True,
+           finite=False),
 )
 RUNTIME_PARAMETERS = tuple(spec.name for spec in PLANT_PARAMETERS if not spec.read_only)
 
@@ -121,6 +125,8 @@ class PlantConfig:
     wait_for_designer: bool
     input_bound: float
     max_steps: int
+    u_min: np.ndarray = field(default_factory=lambda: np.empty(0))
+    u_max: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     def build_model(self):
         """Return the plant model these parameters name."""
@@ -205,6 +211,11 @@ def plant_config(values):
         W = check_psd('W', W, n_x)
     except ValueError as error:
         raise ParameterError.wrap('W', error) from None
+    try:
+        input_limits(p['u_min'], p['u_max'], model.n_u)
+    except ValueError as error:
+        name = 'u_min' if str(error).startswith('u_min') else 'u_max'
+        raise ParameterError.wrap(name, error) from None
     if round(p['dt'] * NS_PER_S) < 1:
         raise ParameterError('dt', 'expected at least 1e-9 s but found %r' % p['dt'])
     if np.max(np.abs(x0)) >= p['divergence_bound']:
@@ -217,4 +228,5 @@ def plant_config(values):
                        divergence_bound=p['divergence_bound'],
                        on_divergence=p['on_divergence'],
                        wait_for_designer=p['wait_for_designer'],
-                       input_bound=p['input_bound'], max_steps=p['max_steps'])
+                       input_bound=p['input_bound'], max_steps=p['max_steps'],
+                       u_min=p['u_min'], u_max=p['u_max'])

@@ -297,6 +297,7 @@ class PlantNode(Node):
             'started': _flag(self.started),
             'stale_inputs': str(stepper.stale_inputs),
             'divergences': str(stepper.divergences),
+            'saturated_steps': str(stepper.saturated_steps),
         }
         status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
         return status

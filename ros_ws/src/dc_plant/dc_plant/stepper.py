@@ -22,7 +22,7 @@ The node's parameters are checked in :mod:`dc_plant.config`.
 
 import math
 
-from dc_common.validation import as_vector, check_psd, psd_factor
+from dc_common.validation import as_vector, check_psd, input_limits, psd_factor
 from dc_plant.config import DIVERGENCE_POLICIES, NS_PER_S
 import numpy as np
 
@@ -107,9 +107,12 @@ class PlantStepper:
     """
 
     def __init__(self, model, x0=None, W=None, seed=0, dt=0.1, divergence_bound=100.0,
-                 on_divergence='halt', input_bound=1e6, max_steps=0):
+                 on_divergence='halt', input_bound=1e6, max_steps=0, u_min=(), u_max=()):
         self.model = model
         self.n_x, self.n_u = model.n_x, model.n_u
+        # Actuator limits: the plant applies clip(u, u_min, u_max) (and reports it applied).
+        self.limits = input_limits(u_min, u_max, self.n_u)
+        self.saturated_steps = 0
         self.x0 = np.zeros(self.n_x) if x0 is None else as_vector('x0', x0, self.n_x).copy()
         self.W = check_psd('W', model.W if W is None else W, self.n_x)
         # No factor for W = 0: a noise-free plant draws no random numbers at all.
@@ -147,7 +150,7 @@ class PlantStepper:
         return cls(config.build_model(), x0=config.x0, W=config.W, seed=config.seed,
                    dt=config.dt, divergence_bound=config.divergence_bound,
                    on_divergence=config.on_divergence, input_bound=config.input_bound,
-                   max_steps=config.max_steps)
+                   max_steps=config.max_steps, u_min=config.u_min, u_max=config.u_max)
 
     # -- stamps -------------------------------------------------------------------------
 
@@ -256,9 +259,13 @@ class PlantStepper:
             self.last_used_held = True
         else:
             u = self._fresh_input
-            self.held_input = u
             self._fresh_input = None
             self.last_used_held = False
+            saturated = np.clip(u, self.limits[0], self.limits[1])
+            if not np.array_equal(saturated, u):
+                self.saturated_steps += 1
+                u = saturated
+            self.held_input = u
         w = None
         if self._noise_sqrt is not None:
             w = self._noise_sqrt @ self.rng.standard_normal(self.n_x)

@@ -6,6 +6,7 @@ from dc_plant import stepper as st
 from dc_plant.model.models import make_model
 from dc_plant.stepper import PlantStepper
 import numpy as np
+import pytest
 
 
 def doubling_plant(**kwargs):
@@ -196,3 +197,22 @@ def test_singular_process_noise_and_reproducibility():
     assert not np.array_equal(runs[0], runs[2])
     np.testing.assert_allclose(runs[0][:, 0], runs[0][:, 1], atol=1e-12)
     np.testing.assert_allclose(np.cov(runs[0].T), W, atol=0.05)
+
+
+def test_actuator_limits_clip_the_applied_input_and_count_it():
+    model = make_model('linear', A=[[0.9, 0.0], [0.0, 0.9]], B=[[0.0], [1.0]],
+                       W=[[0.0, 0.0], [0.0, 0.0]])
+    stepper = PlantStepper(model, u_min=[-0.5], u_max=[0.25])
+    for u, applied in (([0.1], [0.1]), ([2.0], [0.25]), ([-3.0], [-0.5])):
+        stepper.offer_input(np.array(u), stepper.k)
+        x = stepper.x.copy()
+        assert stepper.step()
+        np.testing.assert_array_equal(stepper.applied_input, applied)
+        np.testing.assert_allclose(stepper.x, model.step(x, np.array(applied), None))
+    assert stepper.saturated_steps == 2
+    # The held input after a timeout is the applied (clipped) one.
+    assert stepper.step() and np.array_equal(stepper.applied_input, [-0.5])
+    with pytest.raises(ValueError, match='u_max: expected every entry above u_min'):
+        PlantStepper(model, u_min=[1.0], u_max=[0.0])
+    with pytest.raises(ValueError, match='u_min: expected 1 values'):
+        PlantStepper(model, u_min=[1.0, 2.0])

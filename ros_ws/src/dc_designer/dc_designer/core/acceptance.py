@@ -36,6 +36,7 @@ The redesign step (:mod:`dc_designer.core.redesign`) runs it for the designer no
 from dataclasses import dataclass
 import time
 
+from dc_common.validation import has_limits, input_limits
 from dc_designer.core.evidence import DEFAULT_CONFIDENCE, Validation
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
@@ -62,6 +63,8 @@ class AcceptanceConfig:
         Newest recorded states the rollouts' initial states are drawn from.
     confidence : float
         Confidence of the validation's bound.
+    u_min, u_max : tuple of float
+        Actuator limits the rollouts clip the inputs to (``n_u`` values each; empty: none).
 
     """
 
@@ -71,6 +74,13 @@ class AcceptanceConfig:
     bound: float = 100.0
     starts: int = 500
     confidence: float = DEFAULT_CONFIDENCE
+    u_min: tuple = ()
+    u_max: tuple = ()
+
+    def limits(self, n_u):
+        """Return ``(low, high)`` for ``n_u`` inputs, or ``None`` without limits."""
+        limits = input_limits(self.u_min, self.u_max, n_u)
+        return limits if has_limits(limits) else None
 
     def __post_init__(self):
         """Check the settings; raise ``ValueError`` naming the field."""
@@ -89,6 +99,8 @@ class AcceptanceConfig:
         if not 0.0 < self.confidence < 1.0:
             raise ValueError('confidence: expected a probability in (0, 1) but found %r'
                              % (self.confidence,))
+        for name in ('u_min', 'u_max'):
+            object.__setattr__(self, name, tuple(float(v) for v in np.ravel(getattr(self, name))))
 
 
 @dataclass(frozen=True)
@@ -176,7 +188,7 @@ class AcceptanceResult:
                 'elapsed_s': float(self.elapsed_s)}
 
 
-def rollout_costs(model, K, x0s, horizon, seed, bound):
+def rollout_costs(model, K, x0s, horizon, seed, bound, limits=None):
     """
     Simulate ``len(x0s)`` rollouts of ``model`` under ``K`` from ``x0s``.
 
@@ -188,11 +200,13 @@ def rollout_costs(model, K, x0s, horizon, seed, bound):
     stable : ndarray of bool, shape (R,)
     cost : ndarray, shape (R,)
         Mean stage cost per rollout, ``inf`` where it diverged.
+    saturated : ndarray, shape (R,)
+        Fraction of the steps with an input clipped to ``limits`` (0 without).
 
     """
     run = simulate_closed_loop(model, K, horizon, np.random.default_rng(seed), x0=x0s,
-                               trials=len(x0s), bound=bound)
-    return run.stable, run.cost
+                               trials=len(x0s), bound=bound, limits=limits)
+    return run.stable, run.cost, run.saturated
 
 
 ACCEPT_RULES = ('improve', 'fewer_divergences')
@@ -240,12 +254,16 @@ def validate_gain(model, K, states, config, seed):
     seed stream kept for validation (apart from the acceptance test's comparisons).
     """
     x0s, noise_seed = _starts(model, states, config, seed, stream=_VALIDATE_STREAM)
-    stable, _ = rollout_costs(model, np.asarray(K, dtype=float), x0s, config.horizon,
-                              noise_seed, config.bound)
+    limits = config.limits(model.n_u)
+    stable, _, saturated = rollout_costs(model, np.asarray(K, dtype=float), x0s,
+                                         config.horizon, noise_seed, config.bound, limits)
     return Validation(rollouts=config.rollouts, horizon=config.horizon,
                       diverged=int(np.sum(~stable)), confidence=config.confidence,
-                      model='%s model with its W and V noise' % model.name,
-                      starts=_describe_starts(states, config), bound=config.bound)
+                      model='%s model with its W and V noise%s'
+                      % (model.name, '' if limits is None else ', inputs clipped to '
+                         '[u_min, u_max]'),
+                      starts=_describe_starts(states, config), bound=config.bound,
+                      saturated=None if limits is None else float(np.mean(saturated)))
 
 
 def check_gain(model, K_incumbent, K_design, states, config, seed, rule='improve'):
@@ -289,15 +307,17 @@ def check_gain(model, K_incumbent, K_design, states, config, seed, rule='improve
     x0s, noise_seed = _starts(model, states, config, seed)
     if not (np.all(np.isfinite(K_old)) and np.all(np.isfinite(K_new))):
         raise ValueError('K_incumbent, K_design: expected finite gains')
-    stable, incumbent_cost = rollout_costs(model, K_old, x0s, config.horizon, noise_seed,
-                                           config.bound)
+    limits = config.limits(model.n_u)
+    stable, incumbent_cost, _ = rollout_costs(model, K_old, x0s, config.horizon, noise_seed,
+                                              config.bound, limits)
     incumbent_median = float(np.median(incumbent_cost))
     incumbent_diverged = int(np.sum(~stable))
     candidates, accepted = [], None
     for alpha in config.alphas:
         # alpha = 1 is the design's own gain, bit for bit (its certificate is about it).
         K = K_new.copy() if alpha == 1.0 else K_old + alpha * (K_new - K_old)
-        stable, cost = rollout_costs(model, K, x0s, config.horizon, noise_seed, config.bound)
+        stable, cost, _ = rollout_costs(model, K, x0s, config.horizon, noise_seed,
+                                        config.bound, limits)
         candidate = Candidate(alpha=alpha, median_cost=float(np.median(cost)),
                               diverged=int(np.sum(~stable)),
                               wins=int(np.sum(cost < incumbent_cost)))

@@ -64,6 +64,11 @@ def clopper_pearson_upper(diverged, rollouts, confidence=DEFAULT_CONFIDENCE):
     return float(beta_distribution.ppf(confidence, diverged + 1, rollouts - diverged))
 
 
+# A validated gain whose rollouts had an input at an actuator limit on at least this fraction
+# of the steps is reported as saturating often (the design did not know the limits).
+SATURATION_OFTEN = 0.1
+
+
 @dataclass(frozen=True)
 class Validation:
     """
@@ -85,6 +90,9 @@ class Validation:
         Where they started.
     bound : float
         The divergence threshold on ``|x|_inf``.
+    saturated : float or None
+        With actuator limits: the mean over the rollouts of the fraction of steps with an
+        input clipped to its limit; ``None`` without limits.
 
     """
 
@@ -95,6 +103,7 @@ class Validation:
     starts: str
     bound: float
     confidence: float = DEFAULT_CONFIDENCE
+    saturated: float = None
 
     @property
     def divergence_upper(self):
@@ -107,10 +116,19 @@ class Validation:
 
     def sentence(self):
         """Return the statement, e.g. ``validated: 0 of 300 rollouts diverged, ...``."""
-        return ('validated: %d of %d rollouts of %d steps diverged, divergence probability '
+        text = ('validated: %d of %d rollouts of %d steps diverged, divergence probability '
                 '<= %.3g at %g %% (%s, from %s)'
                 % (self.diverged, self.rollouts, self.horizon, self.divergence_upper,
                    100 * self.confidence, self.model, self.starts))
+        if self.saturates_often:
+            text += ('; the gain saturates often: an input at its limit on %.0f %% of the '
+                     'steps' % (100 * self.saturated))
+        return text
+
+    @property
+    def saturates_often(self):
+        """Tell whether inputs were at a limit on :data:`SATURATION_OFTEN` of the steps."""
+        return self.saturated is not None and self.saturated >= SATURATION_OFTEN
 
     def to_json_dict(self):
         """Return the ``validation`` object."""
@@ -118,7 +136,9 @@ class Validation:
                 'diverged': int(self.diverged),
                 'divergence_upper': float(self.divergence_upper),
                 'confidence': float(self.confidence), 'model': self.model,
-                'starts': self.starts, 'bound': float(self.bound)}
+                'starts': self.starts, 'bound': float(self.bound),
+                'saturated': None if self.saturated is None else float(self.saturated),
+                'saturates_often': bool(self.saturates_often)}
 
 
 @dataclass(frozen=True)

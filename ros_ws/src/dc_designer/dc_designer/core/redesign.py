@@ -242,8 +242,12 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0, 
         starts = acceptance.starts
     else:
         starts = X if n_fit is None else X[len(X) - n_fit:]
-    check = check_gain(model, K_in_force, K, starts, acceptance.config, seed,
-                       rule=acceptance.rule)
+    try:
+        check = check_gain(model, K_in_force, K, starts, acceptance.config, seed,
+                           rule=acceptance.rule)
+    except ValueError as error:  # e.g. actuator limits of another size than the data's n_u
+        return RedesignOutcome(design=design, K=None, tested=True,
+                               refusal='the acceptance test: %s' % error)
     return RedesignOutcome(design=design, K=None if not check.accepted else
                            np.asarray(check.K, dtype=float),
                            acceptance=check, fitted_pairs=n_fit,
@@ -275,20 +279,26 @@ def publish_statement(body):
         return 'certified on %s' % body.get('certified_scope')
     validation = body.get('publish_validation')
     if basis == 'validation' and validation:
-        return ('validated: %d of %d rollouts diverged, divergence probability <= %.3g at '
+        text = ('validated: %d of %d rollouts diverged, divergence probability <= %.3g at '
                 '%g %%' % (validation['diverged'], validation['rollouts'],
                            validation['divergence_upper'], 100 * validation['confidence']))
+        if validation.get('saturates_often'):
+            text += ('; the gain saturates often (an input at its limit on %.0f %% of the '
+                     'steps)' % (100 * validation['saturated']))
+        return text
     if basis == 'user_override':
         return 'published on request (publish_unproven): no certificate, no passing validation'
     return body.get('not_published') or body.get('statement') or 'no gain'
 
 
-def designer_acceptance(rollouts, horizon):
+def designer_acceptance(rollouts, horizon, limits=((), ())):
     """
     Return the acceptance test of the designer node's ``accept: simulate``.
 
     ``rollouts`` rollouts of ``horizon`` steps from the newest 500 states recorded under the
     gain in force, the ``'improve'`` rule, and the accepted gain validated on as many fresh
-    rollouts. ``iterate --accept simulate`` runs the same.
+    rollouts. ``iterate --accept simulate`` runs the same. ``limits`` are the actuator
+    limits ``(u_min, u_max)`` every rollout clips the inputs to (empty: none).
     """
-    return Acceptance(config=AcceptanceConfig(rollouts=rollouts, horizon=horizon))
+    return Acceptance(config=AcceptanceConfig(rollouts=rollouts, horizon=horizon,
+                                              u_min=tuple(limits[0]), u_max=tuple(limits[1])))

@@ -390,6 +390,7 @@ class DesignerNode(Node):
         request = RedesignRequest(X=snapshot.X, U=snapshot.U, X_next=snapshot.X_next,
                                   model=settings.model,
                                   config=settings.config, accept=settings.accept,
+                                  limits=settings.limits,
                                   pairs_under_gain=pairs_under_gain, seed=self.iteration,
                                   publish_unproven=settings.publish_unproven)
         try:

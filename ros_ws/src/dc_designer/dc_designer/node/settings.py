@@ -15,7 +15,7 @@ from typing import Optional
 
 from dc_common.parameters import (check_values, choice, flag, floats, integer, number,
                                   ParameterError, text)
-from dc_common.validation import check_psd
+from dc_common.validation import check_psd, input_limits
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
 from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
 from dc_designer.core.relaxations import relaxation_names
@@ -84,6 +84,9 @@ DESIGNER_PARAMETERS = model_parameters('plant model whose Jacobians are the cand
            'Clopper-Pearson)', 'a probability in (0, 1)', high=1.0 - 1e-12),
     flag('publish_unproven', False, 'also publish a gain that has neither a certificate nor '
          'a passing validation (last_publish_basis: user_override)'),
+    floats('u_min', 'actuator lower limits, n_u values (empty: none): the acceptance test '
+           'and its validation clip every rollout input to [u_min, u_max]', finite=False),
+    floats('u_max', 'actuator upper limits, n_u values (empty: none)', finite=False),
     choice('publish', 'auto', "'auto': a gain the rule allows goes to /dc/gain at once; "
            "'approve': it is proposed on ~/proposal and published only by a ~/approve call",
            PUBLISH_MODES),
@@ -114,6 +117,7 @@ class DesignerSettings:
     accept: Optional[tuple] = None
     publish_unproven: bool = False
     publish: str = 'auto'
+    limits: tuple = ((), ())
     resume: str = 'auto'
     state_effort: str = 'applied'
     step_tolerance: float = DEFAULT_STEP_TOLERANCE
@@ -149,6 +153,7 @@ class DesignerSettings:
                 'accept': None if self.accept is None else list(self.accept),
                 'max_divergence': config.max_divergence,
                 'publish_unproven': self.publish_unproven, 'publish': self.publish,
+                'u_min': list(self.limits[0]), 'u_max': list(self.limits[1]),
                 'resume': self.resume,
                 'state_effort': self.state_effort, 'step_tolerance': self.step_tolerance}
 
@@ -212,6 +217,18 @@ def _output_dir(value):
     return output_dir
 
 
+def _limits(p, model):
+    """Return ``(u_min, u_max)`` as tuples, checked against the model's ``n_u`` if known."""
+    u_min, u_max = tuple(p['u_min'].tolist()), tuple(p['u_max'].tolist())
+    n_u = model.n_u if model is not None else max(len(u_min), len(u_max), 1)
+    try:
+        input_limits(u_min, u_max, n_u)
+    except ValueError as error:
+        raise ParameterError.wrap('u_min' if str(error).startswith('u_min') else 'u_max',
+                                  error) from None
+    return u_min, u_max
+
+
 def designer_settings(values):
     """
     Validate raw parameter values into :class:`DesignerSettings`.
@@ -258,5 +275,6 @@ def designer_settings(values):
         persist_every=p['persist_every'], auto_redesign_period_s=p['auto_redesign_period_s'],
         export_bag_on_persist=p['export_bag_on_persist'],
         state_bound=p['state_bound'], input_bound=p['input_bound'], accept=accept,
-        publish_unproven=p['publish_unproven'], publish=p['publish'], resume=p['resume'],
+        publish_unproven=p['publish_unproven'], publish=p['publish'],
+        limits=_limits(p, model), resume=p['resume'],
         state_effort=p['state_effort'], step_tolerance=p['step_tolerance'], warnings=warnings)

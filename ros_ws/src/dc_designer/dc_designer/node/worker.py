@@ -56,6 +56,7 @@ class RedesignRequest:
     model: object
     config: object
     accept: Optional[tuple] = None
+    limits: tuple = ((), ())
     pairs_under_gain: Optional[int] = None
     seed: int = 0
     publish_unproven: bool = False
@@ -102,7 +103,8 @@ def redesign(request):
     (:class:`~dc_designer.core.redesign.FittedGain`).
     """
     config = replace(request.config, seed=int(request.seed))
-    acceptance = None if request.accept is None else designer_acceptance(*request.accept)
+    acceptance = None if request.accept is None else \
+        designer_acceptance(*request.accept, limits=request.limits)
     return redesign_step(request.X, request.U, request.model, config,
                          incumbent=FittedGain(request.pairs_under_gain),
                          acceptance=acceptance, seed=request.seed, X_next=request.X_next)

@@ -27,6 +27,9 @@ class ClosedLoopRun:
     cost : ndarray, shape (T,)
         Mean over the steps of ``x_k' Q x_k + u_k' R u_k`` (k = 0..steps-1); ``inf`` when
         the trial is not stable.
+    saturated : ndarray, shape (T,)
+        Fraction of the trial's steps (while stable) on which an input was clipped to the
+        actuator limits; 0 without limits.
 
     """
 
@@ -34,10 +37,11 @@ class ClosedLoopRun:
     U: np.ndarray
     stable: np.ndarray
     cost: np.ndarray
+    saturated: np.ndarray = None
 
 
 def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None, Q=None,
-                         R=None, bound=100.0):
+                         R=None, bound=100.0, limits=None):
     """
     Simulate ``trials`` closed loops of ``model`` under ``u = K x + v``.
 
@@ -60,6 +64,10 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
     bound : float
         A trial whose ``|x|_inf`` reaches ``bound`` (or becomes non-finite) is unstable;
         it is frozen from then on so that no overflow propagates.
+    limits : tuple of ndarray, optional
+        Actuator limits ``(low, high)``, each ``(n_u,)``
+        (:func:`dc_common.validation.input_limits`): the applied input is
+        ``clip(K x + v, low, high)``, and ``U`` and the cost hold the applied input.
 
     """
     n_x, n_u = model.n_x, model.n_u
@@ -87,10 +95,17 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
         x = np.broadcast_to(x0, (trials, n_x)).copy()
     X[:, 0] = x
     alive = np.all(np.isfinite(x), axis=1) & (np.max(np.abs(x), axis=1) < bound)
+    clipped = np.zeros(trials)
+    alive_steps = np.zeros(trials)
     for k in range(steps):
         v = rng.standard_normal((trials, n_u)) @ chol_v.T
         w = rng.standard_normal((trials, n_x)) @ chol_w.T
         u = np.einsum('tij,tj->ti', K, x) + v
+        if limits is not None:
+            applied = np.clip(u, limits[0], limits[1])
+            clipped += alive & np.any(applied != u, axis=1)
+            alive_steps += alive
+            u = applied
         with np.errstate(over='ignore', invalid='ignore'):
             x_next = model.step(x, u, w)
         U[alive, k] = u[alive]
@@ -100,4 +115,5 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
     stage = np.einsum('tki,ij,tkj->tk', X[:, :-1], Q, X[:, :-1]) + \
         np.einsum('tki,ij,tkj->tk', U, R, U)
     cost = np.where(alive, np.mean(stage, axis=1) if steps else 0.0, np.inf)
-    return ClosedLoopRun(X=X, U=U, stable=alive, cost=cost)
+    saturated = np.divide(clipped, alive_steps, out=np.zeros(trials), where=alive_steps > 0)
+    return ClosedLoopRun(X=X, U=U, stable=alive, cost=cost, saturated=saturated)
