@@ -18,6 +18,7 @@ import numbers
 from typing import Callable, Optional
 
 from dc_common.affinity import PARAMETER as AFFINITY_PARAMETER, parse_cpu_set
+from dc_common.validation import input_limits
 import numpy as np
 
 KINDS = ('bool', 'integer', 'double', 'string', 'double_array', 'integer_array',
@@ -114,6 +115,20 @@ def check_values(schema, values):
         raise ParameterError(unknown[0], 'unknown parameter (known: %s)'
                              % ', '.join(sorted(known)))
     return {spec.name: spec.validate(values.get(spec.name, spec.default)) for spec in schema}
+
+
+def limits_parameters(u_min, u_max, n_u):
+    """
+    Return the checked ``(low, high)`` of parameters ``u_min`` and ``u_max`` (any node).
+
+    :func:`dc_common.validation.input_limits`, with its error as a :class:`ParameterError`
+    naming the parameter the message is about.
+    """
+    try:
+        return input_limits(u_min, u_max, n_u)
+    except ValueError as error:
+        name = 'u_min' if str(error).startswith('u_min') else 'u_max'
+        raise ParameterError.wrap(name, error) from None
 
 
 def defaults(schema):

@@ -9,8 +9,9 @@ including the sizes ``K`` and ``V`` must have for ``n_x`` and ``n_u``. ``K``, ``
 
 from dataclasses import dataclass
 
-from dc_common.parameters import check_values, floats, integer, number, ParameterError
-from dc_common.validation import check_bound, input_limits
+from dc_common.parameters import (check_values, floats, integer, limits_parameters, number,
+                                  ParameterError)
+from dc_common.validation import check_bound
 from dc_controller.gain import GainError, parse_covariance, validate_gain
 from dc_controller.supervisor import supervisor_config, SUPERVISOR_PARAMETERS, SupervisorConfig
 import numpy as np
@@ -69,14 +70,6 @@ def _covariance(V, n_u):
         raise ParameterError.wrap('V', error) from None
 
 
-def _limits(p, n_u):
-    try:
-        return input_limits(p['u_min'], p['u_max'], n_u)
-    except ValueError as error:
-        name = 'u_min' if str(error).startswith('u_min') else 'u_max'
-        raise ParameterError.wrap(name, error) from None
-
-
 def controller_config(values):
     """
     Check the controller node's parameters and return them as a :class:`ControllerConfig`.
@@ -93,7 +86,7 @@ def controller_config(values):
                             V=_covariance(p['V'], n_u), seed=p['seed'],
                             gain_bound=p['gain_bound'], state_bound=p['state_bound'],
                             supervisor=supervisor_config(p, n_x, n_u),
-                            limits=_limits(p, n_u))
+                            limits=limits_parameters(p['u_min'], p['u_max'], n_u))
 
 
 def check_runtime(name, value, n_u):

@@ -11,9 +11,9 @@ runs.
 from dataclasses import dataclass, field, replace
 import math
 
-from dc_common.parameters import (check_values, choice, flag, floats, integer, number,
-                                  ParameterError, ParameterSpec)
-from dc_common.validation import check_psd, input_limits
+from dc_common.parameters import (check_values, choice, flag, floats, integer,
+                                  limits_parameters, number, ParameterError, ParameterSpec)
+from dc_common.validation import check_psd
 from dc_plant.model.models import (check_model_name, is_user_model, make_model,
                                    MODEL_NAMES_TEXT, parse_model_params)
 import numpy as np
@@ -211,11 +211,7 @@ def plant_config(values):
         W = check_psd('W', W, n_x)
     except ValueError as error:
         raise ParameterError.wrap('W', error) from None
-    try:
-        input_limits(p['u_min'], p['u_max'], model.n_u)
-    except ValueError as error:
-        name = 'u_min' if str(error).startswith('u_min') else 'u_max'
-        raise ParameterError.wrap(name, error) from None
+    limits_parameters(p['u_min'], p['u_max'], model.n_u)
     if round(p['dt'] * NS_PER_S) < 1:
         raise ParameterError('dt', 'expected at least 1e-9 s but found %r' % p['dt'])
     if np.max(np.abs(x0)) >= p['divergence_bound']:

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 import os
 from typing import Optional
 
-from dc_common.parameters import (check_values, choice, flag, floats, integer, number,
-                                  ParameterError, text)
-from dc_common.validation import check_psd, input_limits
+from dc_common.parameters import (check_values, choice, flag, floats, integer,
+                                  limits_parameters, number, ParameterError, text)
+from dc_common.validation import check_psd
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
 from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
 from dc_designer.core.relaxations import relaxation_names
@@ -221,11 +221,7 @@ def _limits(p, model):
     """Return ``(u_min, u_max)`` as tuples, checked against the model's ``n_u`` if known."""
     u_min, u_max = tuple(p['u_min'].tolist()), tuple(p['u_max'].tolist())
     n_u = model.n_u if model is not None else max(len(u_min), len(u_max), 1)
-    try:
-        input_limits(u_min, u_max, n_u)
-    except ValueError as error:
-        raise ParameterError.wrap('u_min' if str(error).startswith('u_min') else 'u_max',
-                                  error) from None
+    limits_parameters(u_min, u_max, n_u)
     return u_min, u_max
 
 
