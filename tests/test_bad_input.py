@@ -226,6 +226,12 @@ BAD_STARTUP = [
     ('controller', {'n_u': 2, 'K': [0.0] * 4, 'V': [1.0, 2.0, 0.0, 1.0]},
      'V: expected a symmetric matrix'),
     ('controller', {'gain_bound': -1.0}, 'gain_bound: expected a positive finite number'),
+    ('controller', {'x_eq': [1.0, 2.0, 3.0]},
+     'x_eq: expected n_x = 2 values (or none: zeros) but found 3'),
+    ('plant', {'u_eq': [0.5, 0.5]}, 'u_eq: expected n_u = 1 values (or none: zeros) but found 2'),
+    ('designer', {'x_eq': [1.0]}, 'x_eq: expected n_x = 2 values (or none: zeros) but found 1'),
+    ('designer', {'offset': 'three_stage'},
+     "offset: expected one of 'zero', 'two_stage' but found 'three_stage'"),
     ('designer', {'model': 'pendulum'},
      "model: expected one of 'linear', 'paper_actuator', 'paper_example', or a class "
      "'package.module:ClassName' but found 'pendulum'"),

@@ -5,6 +5,7 @@
 #
 #   tools/regenerate_results.sh [reproduction] [sensitivity] [relaxations] [iterate] [speed]
 #                               [live_demo] [soak] [learned] [second_plant] [bags] [robot]
+#                               [affine]
 #
 # About 80 minutes on 2 cores for all of them. Run it on an otherwise idle machine (the speed
 # figures need one), after `make build`. DDS stays on this machine; every loop takes a ROS
@@ -20,7 +21,8 @@ DATA=docs/results/data
 FIGURES=docs/results
 mkdir -p "$DATA"
 topics=("$@")
-[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned second_plant bags robot)
+[ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned second_plant bags robot
+                                affine)
 
 say() { echo "[$(date +%H:%M:%S)] $*"; }
 
@@ -198,6 +200,16 @@ robot() {  # docs/results/robot.md: the supervisor's revert trace, operator appr
     "$BIN/live_demo" --approve --iterations 2 --steps-per-iteration 500 --seed 0 \
         --plot out/live_demo_approve.png --json out/live_demo_approve.json \
         --log-dir out/live_demo_approve_run > "$DATA/live_demo_approve.txt"
+}
+
+affine() {  # docs/results/affine.md: the two-stage u_bar against the linear design
+    say 'affine --model paper_example: 20 designs, 1000 trials each, the headroom search'
+    "$BIN/affine" --designs 20 --yardstick-k=-0.1026,-1.7815 \
+        --json "$DATA/affine_paper_example.json" --plot "$FIGURES/affine_paper_example.png"
+    say 'affine --model paper_actuator'
+    "$BIN/affine" --model paper_actuator --designs 20 \
+        --yardstick-k=-0.2831,-3.1568,-2.0477,-1.6094 \
+        --json "$DATA/affine_paper_actuator.json" --plot "$FIGURES/affine_paper_actuator.png"
 }
 
 for topic in "${topics[@]}"; do

@@ -36,6 +36,7 @@ setup(
             'bench = dc_designer.harness.bench:main',
             'soak = dc_designer.harness.soak:main',
             'supervisor_trace = dc_designer.harness.supervisor_trace:main',
+            'affine = dc_designer.experiments.affine:main',
         ],
     },
 )

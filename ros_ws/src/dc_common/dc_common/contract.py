@@ -70,7 +70,7 @@ PLANT_DIAGNOSTICS = ('step', 'max_abs_x', 'diverged', 'late_inputs', 'refused_in
                      'saturated_steps')
 CONTROLLER_DIAGNOSTICS = ('gain_version', 'gain', 'refused_gains', 'refused_states',
                           'gain_source', 'last_refusal', 'inputs_published', 'supervisor',
-                          'reverts', 'last_supervisor_event', 'clipped_steps')
+                          'reverts', 'last_supervisor_event', 'clipped_steps', 'offset')
 BRIDGE_DIAGNOSTICS = ('joint_states', 'refused_joint_states', 'states_published',
                       'missed_ticks', 'commands_forwarded', 'stale_inputs', 'refused_inputs',
                       'last_refusal')

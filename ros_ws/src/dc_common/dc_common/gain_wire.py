@@ -6,6 +6,12 @@ The wire format of a gain on ``/dc/gain``: one ``std_msgs/Float64MultiArray``, w
     layout.dim = [('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]   # (label, size, stride)
     layout.data_offset = 0,  len(data) == n_u*n_x
 
+An affine policy ``u = K x + u_bar`` (the two-stage extension, ``dc_designer.core.affine``)
+travels as the rows ``[K_i, u_bar_i]`` of ``[K | u_bar]``, its second label naming the extra
+column, so gain and offset switch together in one message::
+
+    layout.dim = [('rows', n_u, n_u*(n_x+1)), ('cols_offset', n_x+1, n_x+1)]
+
 :func:`gain_message` writes exactly that (the designer publishes it) and
 :func:`gain_from_fields` reads it back, refusing any other layout with a message that says
 which check failed. Whether the gain's entries are acceptable (finite, bounded) is the
@@ -16,13 +22,14 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 LAYOUT_LABELS = ('rows', 'cols')
+AFFINE_LABELS = ('rows', 'cols_offset')
 
 
 class GainError(ValueError):
     """A gain (or its message layout) is refused; the message says what is wrong."""
 
 
-def gain_to_fields(K):
+def gain_to_fields(K, offset=None):
     """
     Return ``(data, dims, data_offset)`` of ``K``: the fields of its ``Float64MultiArray``.
 
@@ -30,6 +37,8 @@ def gain_to_fields(K):
     ----------
     K : array_like, shape (n_u, n_x)
         The gain.
+    offset : array_like, shape (n_u,), optional
+        The affine policy's ``u_bar``: the affine layout (``None``: the linear one).
 
     Returns
     -------
@@ -45,14 +54,22 @@ def gain_to_fields(K):
     if array.ndim != 2:
         raise GainError('gain: expected a 2-D (n_u, n_x) array but found %d dimensions'
                         % array.ndim)
+    labels = LAYOUT_LABELS
+    if offset is not None:
+        offset = np.asarray(offset, dtype=float).reshape(-1)
+        if offset.shape != (array.shape[0],):
+            raise GainError('offset: expected %d values (one per input) but found %d'
+                            % (array.shape[0], offset.size))
+        array = np.hstack([array, offset[:, None]])
+        labels = AFFINE_LABELS
     n_u, n_x = array.shape
-    dims = [(LAYOUT_LABELS[0], int(n_u), int(n_u * n_x)), (LAYOUT_LABELS[1], int(n_x), int(n_x))]
+    dims = [(labels[0], int(n_u), int(n_u * n_x)), (labels[1], int(n_x), int(n_x))]
     return [float(value) for value in array.reshape(-1)], dims, 0
 
 
-def gain_message(K):
-    """Return ``K (n_u, n_x)`` as the ``/dc/gain`` message."""
-    data, dims, data_offset = gain_to_fields(K)
+def gain_message(K, offset=None):
+    """Return ``K (n_u, n_x)`` (and an affine policy's ``offset``) as the ``/dc/gain`` message."""
+    data, dims, data_offset = gain_to_fields(K, offset)
     message = Float64MultiArray()
     message.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride)
                           for label, size, stride in dims]
@@ -69,7 +86,20 @@ def message_fields(message):
 
 def gain_from_fields(data, dims, data_offset, n_x, n_u):
     """
-    Read a gain ``(n_u, n_x)`` from the fields of a ``Float64MultiArray``, or refuse it.
+    Read a linear gain ``(n_u, n_x)`` from a ``Float64MultiArray``'s fields, or refuse it.
+
+    As :func:`policy_from_fields`; an affine layout is refused (this reader has no offset).
+    """
+    K, offset = policy_from_fields(data, dims, data_offset, n_x, n_u)
+    if offset is not None:
+        raise GainError("gain layout: expected labels ('rows', 'cols') but found an affine "
+                        "policy ('rows', 'cols_offset')")
+    return K
+
+
+def policy_from_fields(data, dims, data_offset, n_x, n_u):
+    """
+    Read a policy ``(K, u_bar or None)`` from the fields of a ``Float64MultiArray``.
 
     Parameters
     ----------
@@ -84,8 +114,10 @@ def gain_from_fields(data, dims, data_offset, n_x, n_u):
 
     Returns
     -------
-    numpy.ndarray
+    K : numpy.ndarray
         The ``(n_u, n_x)`` float array (its entries not checked).
+    offset : numpy.ndarray or None
+        ``u_bar (n_u,)`` of the affine layout; ``None`` for the linear one.
 
     Raises
     ------
@@ -95,8 +127,11 @@ def gain_from_fields(data, dims, data_offset, n_x, n_u):
         ``len(data)``, sizes agreeing with ``(n_u, n_x)``.
 
     """
-    expected = [(LAYOUT_LABELS[0], n_u, n_u * n_x), (LAYOUT_LABELS[1], n_x, n_x)]
     dims = [tuple(dim) for dim in dims]
+    affine = len(dims) == 2 and len(dims[1]) == 3 and dims[1][0] == AFFINE_LABELS[1]
+    n_cols = n_x + 1 if affine else n_x
+    expected = [(LAYOUT_LABELS[0], n_u, n_u * n_cols), ((AFFINE_LABELS if affine else
+                                                         LAYOUT_LABELS)[1], n_cols, n_cols)]
     if any(len(dim) != 3 for dim in dims):
         raise GainError('gain layout: expected (label, size, stride) per dimension but found %s'
                         % dims)
@@ -105,9 +140,9 @@ def gain_from_fields(data, dims, data_offset, n_x, n_u):
                         % ("[('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]", expected,
                            len(dims), dims))
     (rows_label, rows, rows_stride), (cols_label, cols, cols_stride) = dims
-    if (rows_label, cols_label) != LAYOUT_LABELS:
-        raise GainError("gain layout: expected labels ('rows', 'cols') but found (%r, %r)"
-                        % (rows_label, cols_label))
+    if (rows_label, cols_label) not in (LAYOUT_LABELS, AFFINE_LABELS):
+        raise GainError("gain layout: expected labels ('rows', 'cols') or ('rows', "
+                        "'cols_offset') but found (%r, %r)" % (rows_label, cols_label))
     if data_offset != 0:
         raise GainError('gain layout: expected data_offset 0 but found %d' % data_offset)
     if cols_stride != cols or rows_stride != rows * cols:
@@ -118,7 +153,10 @@ def gain_from_fields(data, dims, data_offset, n_x, n_u):
     if rows_stride != len(data):
         raise GainError('gain layout: layout describes %d x %d = %d values but data has %d'
                         % (rows, cols, rows * cols, len(data)))
-    if (rows, cols) != (n_u, n_x):
-        raise GainError('gain size: expected (rows, cols) = (n_u, n_x) = (%d, %d) but found '
-                        '(%d, %d)' % (n_u, n_x, rows, cols))
-    return np.asarray(data, dtype=float).reshape(n_u, n_x)
+    if (rows, cols) != (n_u, n_cols):
+        raise GainError('gain size: expected (rows, cols) = (n_u, n_x%s) = (%d, %d) but found '
+                        '(%d, %d)' % (' + 1' if affine else '', n_u, n_cols, rows, cols))
+    array = np.asarray(data, dtype=float).reshape(n_u, n_cols)
+    if affine:
+        return array[:, :n_x].copy(), array[:, n_x].copy()
+    return array, None

@@ -131,6 +131,40 @@ def limits_parameters(u_min, u_max, n_u):
         raise ParameterError.wrap(name, error) from None
 
 
+OPERATING_POINT_TEXT = ('operating point: the loop regulates x to x_eq with u = u_eq + K (x - '
+                        'x_eq) + v')
+
+
+def operating_point_parameters(read_only=True):
+    """Return the specs of ``x_eq`` and ``u_eq`` (empty: zeros), the same on every node."""
+    return (floats('x_eq', 'operating point state, n_x values (empty: zeros); ' +
+                   OPERATING_POINT_TEXT, read_only=read_only),
+            floats('u_eq', 'operating point input, n_u values (empty: zeros)',
+                   read_only=read_only))
+
+
+def operating_point(x_eq, u_eq, n_x, n_u):
+    """
+    Return the checked ``(x_eq (n_x,), u_eq (n_u,))`` of parameters ``x_eq`` and ``u_eq``.
+
+    Empty values are zeros; any other size is refused naming the parameter.
+    """
+    point = []
+    for name, values, size, dimension in (('x_eq', x_eq, n_x, 'n_x'),
+                                          ('u_eq', u_eq, n_u, 'n_u')):
+        values = np.asarray(values, dtype=float).reshape(-1)
+        if values.size == 0:
+            values = np.zeros(size)
+        if values.size != size:
+            raise ParameterError(name, 'expected %s = %d values (or none: zeros) but found %d'
+                                 % (dimension, size, values.size))
+        if not np.all(np.isfinite(values)):
+            raise ParameterError(name, 'expected finite values but found %s' % values.tolist())
+        values.setflags(write=False)
+        point.append(values)
+    return tuple(point)
+
+
 def defaults(schema):
     """Return ``{name: default}`` of ``schema``."""
     return {spec.name: spec.default for spec in schema}

@@ -33,3 +33,21 @@ def test_any_other_layout_is_refused_saying_which_check_failed(data, dims, offse
 def test_a_gain_must_be_a_matrix():
     with pytest.raises(GainError, match='expected a 2-D'):
         gain_to_fields([1.0, 2.0])
+
+
+def test_affine_policy_round_trip_and_linear_reader_refuses_it():
+    from dc_common.gain_wire import policy_from_fields
+    K = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    data, dims, offset = gain_to_fields(K, [0.5, -0.5])
+    assert dims == [('rows', 2, 8), ('cols_offset', 4, 4)]
+    assert data == [1.0, 2.0, 3.0, 0.5, 4.0, 5.0, 6.0, -0.5]
+    K_read, u_bar = policy_from_fields(data, dims, offset, 3, 2)
+    np.testing.assert_array_equal(K_read, K)
+    np.testing.assert_array_equal(u_bar, [0.5, -0.5])
+    assert policy_from_fields(*gain_to_fields(K), 3, 2)[1] is None
+    with pytest.raises(GainError, match='affine policy'):
+        gain_from_fields(data, dims, offset, 3, 2)
+    with pytest.raises(GainError, match=r'\(n_u, n_x \+ 1\) = \(2, 4\)'):
+        policy_from_fields(data[:6], [('rows', 2, 6), ('cols_offset', 3, 3)], 0, 3, 2)
+    with pytest.raises(GainError, match='offset: expected 2 values'):
+        gain_to_fields(K, [1.0])

@@ -10,7 +10,7 @@ including the sizes ``K`` and ``V`` must have for ``n_x`` and ``n_u``. ``K``, ``
 from dataclasses import dataclass
 
 from dc_common.parameters import (check_values, floats, integer, limits_parameters, number,
-                                  ParameterError)
+                                  operating_point, operating_point_parameters, ParameterError)
 from dc_common.validation import check_bound
 from dc_controller.gain import GainError, parse_covariance, validate_gain
 from dc_controller.supervisor import supervisor_config, SUPERVISOR_PARAMETERS, SupervisorConfig
@@ -33,7 +33,7 @@ CONTROLLER_PARAMETERS = (
            '[u_min, u_max] before they are published', read_only=True, finite=False),
     floats('u_max', 'actuator upper limits, n_u values (empty: none)', read_only=True,
            finite=False),
-) + SUPERVISOR_PARAMETERS
+) + operating_point_parameters() + SUPERVISOR_PARAMETERS
 RUNTIME_PARAMETERS = tuple(spec.name for spec in CONTROLLER_PARAMETERS if not spec.read_only)
 _SPECS = {spec.name: spec for spec in CONTROLLER_PARAMETERS}
 
@@ -51,6 +51,8 @@ class ControllerConfig:
     state_bound: float
     supervisor: SupervisorConfig
     limits: tuple = None
+    x_eq: np.ndarray = None
+    u_eq: np.ndarray = None
 
 
 def _gain(K, n_x, n_u, gain_bound):
@@ -82,7 +84,9 @@ def controller_config(values):
     """
     p = check_values(CONTROLLER_PARAMETERS, values)
     n_x, n_u = p['n_x'], p['n_u']
-    return ControllerConfig(n_x=n_x, n_u=n_u, K=_gain(p['K'], n_x, n_u, p['gain_bound']),
+    x_eq, u_eq = operating_point(p['x_eq'], p['u_eq'], n_x, n_u)
+    return ControllerConfig(x_eq=x_eq, u_eq=u_eq, n_x=n_x, n_u=n_u,
+                            K=_gain(p['K'], n_x, n_u, p['gain_bound']),
                             V=_covariance(p['V'], n_u), seed=p['seed'],
                             gain_bound=p['gain_bound'], state_bound=p['state_bound'],
                             supervisor=supervisor_config(p, n_x, n_u),

@@ -91,6 +91,8 @@ class ControllerNode(Node):
         self._reported_refusals = (0, 0, 0)
         self._input_names = entry_names(INPUT_NAME_PREFIX, self.n_u)
         self.supervisor = Supervisor(config.supervisor, self.gain_state.gain)
+        # The operating point: the gain acts on x - x_eq and adds to u_eq.
+        self.x_eq, self.u_eq = config.x_eq, config.u_eq
         # Actuator limits: the input published (and recorded) is the one the plant applies.
         self._limits = config.limits
         self._limited = has_limits(config.limits)
@@ -162,8 +164,10 @@ class ControllerNode(Node):
     def _log_accepted(self):
         """Log the gain now in force."""
         record = self.gain_state.current
-        self.get_logger().info('accepted gain version %d from %s: K = %s'
-                               % (record.version, record.source, record.gain.tolist()))
+        self.get_logger().info('accepted gain version %d from %s: K = %s%s'
+                               % (record.version, record.source, record.gain.tolist(),
+                                  ', u_bar = %s' % record.offset.tolist()
+                                  if np.any(record.offset) else ''))
 
     # -- topics -------------------------------------------------------------------------
 
@@ -195,7 +199,8 @@ class ControllerNode(Node):
     def _revert(self, event):
         """Restore the gain that held (the supervisor's verdict ``event``); publish why."""
         with self._apply_lock:
-            taken, reason = self.gain_state.offer(event.restored_gain, 'supervisor')
+            taken, reason = self.gain_state.offer(event.restored_gain, 'supervisor',
+                                                  offset=event.restored_offset)
             if not taken:
                 self.get_logger().error('supervisor: cannot restore %s: %s'
                                         % (event.restored_gain, reason))
@@ -213,7 +218,7 @@ class ControllerNode(Node):
                                                             allow_nan=False)))
 
     def _on_state(self, msg):
-        """Answer a state with ``u = K x + v``, or count and warn if the state is refused."""
+        """Answer a state with ``u = u_eq + K (x - x_eq) + u_bar + v``, or count a refusal."""
         try:
             state = check_state(msg.position, self.n_x, self.state_bound)
         except StateError as error:
@@ -222,12 +227,13 @@ class ControllerNode(Node):
                                    % (msg.header.stamp.sec, msg.header.stamp.nanosec, error),
                                    throttle_duration_sec=1.0)
             return
+        deviation = state - self.x_eq
         if self.supervisor.config.enabled:
-            event = self.supervisor.check(state, stamp_ns(msg.header))
+            event = self.supervisor.check(deviation, stamp_ns(msg.header))
             if event is not None:
                 self._revert(event)  # u_k already comes from the restored gain
         record = self.gain_state.current
-        u = control_input(record.gain, state, self.noise.sample())
+        u = self.u_eq + control_input(record.gain, deviation, self.noise.sample(), record.offset)
         if self._limited:
             clipped = np.clip(u, self._limits[0], self._limits[1])
             if not np.array_equal(clipped, u):
@@ -241,8 +247,8 @@ class ControllerNode(Node):
         self._input_pub.publish(reply)
         self._inputs_published += 1
         if self.supervisor.config.enabled:
-            held = self.supervisor.record(state, u, record.gain, record.version,
-                                          stamp_ns(msg.header))
+            held = self.supervisor.record(deviation, u - self.u_eq, record.gain,
+                                          record.version, stamp_ns(msg.header), record.offset)
             if held is not None:
                 self.get_logger().info('supervisor: %s' % held.reason)
                 self._publish_event(held)
@@ -279,6 +285,7 @@ class ControllerNode(Node):
             ('last_supervisor_event', '' if self.supervisor.last_event is None else
              '%s: %s' % (self.supervisor.last_event.kind, self.supervisor.last_event.reason)),
             ('clipped_steps', self._clipped_steps),
+            ('offset', json.dumps(record.offset.tolist())),
         ]
         status.values = [KeyValue(key=key, value=str(value)) for key, value in fields]
         array = DiagnosticArray(status=[status])

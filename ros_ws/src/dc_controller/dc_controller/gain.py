@@ -1,5 +1,5 @@
 """
-Gain logic of the controller: checking, holding and applying ``u = K x + v``.
+Gain logic of the controller: checking, holding and applying ``u = K x + u_bar + v``.
 
 Pure module (numpy only, no rclpy): the controller node converts messages and parameters to
 plain Python / numpy values once and calls these functions, so every rule below is
@@ -8,13 +8,15 @@ unit-tested without spinning.
 ``K`` has shape ``(n_u, n_x)``; flat forms are row-major. Its message layout on
 ``/dc/gain`` is :mod:`dc_common.gain_wire`; :func:`gain_from_multiarray` reads a message's
 fields with it and then applies the controller's own rules (finite, within ``gain_bound``).
+A policy is the gain and its offset ``u_bar`` (zero for a linear policy: the two-stage
+extension's affine policies carry one, ``dc_designer.core.affine``).
 """
 
 from collections import namedtuple
 import math
 import threading
 
-from dc_common.gain_wire import gain_from_fields, GainError
+from dc_common.gain_wire import GainError, policy_from_fields
 from dc_common.validation import check_bound, check_psd, psd_factor
 import numpy as np
 
@@ -88,27 +90,63 @@ def validate_gain(K, n_x, n_u, gain_bound=math.inf):
     return array
 
 
-def gain_from_multiarray(data, dims, data_offset, n_x, n_u, gain_bound=math.inf):
+def validate_offset(offset, n_u, gain_bound=math.inf):
     """
-    Turn the content of a ``Float64MultiArray`` into a gain ``(n_u, n_x)``, or refuse it.
-
-    The layout is checked by :func:`dc_common.gain_wire.gain_from_fields` (each check with
-    its own message), then the entries by :func:`validate_gain`.
+    Return an affine policy's ``u_bar`` as a read-only ``(n_u,)`` array (``None``: zeros).
 
     Raises
     ------
     GainError
-        A wrong layout, a non-finite entry or ``|K_ij| > gain_bound``.
+        Wrong size, a non-finite entry, or ``|u_bar_i| > gain_bound``.
+
+    """
+    if offset is None:
+        array = np.zeros(n_u)
+    else:
+        try:
+            array = np.array(offset, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as error:
+            raise GainError('offset: expected numbers (%s)' % error) from None
+    if array.shape != (n_u,):
+        raise GainError('offset: expected n_u = %d values but found %d' % (n_u, array.size))
+    if not np.all(np.isfinite(array)):
+        raise GainError('offset: expected finite entries but found %s' % array.tolist())
+    if array.size and float(np.max(np.abs(array))) > gain_bound:
+        raise GainError('offset: max |u_bar_i| = %.6g exceeds gain_bound %.6g'
+                        % (float(np.max(np.abs(array))), gain_bound))
+    array.setflags(write=False)
+    return array
+
+
+def policy_from_multiarray(data, dims, data_offset, n_x, n_u, gain_bound=math.inf):
+    """
+    Turn the content of a ``Float64MultiArray`` into ``(K, u_bar)``, or refuse it.
+
+    The layout (linear or affine) is checked by :func:`dc_common.gain_wire.
+    policy_from_fields` (each check with its own message), then the entries by
+    :func:`validate_gain` and :func:`validate_offset` (``u_bar`` zeros for a linear layout).
+
+    Raises
+    ------
+    GainError
+        A wrong layout, a non-finite entry or an entry above ``gain_bound``.
 
     """
     n_x = _check_size('n_x', n_x)
     n_u = _check_size('n_u', n_u)
-    return validate_gain(gain_from_fields(data, dims, data_offset, n_x, n_u), n_x, n_u,
-                         gain_bound)
+    K, offset = policy_from_fields(data, dims, data_offset, n_x, n_u)
+    return (validate_gain(K, n_x, n_u, gain_bound),
+            validate_offset(offset, n_u, gain_bound))
 
 
-GainRecord = namedtuple('GainRecord', ['gain', 'version', 'source'])
-GainRecord.__doc__ = """The gain in force: read-only ``gain`` array, ``version``, ``source``."""
+def gain_from_multiarray(data, dims, data_offset, n_x, n_u, gain_bound=math.inf):
+    """Return the gain of :func:`policy_from_multiarray` (the offset checked, then dropped)."""
+    return policy_from_multiarray(data, dims, data_offset, n_x, n_u, gain_bound)[0]
+
+
+GainRecord = namedtuple('GainRecord', ['gain', 'version', 'source', 'offset'])
+GainRecord.__doc__ = """The policy in force: read-only ``gain`` array, ``version``, ``source``
+and read-only ``offset`` ``u_bar`` (zeros for a linear policy)."""
 
 
 class GainState:
@@ -144,7 +182,8 @@ class GainState:
         self._gain_bound = check_bound('gain_bound', gain_bound)
         self._lock = threading.Lock()
         self._current = GainRecord(
-            validate_gain(initial_gain, self.n_x, self.n_u, self._gain_bound), 0, 'initial')
+            validate_gain(initial_gain, self.n_x, self.n_u, self._gain_bound), 0, 'initial',
+            validate_offset(None, self.n_u))
         self._refused = 0
         self._last_refusal = ''
 
@@ -157,6 +196,11 @@ class GainState:
     def gain(self):
         """Read-only ``(n_u, n_x)`` gain in force."""
         return self._current.gain
+
+    @property
+    def offset(self):
+        """Read-only ``(n_u,)`` offset ``u_bar`` in force (zeros: a linear policy)."""
+        return self._current.offset
 
     @property
     def version(self):
@@ -195,9 +239,9 @@ class GainState:
             self._last_refusal = str(reason)
         return False, str(reason)
 
-    def offer(self, K, source, gain_bound=None):
+    def offer(self, K, source, gain_bound=None, offset=None):
         """
-        Validate ``K`` and, if it passes, make it the gain in force.
+        Validate ``K`` (and ``offset``) and, if they pass, make them the policy in force.
 
         Parameters
         ----------
@@ -208,6 +252,9 @@ class GainState:
         gain_bound : float, optional
             New bound, checked and applied together with ``K`` (for a parameter set that
             changes both at once); default: keep the current bound.
+        offset : array_like, optional
+            The policy's ``u_bar`` (``n_u`` values, within ``gain_bound``); ``None``: a
+            linear policy (zeros).
 
         Returns
         -------
@@ -222,26 +269,27 @@ class GainState:
             bound = self._gain_bound if gain_bound is None else check_bound(
                 'gain_bound', gain_bound)
             gain = validate_gain(K, self.n_x, self.n_u, bound)
+            offset = validate_offset(offset, self.n_u, bound)
         except ValueError as error:
             return self.refuse(error)
         with self._lock:
             self._gain_bound = bound
-            self._current = GainRecord(gain, self._current.version + 1, source)
+            self._current = GainRecord(gain, self._current.version + 1, source, offset)
         return True, ''
 
     def offer_multiarray(self, data, dims, data_offset, source='topic'):
         """
         Offer the content of a ``Float64MultiArray``, as :meth:`offer` does for ``K``.
 
-        The layout is checked by :func:`gain_from_multiarray`; a layout error is counted as
-        a refused gain too.
+        The layout is checked by :func:`policy_from_multiarray` (a linear or an affine
+        policy); a layout error is counted as a refused gain too.
         """
         try:
-            gain = gain_from_multiarray(data, dims, data_offset, self.n_x, self.n_u,
-                                        self._gain_bound)
+            gain, offset = policy_from_multiarray(data, dims, data_offset, self.n_x, self.n_u,
+                                                  self._gain_bound)
         except GainError as error:
             return self.refuse(error)
-        return self.offer(gain, source)
+        return self.offer(gain, source, offset=offset)
 
     def set_gain_bound(self, gain_bound):
         """
@@ -251,7 +299,8 @@ class GainState:
         """
         bound = check_bound('gain_bound', gain_bound)
         with self._lock:
-            largest = float(np.max(np.abs(self._current.gain)))
+            largest = float(max(np.max(np.abs(self._current.gain)),
+                                np.max(np.abs(self._current.offset), initial=0.0)))
             if largest > bound:
                 raise ValueError('gain_bound: the gain in force has max |K_ij| = %.6g > %.6g'
                                  % (largest, bound))
@@ -297,9 +346,9 @@ def check_state(x, n_x, state_bound=1e6):
     return state
 
 
-def control_input(K, x, v=None):
+def control_input(K, x, v=None, offset=None):
     """
-    Return ``u = K x + v`` (``v`` defaults to zero).
+    Return ``u = K x + u_bar + v`` (``v`` and the offset ``u_bar`` default to zero).
 
     Parameters
     ----------
@@ -309,9 +358,13 @@ def control_input(K, x, v=None):
         ``(n_x,)`` state.
     v : numpy.ndarray, optional
         ``(n_u,)`` exploration noise.
+    offset : numpy.ndarray, optional
+        ``(n_u,)`` constant input ``u_bar`` of an affine policy.
 
     """
     u = np.asarray(K, dtype=float) @ np.asarray(x, dtype=float)
+    if offset is not None:
+        u = u + np.asarray(offset, dtype=float)
     return u if v is None else u + np.asarray(v, dtype=float)
 
 

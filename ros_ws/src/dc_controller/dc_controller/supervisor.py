@@ -46,14 +46,16 @@ SUPERVISOR_PARAMETERS = (
 
 SupervisorEvent = namedtuple('SupervisorEvent', ['kind', 'reason', 'stamp', 'steps',
                                                  'from_version', 'restored_version',
-                                                 'restored_gain', 'max_abs_x', 'cost_ratio'])
+                                                 'restored_gain', 'max_abs_x', 'cost_ratio',
+                                                 'restored_offset'], defaults=(None,))
 SupervisorEvent.__doc__ = """What the supervisor did: ``kind`` ``'revert'`` or ``'held'``.
 
 ``reason`` is a sentence; ``stamp`` the state's stamp (ns); ``steps`` the states seen since
 the switch; ``from_version`` the gain judged; ``restored_version`` the version of the gain
 restored (a revert; ``None`` for ``held``); ``restored_gain`` its ``(n_u, n_x)`` list;
 ``max_abs_x`` the largest ``|x_i|`` seen since the switch; ``cost_ratio`` the windows' ratio
-when it was known, else ``None``.
+when it was known, else ``None``; ``restored_offset`` the restored policy's ``u_bar`` list
+(``None``: a linear policy).
 """
 
 
@@ -105,12 +107,19 @@ class Supervisor:
         The initial gain (it holds).
     version : int
         Its version.
+    offset : array_like, optional
+        Its policy's ``u_bar`` (``None``: linear).
+
+    Notes
+    -----
+    ``x`` and ``u`` given to :meth:`check` and :meth:`record` are the deviations from the
+    operating point (the loop's regulation error and the input the gain adds).
 
     """
 
-    def __init__(self, config, gain, version=0):
+    def __init__(self, config, gain, version=0, offset=None):
         self.config = config
-        self.good = (np.array(gain, dtype=float), int(version))
+        self.good = (np.array(gain, dtype=float), int(version), _offset(offset))
         self._good_costs = deque(maxlen=config.window)
         self._costs = deque(maxlen=config.window)
         self.watching = None  # version on probation
@@ -160,8 +169,10 @@ class Supervisor:
                       % (self.config.window, ratio, self.config.cost_ratio))
         if reason is None:
             return None
+        offset = self.good[2]
         return SupervisorEvent('revert', reason, int(stamp), self._steps, self.watching,
-                               None, self.good[0].tolist(), self._max_abs_x, ratio)
+                               None, self.good[0].tolist(), self._max_abs_x, ratio,
+                               None if offset is None else offset.tolist())
 
     def _cost_ratio(self):
         window = self.config.window
@@ -175,15 +186,17 @@ class Supervisor:
     def reverted(self, event, version):
         """Record a revert carried out (the restored gain is in force as ``version``)."""
         self.reverts += 1
-        self.good = (self.good[0], int(version))
+        self.good = (self.good[0], int(version), self.good[2])
         self.watching = None
         self._costs = deque(self._good_costs, maxlen=self.config.window)
         self.last_event = event._replace(restored_version=int(version))
         return self.last_event
 
-    def record(self, x, u, gain, version, stamp):
+    def record(self, x, u, gain, version, stamp, offset=None):
         """
         Add the step ``(x, u)`` under ``gain`` of ``version``; return a ``held`` event or None.
+
+        ``offset`` is the policy's ``u_bar`` (restored with the gain if it holds).
 
         Called after the input was computed (the stage cost of the step).
         """
@@ -193,13 +206,21 @@ class Supervisor:
         self._costs.append(cost)
         if self.watching is None or self._steps < self.config.steps:
             return None
-        self.good = (np.array(gain, dtype=float), int(version))
+        self.good = (np.array(gain, dtype=float), int(version), _offset(offset))
         event = SupervisorEvent('held', 'version %d lasted %d steps of probation within the '
                                 'limits' % (version, self._steps), int(stamp), self._steps,
                                 self.watching, None, None, self._max_abs_x, self._cost_ratio())
         self.watching = None
         self.last_event = event
         return event
+
+
+def _offset(offset):
+    """Return an offset as a float array, or ``None`` for a linear policy (no or zero offset)."""
+    if offset is None:
+        return None
+    offset = np.array(offset, dtype=float).reshape(-1)
+    return offset if np.any(offset != 0.0) else None
 
 
 def event_json(event):

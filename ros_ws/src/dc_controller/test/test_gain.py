@@ -66,7 +66,7 @@ def test_multiarray_round_trip_and_layout():
      "[('rows', 1, 2), ('cols', 2, 2)] but found 0"),
     ([1.0, 2.0], [('rows', 1, 2)], 0, 'expected 2 dimensions'),
     ([1.0, 2.0], [('cols', 2, 2), ('rows', 1, 2)], 0,
-     "expected labels ('rows', 'cols') but found ('cols', 'rows')"),
+     "expected labels ('rows', 'cols') or ('rows', 'cols_offset') but found ('cols', 'rows')"),
     ([1.0, 2.0], [('rows', 1, 2, 9), ('cols', 2, 2)], 0,
      'expected (label, size, stride) per dimension'),
     ([0.0, 1.0, 2.0], GOOD_DIMS, 1, 'gain layout: expected data_offset 0 but found 1'),
@@ -225,3 +225,24 @@ def test_noise_is_seeded_and_handles_singular_V():
     samples = ExplorationNoise([1.0, 1.0, 1.0, 1.0], 2, 0).sample(1000)
     np.testing.assert_allclose(samples[:, 0], samples[:, 1], atol=1e-12)
     assert samples[:, 0].std() > 0.5
+
+
+def test_affine_policy_from_the_topic_carries_its_offset():
+    from dc_controller.gain import GainState
+    state = GainState([0.0, 0.0], 2, 1, 10.0)
+    taken, reason = state.offer_multiarray(*gain_to_fields([[1.0, -2.0]], [0.5]))
+    assert taken, reason
+    assert state.offset.tolist() == [0.5] and state.current.offset.tolist() == [0.5]
+    u = control_input(state.gain, np.array([1.0, 1.0]), np.array([0.1]), state.offset)
+    assert u.tolist() == pytest.approx([1.0 - 2.0 + 0.5 + 0.1])
+    # A linear gain (topic or parameter) makes the policy linear again.
+    assert state.offer([1.0, 1.0], 'parameter')[0]
+    assert state.offset.tolist() == [0.0]
+    # A bad offset is refused and counted; the policy in force stays.
+    taken, reason = state.offer_multiarray(*gain_to_fields([[1.0, 1.0]], [float('nan')]))
+    assert not taken and 'offset: expected finite' in reason
+    taken, reason = state.offer_multiarray(*gain_to_fields([[1.0, 1.0]], [50.0]))
+    assert not taken and 'exceeds gain_bound' in reason
+    assert state.refused_count == 2 and state.gain.tolist() == [[1.0, 1.0]]
+    with pytest.raises(ValueError, match='gain in force'):
+        state.offer([0.0, 0.0], 'parameter', offset=[5.0]) and state.set_gain_bound(1.0)

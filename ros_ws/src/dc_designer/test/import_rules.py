@@ -33,7 +33,7 @@ CORE_LAYERS = (
      'dc_designer.core.relaxations'),
     ('dc_designer.core.scope',),
     ('dc_designer.core.acceptance', 'dc_designer.core.judgement'),
-    ('dc_designer.core.redesign',),
+    ('dc_designer.core.redesign', 'dc_designer.core.affine'),
     ('dc_designer.core.relaxations.',),  # the relaxation modules (not the registry)
 )
 SDP_BACKEND = re.compile(r'^dc_designer\.core\.sdp\.\w+_backend$')

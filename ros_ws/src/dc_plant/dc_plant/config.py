@@ -12,7 +12,8 @@ from dataclasses import dataclass, field, replace
 import math
 
 from dc_common.parameters import (check_values, choice, flag, floats, integer,
-                                  limits_parameters, number, ParameterError, ParameterSpec)
+                                  limits_parameters, number, operating_point, ParameterError,
+                                  ParameterSpec)
 from dc_common.validation import check_psd
 from dc_plant.model.models import (check_model_name, is_user_model, make_model,
                                    MODEL_NAMES_TEXT, parse_model_params)
@@ -101,6 +102,11 @@ PLANT_PARAMETERS = model_parameters('plant model') + (
            'clip(u, u_min, u_max)', read_only=True, finite=False),
     floats('u_max', 'actuator upper limits, n_u values (empty: none)', read_only=True,
            finite=False),
+    floats('x_eq', 'operating point state, n_x values (empty: zeros): the plant publishes '
+           'x_eq + xi, xi the model state (x0 and divergence_bound are about xi)',
+           read_only=True),
+    floats('u_eq', 'operating point input, n_u values (empty: zeros): the model is driven by '
+           'u - u_eq', read_only=True),
 )
 RUNTIME_PARAMETERS = tuple(spec.name for spec in PLANT_PARAMETERS if not spec.read_only)
 
@@ -127,6 +133,8 @@ class PlantConfig:
     max_steps: int
     u_min: np.ndarray = field(default_factory=lambda: np.empty(0))
     u_max: np.ndarray = field(default_factory=lambda: np.empty(0))
+    x_eq: np.ndarray = None
+    u_eq: np.ndarray = None
 
     def build_model(self):
         """Return the plant model these parameters name."""
@@ -212,6 +220,7 @@ def plant_config(values):
     except ValueError as error:
         raise ParameterError.wrap('W', error) from None
     limits_parameters(p['u_min'], p['u_max'], model.n_u)
+    x_eq, u_eq = operating_point(p['x_eq'], p['u_eq'], n_x, model.n_u)
     if round(p['dt'] * NS_PER_S) < 1:
         raise ParameterError('dt', 'expected at least 1e-9 s but found %r' % p['dt'])
     if np.max(np.abs(x0)) >= p['divergence_bound']:
@@ -225,4 +234,4 @@ def plant_config(values):
                        on_divergence=p['on_divergence'],
                        wait_for_designer=p['wait_for_designer'],
                        input_bound=p['input_bound'], max_steps=p['max_steps'],
-                       u_min=p['u_min'], u_max=p['u_max'])
+                       u_min=p['u_min'], u_max=p['u_max'], x_eq=x_eq, u_eq=u_eq)

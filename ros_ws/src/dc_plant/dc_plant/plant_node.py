@@ -175,7 +175,7 @@ class PlantNode(Node):
     def _publish_state(self):
         msg = self._state_msg
         msg.header.stamp.sec, msg.header.stamp.nanosec = self.stepper.stamp()
-        msg.position = array.array('d', self.stepper.x.tolist())
+        msg.position = array.array('d', self.stepper.published_state.tolist())
         applied = self.stepper.applied_input
         msg.effort = array.array('d', () if applied is None else applied.tolist())
         self._state_pub.publish(msg)

@@ -64,6 +64,11 @@ class PlantStepper:
         Inputs with ``|u|_inf > input_bound`` are refused as absurd.
     max_steps : int
         Stop stepping once ``k`` reaches ``max_steps`` (0: never).
+    x_eq, u_eq : array_like, optional
+        The operating point (default zeros): the model's state ``xi = x`` is the deviation
+        from ``x_eq`` and its input ``u - u_eq``; :attr:`published_state` is ``x_eq + xi``.
+        ``x0``, ``divergence_bound`` and ``max_abs_x`` are about ``xi``; inputs, limits
+        and ``applied_input`` about ``u``.
 
     Attributes
     ----------
@@ -73,8 +78,8 @@ class PlantStepper:
     x : ndarray, shape (n_x,)
         Current state ``x_k``.
     held_input : ndarray, shape (n_u,)
-        Input applied when no fresh one arrived in time: the last applied input (zero at
-        start and after a reset).
+        Input applied when no fresh one arrived in time: the last applied input (``u_eq``
+        at start and after a reset).
     late_inputs : int
         Steps that applied the held input because no input for that step had arrived.
     refused_inputs : int
@@ -107,9 +112,12 @@ class PlantStepper:
     """
 
     def __init__(self, model, x0=None, W=None, seed=0, dt=0.1, divergence_bound=100.0,
-                 on_divergence='halt', input_bound=1e6, max_steps=0, u_min=(), u_max=()):
+                 on_divergence='halt', input_bound=1e6, max_steps=0, u_min=(), u_max=(),
+                 x_eq=None, u_eq=None):
         self.model = model
         self.n_x, self.n_u = model.n_x, model.n_u
+        self.x_eq = np.zeros(self.n_x) if x_eq is None else as_vector('x_eq', x_eq, self.n_x)
+        self.u_eq = np.zeros(self.n_u) if u_eq is None else as_vector('u_eq', u_eq, self.n_u)
         # Actuator limits: the plant applies clip(u, u_min, u_max) (and reports it applied).
         self.limits = input_limits(u_min, u_max, self.n_u)
         self.saturated_steps = 0
@@ -131,7 +139,7 @@ class PlantStepper:
         self.max_steps = int(max_steps)
         self.k = 0
         self.x = self.x0.copy()
-        self.held_input = np.zeros(self.n_u)
+        self.held_input = self.u_eq.copy()
         self._fresh_input = None
         self.late_inputs = 0
         self.refused_inputs = 0
@@ -150,7 +158,13 @@ class PlantStepper:
         return cls(config.build_model(), x0=config.x0, W=config.W, seed=config.seed,
                    dt=config.dt, divergence_bound=config.divergence_bound,
                    on_divergence=config.on_divergence, input_bound=config.input_bound,
-                   max_steps=config.max_steps, u_min=config.u_min, u_max=config.u_max)
+                   max_steps=config.max_steps, u_min=config.u_min, u_max=config.u_max,
+                   x_eq=config.x_eq, u_eq=config.u_eq)
+
+    @property
+    def published_state(self):
+        """Return the state the plant publishes: ``x_eq + xi``."""
+        return self.x_eq + self.x
 
     # -- stamps -------------------------------------------------------------------------
 
@@ -270,7 +284,7 @@ class PlantStepper:
         if self._noise_sqrt is not None:
             w = self._noise_sqrt @ self.rng.standard_normal(self.n_x)
         with np.errstate(over='ignore', invalid='ignore'):
-            x_next = self.model.step(self.x, u, w)
+            x_next = self.model.step(self.x, u - self.u_eq, w)
         self.k += 1
         size = self._abs_max(x_next)
         if size > self.max_abs_x:
@@ -296,7 +310,7 @@ class PlantStepper:
         Restart from ``x0`` two steps on (``k`` continues; ``k + 1`` is skipped).
 
         Clears the divergence flag, the halt, ``max_abs_x`` and the held input (back to
-        zero); the run-long counters stay. The new step number is ``k``.
+        ``u_eq``); the run-long counters stay. The new step number is ``k``.
         """
         self.k += 2
         self._restart()
@@ -307,7 +321,7 @@ class PlantStepper:
 
     def _restart(self):
         self.x = self.x0.copy()
-        self.held_input = np.zeros(self.n_u)
+        self.held_input = self.u_eq.copy()
         self._fresh_input = None
         self.applied_input = None  # no transition led to x0
 

@@ -216,3 +216,22 @@ def test_actuator_limits_clip_the_applied_input_and_count_it():
         PlantStepper(model, u_min=[1.0], u_max=[0.0])
     with pytest.raises(ValueError, match='u_min: expected 1 values'):
         PlantStepper(model, u_min=[1.0, 2.0])
+
+
+def test_operating_point_offsets_the_published_state_and_the_input():
+    from dc_plant.model.models import make_model
+    from dc_plant.stepper import PlantStepper
+    model = make_model('linear', A=[[0.5, 0.0], [0.0, 0.5]], B=[[1.0], [0.0]],
+                       W=np.zeros((2, 2)))
+    stepper = PlantStepper(model, x0=[0.0, 0.0], W=np.zeros((2, 2)), x_eq=[2.0, -1.0],
+                           u_eq=[0.5])
+    assert stepper.published_state.tolist() == [2.0, -1.0]
+    assert stepper.held_input.tolist() == [0.5]  # holding the operating point
+    assert stepper.offer_input([1.5], 0)[0]
+    assert stepper.step()
+    # xi+ = A xi + B (u - u_eq) = (1, 0); published x_eq + xi; applied the u sent.
+    assert stepper.x.tolist() == [1.0, 0.0]
+    assert stepper.published_state.tolist() == [3.0, -1.0]
+    assert stepper.applied_input.tolist() == [1.5]
+    assert stepper.step()  # no fresh input: the held one (1.5)
+    assert stepper.x.tolist() == [1.5, 0.0]

@@ -188,9 +188,9 @@ class AcceptanceResult:
                 'elapsed_s': float(self.elapsed_s)}
 
 
-def rollout_costs(model, K, x0s, horizon, seed, bound, limits=None):
+def rollout_costs(model, K, x0s, horizon, seed, bound, limits=None, offset=None):
     """
-    Simulate ``len(x0s)`` rollouts of ``model`` under ``K`` from ``x0s``.
+    Simulate ``len(x0s)`` rollouts of ``model`` under ``u = K x (+ offset) + v`` from ``x0s``.
 
     The generator is ``default_rng(seed)`` afresh, so two gains given the same ``seed`` see the
     same noise sequence (common random numbers).
@@ -205,7 +205,7 @@ def rollout_costs(model, K, x0s, horizon, seed, bound, limits=None):
 
     """
     run = simulate_closed_loop(model, K, horizon, np.random.default_rng(seed), x0=x0s,
-                               trials=len(x0s), bound=bound, limits=limits)
+                               trials=len(x0s), bound=bound, limits=limits, offset=offset)
     return run.stable, run.cost, run.saturated
 
 
@@ -237,6 +237,11 @@ def _starts(model, states, config, seed, stream=_COMPARE_STREAM):
     return x0s, int(rng.integers(0, 2 ** 63 - 1))
 
 
+def paired_starts(model, states, config, seed):
+    """Return the comparison rollouts' initial states and noise seed (common to both gains)."""
+    return _starts(model, states, config, seed)
+
+
 def _describe_starts(states, config):
     """Return where the rollouts start, in words."""
     recent = np.asarray(states, dtype=float)[-config.starts:]
@@ -245,7 +250,7 @@ def _describe_starts(states, config):
     return 'states drawn from the newest %d recorded' % len(recent)
 
 
-def validate_gain(model, K, states, config, seed):
+def validate_gain(model, K, states, config, seed, offset=None):
     """
     Validate a fixed gain on fresh rollouts of ``model``: the :class:`Validation`.
 
@@ -256,7 +261,8 @@ def validate_gain(model, K, states, config, seed):
     x0s, noise_seed = _starts(model, states, config, seed, stream=_VALIDATE_STREAM)
     limits = config.limits(model.n_u)
     stable, _, saturated = rollout_costs(model, np.asarray(K, dtype=float), x0s,
-                                         config.horizon, noise_seed, config.bound, limits)
+                                         config.horizon, noise_seed, config.bound, limits,
+                                         offset)
     return Validation(rollouts=config.rollouts, horizon=config.horizon,
                       diverged=int(np.sum(~stable)), confidence=config.confidence,
                       model='%s model with its W and V noise%s'

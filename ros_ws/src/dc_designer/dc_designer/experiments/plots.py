@@ -286,3 +286,39 @@ def plot_supervisor_trace(path, trace):
     figure.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     figure.savefig(path, dpi=110)
+
+
+def plot_affine(path, report, gamma):
+    """
+    Write each design's linear cost against its two-stage cost (the ``affine`` study).
+
+    One pair of markers per design joined by a line, and the yardstick gain's and the best
+    affine policy's costs as horizontal lines when the report has them.
+    """
+    rows = [row for row in report['rows'] if 'linear' in row]
+    figure = Figure(figsize=(6.4, 4.2))
+    axis = figure.subplots()
+    linear = [row['linear']['median_cost'] for row in rows]
+    affine = [row['affine']['median_cost'] for row in rows]
+    for index, (a, b) in enumerate(zip(linear, affine)):
+        axis.plot([index, index], [a, b], color='0.7', lw=1)
+    axis.scatter(range(len(rows)), linear, marker='o', label='linear design (K, 0)')
+    axis.scatter(range(len(rows)), affine, marker='v',
+                 label='two-stage (K, u_bar); u_bar = 0 where not applied')
+    yardstick = report.get('yardstick')
+    if yardstick:
+        axis.axhline(yardstick['linear_median_cost'], ls='--', color='k', lw=1,
+                     label='best linear gain %.3f' % yardstick['linear_median_cost'])
+        axis.axhline(yardstick['best_affine']['median_cost'], ls=':', color='k', lw=1,
+                     label='best affine policy %.3f' % yardstick['best_affine']['median_cost'])
+    finite = [value for value in linear + affine if np.isfinite(value)]
+    if finite:
+        axis.set_ylim(*_window(finite, margin=0.1))
+    axis.set_xlabel('design (grid trial); unstable designs off the chart')
+    axis.set_ylabel('median cost, %d trials x %d steps' % (report['trials'], report['steps']))
+    axis.set_title('%s: two-stage u_bar after the DC gain (gamma %g)'
+                   % (report['model'], gamma))
+    axis.legend(fontsize=7)
+    figure.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    figure.savefig(path, dpi=120)

@@ -280,8 +280,8 @@ class LoopObserver(BackgroundNode):
         with self._lock:
             return list(self._supervisor_events)
 
-    def publish_gain(self, K, readers=1, timeout_s=10.0):
-        """Publish ``K`` on ``/dc/gain`` once ``readers`` subscriptions matched (a test push)."""
+    def publish_gain(self, K, readers=1, timeout_s=10.0, offset=None):
+        """Publish ``K`` (and ``u_bar``) on ``/dc/gain`` once ``readers`` matched (a test push)."""
         if self._gain_publisher is None:
             self._gain_publisher = self.node.create_publisher(Float64MultiArray, GAIN_TOPIC,
                                                               GAIN_QOS)
@@ -292,7 +292,7 @@ class LoopObserver(BackgroundNode):
                     GAIN_TOPIC, self._gain_publisher.get_subscription_count(), readers,
                     timeout_s))
             time.sleep(0.01)
-        self._gain_publisher.publish(gain_message(K))
+        self._gain_publisher.publish(gain_message(K, offset))
 
     def proposal(self):
         """Return the newest record seen on ``/dc_designer/proposal`` (``None``: none yet)."""

@@ -386,16 +386,29 @@ class DesignerNode(Node):
             self.redesign(trigger='timer')
 
     def _solve(self, snapshot, settings, pairs_under_gain=None):
-        """Run the redesign step in the solver process; return ``(body, K or None)``."""
-        request = RedesignRequest(X=snapshot.X, U=snapshot.U, X_next=snapshot.X_next,
+        """
+        Run the redesign step in the solver process; return ``(body, K or None, u_bar)``.
+
+        The data go to the design centred on the operating point (``x - x_eq``,
+        ``u - u_eq``): the gain acts on the deviations, as the controller applies it.
+        """
+        try:
+            x_eq, u_eq = settings.operating_point(snapshot.X.shape[1], snapshot.U.shape[1])
+        except ParameterError as error:
+            return failed_design(settings.config, 'bad_input', str(error),
+                                 n_samples=len(snapshot.X)).to_json_dict(), None, None
+        request = RedesignRequest(X=snapshot.X - x_eq, U=snapshot.U - u_eq,
+                                  X_next=None if snapshot.X_next is None else
+                                  snapshot.X_next - x_eq,
                                   model=settings.model,
                                   config=settings.config, accept=settings.accept,
                                   limits=settings.limits,
                                   pairs_under_gain=pairs_under_gain, seed=self.iteration,
-                                  publish_unproven=settings.publish_unproven)
+                                  publish_unproven=settings.publish_unproven,
+                                  offset=settings.offset)
         try:
             reply = self._pool.submit(redesign_reply, request).result()
-            return reply.body, reply.K
+            return reply.body, reply.K, reply.offset
         except BrokenProcessPool as error:
             reason = 'the solver process died (%s); a new one is started' % (error,)
             self._pool.shutdown(wait=False, cancel_futures=True)
@@ -404,7 +417,7 @@ class DesignerNode(Node):
         except Exception as error:  # noqa: B902 -- any failure in the worker is reported
             reason = 'the design raised %s: %s' % (type(error).__name__, error)
         return failed_design(settings.config, 'solver_error', reason,
-                             n_samples=len(snapshot.X)).to_json_dict(), None
+                             n_samples=len(snapshot.X)).to_json_dict(), None, None
 
     def redesign(self, trigger='call'):
         """
@@ -438,7 +451,7 @@ class DesignerNode(Node):
         snapshot = self.recorder.snapshot()
         samples = self.recorder.samples
         n = snapshot.X.shape[0]
-        K = None
+        K = offset = None
         if n < settings.min_samples:
             result = failed_design(settings.config, 'bad_input', 'only %d recorded pairs; '
                                    'min_samples is %d' % (n, settings.min_samples),
@@ -446,7 +459,7 @@ class DesignerNode(Node):
         else:
             under_gain = None if self._published_at is None else \
                 samples - self._published_at
-            result, K = self._solve(snapshot, settings, under_gain)
+            result, K, offset = self._solve(snapshot, settings, under_gain)
         publishable = bool(K is not None
                            and np.shape(K) == (self.recorder.n_u, self.recorder.n_x)
                            and np.all(np.isfinite(K)) and not self._closing)
@@ -470,17 +483,19 @@ class DesignerNode(Node):
             self.get_logger().error('cannot write the results of redesign %d to %s: %s'
                                     % (iteration, self.output_dir, error))
         if publish:
-            self.gain_publisher.publish(gain_message(K))
+            self.gain_publisher.publish(gain_message(K, offset))
             self.published_gains += 1
             self._published_at = self.recorder.samples
         if propose:
-            self._propose(iteration, K, body)
+            self._propose(iteration, K, body, offset)
         self.last_result = body
         accept = body.get('accept')
         self.get_logger().info(
-            'redesign %d (%s): samples %d (used %d), status %s, K %s, basis %s: %s, %.0f ms%s%s'
+            'redesign %d (%s): samples %d (used %d), status %s, K %s%s, basis %s: %s, %.0f ms%s%s'
             % (iteration, trigger, samples, n, body['status'],
                np.array2string(np.asarray(K), precision=4) if publish else 'none',
+               '' if offset is None or not publish else ', u_bar %s'
+               % np.array2string(np.asarray(offset), precision=4),
                body.get('publish_basis', 'none'), publish_statement(body),
                1000 * (time.perf_counter() - started),
                '' if body.get('reason') is None else ', reason: %s' % body['reason'],
@@ -496,11 +511,12 @@ class DesignerNode(Node):
 
     # -- operator approval ----------------------------------------------------------------
 
-    def _propose(self, iteration, K, body):
-        """Make ``K`` the pending proposal and show it on ``~/proposal``."""
+    def _propose(self, iteration, K, body, offset=None):
+        """Make ``K`` (and ``u_bar``) the pending proposal and show it on ``~/proposal``."""
         validation = body.get('publish_validation') or {}
         record = {'proposal': iteration, 'status': 'pending',
                   'K': np.asarray(K, dtype=float).tolist(),
+                  'u_bar': None if offset is None else np.asarray(offset, float).tolist(),
                   'publish_basis': body.get('publish_basis', 'none'),
                   'statement': publish_statement(body),
                   'certified_scope': body.get('certified_scope', 'none'),
@@ -537,7 +553,7 @@ class DesignerNode(Node):
             samples = self.recorder.samples
             with self._persist_lock:
                 self._note_gain(K, record['publish_basis'], samples)
-            self.gain_publisher.publish(gain_message(K))
+            self.gain_publisher.publish(gain_message(K, record['u_bar']))
             self.published_gains += 1
             self._published_at = self.recorder.samples
             self._proposal = None

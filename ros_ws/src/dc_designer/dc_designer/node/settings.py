@@ -14,9 +14,11 @@ import os
 from typing import Optional
 
 from dc_common.parameters import (check_values, choice, flag, floats, integer,
-                                  limits_parameters, number, ParameterError, text)
+                                  limits_parameters, number, operating_point,
+                                  operating_point_parameters, ParameterError, text)
 from dc_common.validation import check_psd
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
+from dc_designer.core.affine import OFFSET_MODES
 from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.sdp.spec import FORMULATIONS
@@ -24,6 +26,7 @@ from dc_designer.recording.provenance import identity, learned_identity, RESUME_
 from dc_designer.recording.recorder import DEFAULT_BOUND, DEFAULT_STEP_TOLERANCE
 from dc_plant.config import model_parameters, user_model
 from dc_plant.model.models import make_model, parse_model_params
+import numpy as np
 
 STATE_EFFORT_MODES = ('applied', 'ignore')
 PUBLISH_MODES = ('auto', 'approve')
@@ -90,7 +93,11 @@ DESIGNER_PARAMETERS = model_parameters('plant model whose Jacobians are the cand
     choice('publish', 'auto', "'auto': a gain the rule allows goes to /dc/gain at once; "
            "'approve': it is proposed on ~/proposal and published only by a ~/approve call",
            PUBLISH_MODES),
-)
+    choice('offset', 'zero', 'zero: the policy u = K x + v; two_stage: after the gain, the '
+           'second stage of the Remark of the paper, u_bar (u = K x + u_bar + v), kept only '
+           'when paired model rollouts find it cheaper (docs/numerics.md section 14)',
+           OFFSET_MODES),
+) + operating_point_parameters()
 WEIGHTS = (('Q', False), ('R', True), ('V', True), ('W', False))
 
 
@@ -122,6 +129,13 @@ class DesignerSettings:
     state_effort: str = 'applied'
     step_tolerance: float = DEFAULT_STEP_TOLERANCE
     warnings: tuple = field(default_factory=tuple)
+    offset: str = 'zero'
+    x_eq: np.ndarray = field(default_factory=lambda: np.empty(0))
+    u_eq: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+    def operating_point(self, n_x, n_u):
+        """Return the checked ``(x_eq, u_eq)`` for data of sizes ``n_x``, ``n_u``."""
+        return operating_point(self.x_eq, self.u_eq, n_x, n_u)
 
     def describe(self):
         """Return the design settings as ``name=value`` text for the start-up log."""
@@ -154,7 +168,8 @@ class DesignerSettings:
                 'max_divergence': config.max_divergence,
                 'publish_unproven': self.publish_unproven, 'publish': self.publish,
                 'u_min': list(self.limits[0]), 'u_max': list(self.limits[1]),
-                'resume': self.resume,
+                'resume': self.resume, 'offset': self.offset,
+                'x_eq': [float(v) for v in self.x_eq], 'u_eq': [float(v) for v in self.u_eq],
                 'state_effort': self.state_effort, 'step_tolerance': self.step_tolerance}
 
 
@@ -264,7 +279,10 @@ def designer_settings(values):
     if p['accept'] == 'simulate':
         accept = (p['accept_rollouts'], p['accept_horizon'])
         AcceptanceConfig(rollouts=accept[0], horizon=accept[1])
+    if model is not None:
+        operating_point(p['x_eq'], p['u_eq'], model.n_x, model.n_u)
     return DesignerSettings(
+        offset=p['offset'], x_eq=p['x_eq'], u_eq=p['u_eq'],
         model_name=p['model'], model=model, model_params=p['model_params'], config=config,
         window=p['window'],
         min_samples=p['min_samples'], output_dir=_output_dir(p['output_dir']),

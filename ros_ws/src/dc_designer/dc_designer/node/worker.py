@@ -16,6 +16,9 @@ import os
 from typing import Optional
 
 from dc_common.affinity import pin_process
+from dc_designer.core.acceptance import AcceptanceConfig
+from dc_designer.core.affine import offset_for_design
+from dc_designer.core.design import learned_model_for
 from dc_designer.core.redesign import designer_acceptance, FittedGain, redesign_step
 from dc_designer.experiments.parallel import spawn_pool
 import numpy as np
@@ -47,6 +50,9 @@ class RedesignRequest:
         passes the redesign's iteration number).
     publish_unproven : bool
         Publish a gain with no certificate and no passing validation too.
+    offset : {'zero', 'two_stage'}
+        ``'two_stage'``: after a gain to publish, stage two's ``u_bar``
+        (:mod:`dc_designer.core.affine`).
 
     """
 
@@ -60,6 +66,7 @@ class RedesignRequest:
     pairs_under_gain: Optional[int] = None
     seed: int = 0
     publish_unproven: bool = False
+    offset: str = 'zero'
 
 
 @dataclass(frozen=True)
@@ -70,10 +77,13 @@ class RedesignReply:
     ``K`` is the gain to publish (``None``: none), by the rule of
     :func:`~dc_designer.core.redesign.publish_decision`; ``body['publish_basis']`` says on
     what basis (``'certificate'``, ``'validation'``, ``'user_override'``) or ``'none'``.
+    ``offset`` is the affine policy's ``u_bar`` stage two kept (``None``: a linear policy);
+    ``body['offset']`` its record.
     """
 
     body: dict
     K: Optional[np.ndarray] = None
+    offset: Optional[np.ndarray] = None
 
 
 def _init_solver(cpus):
@@ -111,7 +121,28 @@ def redesign(request):
 
 
 def redesign_reply(request):
-    """Run :func:`redesign`; return its :class:`RedesignReply`."""
+    """Run :func:`redesign` (and stage two, if asked); return its :class:`RedesignReply`."""
     outcome = redesign(request)
-    return RedesignReply(body=outcome.to_json_dict(request.publish_unproven),
-                         K=outcome.published_gain(request.publish_unproven))
+    body = outcome.to_json_dict(request.publish_unproven)
+    K = outcome.published_gain(request.publish_unproven)
+    offset = None
+    if request.offset == 'two_stage' and K is not None:
+        design = offset_design(request, outcome, K)
+        body['offset'] = design.to_json_dict()
+        if design.applied:
+            offset = design.u_bar
+    return RedesignReply(body=body, K=K, offset=offset)
+
+
+def offset_design(request, outcome, K):
+    """Run stage two for the gain to publish, on the design's model (learned: refitted)."""
+    config = replace(request.config, seed=int(request.seed))
+    model = request.model
+    if config.vertices == 'learned':
+        model = learned_model_for(request.X, request.U, request.X_next, config)
+    acceptance = AcceptanceConfig(u_min=tuple(request.limits[0]),
+                                  u_max=tuple(request.limits[1])) \
+        if request.accept is None else \
+        designer_acceptance(*request.accept, limits=request.limits).config
+    return offset_for_design(model, K, outcome.design, request.X, request.U, config,
+                             acceptance, seed=int(request.seed))

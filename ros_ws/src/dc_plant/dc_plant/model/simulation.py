@@ -2,7 +2,8 @@
 Vectorised closed-loop simulation for Monte Carlo experiments (no rclpy).
 
 Runs ``T`` independent trials of ``x_{k+1} = f(x_k, u_k) + w_k`` with
-``u_k = K x_k + v_k`` at once, each trial with its own gain if wanted.
+``u_k = K x_k + u_bar + v_k`` at once (``u_bar = 0``: a linear policy), each trial with its
+own gain if wanted.
 """
 
 from dataclasses import dataclass
@@ -41,9 +42,9 @@ class ClosedLoopRun:
 
 
 def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None, Q=None,
-                         R=None, bound=100.0, limits=None):
+                         R=None, bound=100.0, limits=None, offset=None):
     """
-    Simulate ``trials`` closed loops of ``model`` under ``u = K x + v``.
+    Simulate ``trials`` closed loops of ``model`` under ``u = K x + u_bar + v``.
 
     Parameters
     ----------
@@ -67,7 +68,9 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
     limits : tuple of ndarray, optional
         Actuator limits ``(low, high)``, each ``(n_u,)``
         (:func:`dc_common.validation.input_limits`): the applied input is
-        ``clip(K x + v, low, high)``, and ``U`` and the cost hold the applied input.
+        ``clip(K x + u_bar + v, low, high)``, and ``U`` and the cost hold the applied input.
+    offset : array_like, shape (n_u,) or (trials, n_u), optional
+        The policy's constant input ``u_bar`` (an affine policy); default zero.
 
     """
     n_x, n_u = model.n_x, model.n_u
@@ -77,6 +80,14 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
     if K.shape != (trials, n_u, n_x):
         raise ValueError('K: expected shape (%d, %d) or (%d, %d, %d) but found %s'
                          % (n_u, n_x, trials, n_u, n_x, K.shape))
+    if offset is None:
+        offset = np.zeros((trials, n_u))
+    else:
+        offset = np.asarray(offset, dtype=float)
+        if offset.shape not in ((n_u,), (trials, n_u)):
+            raise ValueError('offset: expected shape (%d,) or (%d, %d) but found %s'
+                             % (n_u, trials, n_u, offset.shape))
+        offset = np.broadcast_to(offset, (trials, n_u))
     V = model.V if V is None else np.asarray(V, dtype=float)
     W = model.W if W is None else np.asarray(W, dtype=float)
     Q = model.Q if Q is None else np.asarray(Q, dtype=float)
@@ -100,7 +111,7 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
     for k in range(steps):
         v = rng.standard_normal((trials, n_u)) @ chol_v.T
         w = rng.standard_normal((trials, n_x)) @ chol_w.T
-        u = np.einsum('tij,tj->ti', K, x) + v
+        u = np.einsum('tij,tj->ti', K, x) + offset + v
         if limits is not None:
             applied = np.clip(u, limits[0], limits[1])
             clipped += alive & np.any(applied != u, axis=1)
