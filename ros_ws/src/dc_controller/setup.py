@@ -24,6 +24,7 @@ setup(
     entry_points={
         'console_scripts': [
             'controller = dc_controller.controller_node:main',
+            'controller_lifecycle = dc_controller.controller_lifecycle_node:main',
             'bridge = dc_controller.bridge_node:main',
         ],
     },

@@ -29,6 +29,7 @@ setup(
     entry_points={
         'console_scripts': [
             'designer = dc_designer.node.designer_node:main',
+            'designer_lifecycle = dc_designer.node.designer_lifecycle_node:main',
             'design = dc_designer.experiments.design_cli:main',
             'reproduce = dc_designer.experiments.reproduce:main',
             'iterate = dc_designer.experiments.iterate:main',

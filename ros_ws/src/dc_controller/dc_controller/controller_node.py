@@ -22,6 +22,8 @@ of it passes (the old values stay). A gain accepted from ``/dc/gain`` is written
 ``K``, so reading ``K`` shows the gain in force.
 
 All the logic is in :mod:`dc_controller.gain`; this file converts messages and parameters.
+The managed variant (:mod:`dc_controller.controller_lifecycle_node`) builds the same node
+in its ``configure`` transition and answers states only while active.
 """
 
 import json
@@ -47,6 +49,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
+
+# Why a managed controller that is not active refuses a gain (it holds the one in force).
+INACTIVE_REFUSAL = 'the controller is not active: the gain in force is held'
 
 
 class ControllerNode(Node):
@@ -75,6 +80,11 @@ class ControllerNode(Node):
         except ParameterError:
             self.destroy_node()
             raise
+        self.active = True
+        self._setup(config)
+
+    def _setup(self, config):
+        """Build the gain state, the supervisor and the node's I/O from a checked ``config``."""
         self.n_x, self.n_u = config.n_x, config.n_u
         self.gain_state = GainState(config.K, self.n_x, self.n_u, config.gain_bound)
         self.noise = ExplorationNoise(config.V, self.n_u, config.seed)
@@ -104,9 +114,12 @@ class ControllerNode(Node):
         self._input_pub = self.create_publisher(JointState, INPUT_TOPIC, LOOP_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                                       DIAGNOSTICS_DEPTH)
-        self.create_subscription(JointState, STATE_TOPIC, self._on_state, LOOP_QOS)
-        self.create_subscription(Float64MultiArray, GAIN_TOPIC, self._on_gain, GAIN_QOS)
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self._io = [self._supervisor_pub, self._input_pub, self._diagnostics_pub,
+                    self.create_subscription(JointState, STATE_TOPIC, self._on_state,
+                                             LOOP_QOS),
+                    self.create_subscription(Float64MultiArray, GAIN_TOPIC, self._on_gain,
+                                             GAIN_QOS),
+                    self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)]
         self.get_logger().info(
             'controller ready: n_x=%d n_u=%d K=%s V=%s seed=%d gain_bound=%g state_bound=%g'
             % (self.n_x, self.n_u, self.gain_state.gain.tolist(),
@@ -128,6 +141,10 @@ class ControllerNode(Node):
                 checked = {name: check_runtime(name, value, self.n_u)
                            for name, value in changes.items()}
                 gain_bound = checked.get('gain_bound')
+                if 'K' in checked and not self.active:
+                    self.gain_state.refuse(INACTIVE_REFUSAL)
+                    return self._refuse_parameters(ParameterError('K', INACTIVE_REFUSAL),
+                                                   count_gain=False)
                 if 'K' in checked:
                     taken, reason = self.gain_state.offer(checked['K'], 'parameter', gain_bound)
                     if not taken:
@@ -175,6 +192,10 @@ class ControllerNode(Node):
         """Offer a gain from ``/dc/gain``; if accepted, write it back to parameter ``K``."""
         data, dims, data_offset = message_fields(msg)
         with self._apply_lock:
+            if not self.active:
+                self.gain_state.refuse(INACTIVE_REFUSAL)
+                self.get_logger().warn('refused gain from /dc/gain: %s' % INACTIVE_REFUSAL)
+                return
             taken, reason = self.gain_state.offer_multiarray(data, dims, data_offset, 'topic')
             if not taken:
                 self.get_logger().warn('refused gain from /dc/gain: %s' % reason)
@@ -219,6 +240,8 @@ class ControllerNode(Node):
 
     def _on_state(self, msg):
         """Answer a state with ``u = u_eq + K (x - x_eq) + u_bar + v``, or count a refusal."""
+        if not self.active:
+            return  # a managed controller, not active: no input
         try:
             state = check_state(msg.position, self.n_x, self.state_bound)
         except StateError as error:
@@ -263,7 +286,8 @@ class ControllerNode(Node):
         new_reverts = refusals[2] - self._reported_refusals[2]
         self._reported_refusals = refusals
         status = DiagnosticStatus(name=self.get_name(), hardware_id=CONTROLLER_NODE)
-        status.message = 'gain version %d from %s' % (record.version, record.source)
+        status.message = 'gain version %d from %s%s' % (
+            record.version, record.source, '' if self.active else ' (inactive: held)')
         status.level = DiagnosticStatus.OK
         if new_gains or new_states:
             status.level = DiagnosticStatus.WARN

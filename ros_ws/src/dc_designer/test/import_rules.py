@@ -18,7 +18,8 @@ import re
 import sys
 
 # ROS message and interface packages (imported as e.g. ``sensor_msgs.msg``).
-ROS_INTERFACES = ('std_msgs', 'sensor_msgs', 'diagnostic_msgs', 'std_srvs', 'rcl_interfaces')
+ROS_INTERFACES = ('std_msgs', 'sensor_msgs', 'diagnostic_msgs', 'std_srvs', 'rcl_interfaces',
+                  'lifecycle_msgs')
 ROS_CLIENT = ('rclpy',) + ROS_INTERFACES
 # What the design core must never import: plotting, files, processes, threads, ROS.
 CORE_FORBIDDEN = ('matplotlib', 'os', 'sys', 'io', 'pathlib', 'shutil', 'tempfile', 'glob',

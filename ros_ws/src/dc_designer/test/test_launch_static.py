@@ -265,3 +265,33 @@ def test_the_robot_template_is_declared_and_accepted(node_name, tmp_path, monkey
         if node is not None:
             node.destroy_node()
         rclpy.shutdown(context=context)
+
+
+def test_lifecycle_launch_brings_the_managed_nodes_up_in_order():
+    path = os.path.join(PACKAGE_DIR, 'launch', 'lifecycle.launch.py')
+    tree = ast.parse(open(path).read(), path)
+    calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)]
+    managed = {}
+    for call in calls:
+        if call_name(call) == 'LifecycleNode':
+            args = keywords(call)
+            assert args['executable'] in entry_points(args['package']), args
+            managed[args['name']] = (args['package'], args['executable'])
+    assert managed == {'dc_controller': ('dc_controller', 'controller_lifecycle'),
+                       'dc_designer': ('dc_designer', 'designer_lifecycle')}
+    plain = [keywords(call) for call in calls if call_name(call) == 'Node']
+    assert [(args['package'], args['executable']) for args in plain] == [('dc_plant', 'plant')]
+    # The chain: configure controller; on its configure configure the designer; on the
+    # designer's activate the controller; on the controller's activate the designer.
+    chain = [tuple(ast.unparse(arg) for arg in call.args[:3]) + (ast.unparse(call.args[3]),)
+             for call in calls if call_name(call) == '_after']
+    assert chain == [
+        ('controller', "'configuring'", "'inactive'",
+         '_change(designer, Transition.TRANSITION_CONFIGURE)'),
+        ('designer', "'configuring'", "'inactive'",
+         '_change(controller, Transition.TRANSITION_ACTIVATE)'),
+        ('controller', "'activating'", "'active'",
+         '_change(designer, Transition.TRANSITION_ACTIVATE)')]
+    environment = [call for call in calls if call_name(call) == 'SetEnvironmentVariable']
+    assert [ast.literal_eval(call.args[0]) for call in environment] == \
+        ['ROS_AUTOMATIC_DISCOVERY_RANGE']

@@ -30,6 +30,11 @@ NODES = {
     'controller': ('dc_controller', 'controller', CONTROLLER_NODE),
     'designer': ('dc_designer', 'designer', DESIGNER_NODE),
 }
+# The managed (lifecycle) variants: the same nodes, brought up by transitions.
+MANAGED_NODES = {
+    'controller_lifecycle': ('dc_controller', 'controller_lifecycle', CONTROLLER_NODE),
+    'designer_lifecycle': ('dc_designer', 'designer_lifecycle', DESIGNER_NODE),
+}
 PACKAGES = ('dc_common', 'dc_plant', 'dc_controller', 'dc_designer')
 # After the designer and the controller are up, the time the controller-designer match
 # needs, which the graph cannot show, before the plant starts stepping.
@@ -66,7 +71,7 @@ def find_install_root(env=None):
 
 def executable_path(role, install_root):
     """
-    Return the installed executable of a node role (``plant``, ``controller``, ``designer``).
+    Return the installed executable of a node role (:data:`NODES`, :data:`MANAGED_NODES`).
 
     Raises
     ------
@@ -74,7 +79,7 @@ def executable_path(role, install_root):
         The executable is not installed.
 
     """
-    package, executable, _ = NODES[role]
+    package, executable, _ = NODES[role] if role in NODES else MANAGED_NODES[role]
     path = os.path.join(install_root, package, 'lib', package, executable)
     if not os.path.isfile(path):
         raise FileNotFoundError('%s is not installed at %s; run `make build`' % (role, path))
@@ -246,7 +251,7 @@ def start_node(role, params, env, log_dir, install_root, python=None):
         The started process.
 
     """
-    node_name = NODES[role][2]
+    node_name = (NODES[role] if role in NODES else MANAGED_NODES[role])[2]
     os.makedirs(log_dir, exist_ok=True)
     params_path = os.path.join(log_dir, '%s.yaml' % role)
     with open(params_path, 'w') as handle:

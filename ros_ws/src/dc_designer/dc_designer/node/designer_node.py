@@ -70,6 +70,10 @@ AUTO_TICK_S = 0.1
 _READ_ONLY = tuple(spec.name for spec in DESIGNER_PARAMETERS if spec.read_only)
 
 
+# Why a managed designer that is not active publishes nothing (it records and designs).
+INACTIVE_NOTE = 'the designer is not active (lifecycle): nothing is published'
+
+
 def _existing_iterations(output_dir):
     numbers = [int(match.group(1)) for match in
                (re.fullmatch(r'design_(\d+)\.json', name) for name in os.listdir(output_dir))
@@ -112,6 +116,7 @@ class DesignerNode(Node):
                             for spec in DESIGNER_PARAMETERS}
             for warning in self._settings.warnings:
                 self.get_logger().warning(warning)
+            self.active = True
             self._setup()
         except BaseException:
             self.destroy_node()
@@ -173,9 +178,10 @@ class DesignerNode(Node):
 
         # Global arguments (a launch file's __node:= remap, -p overrides) are for the main
         # node only: the helper keeps its own name and has no parameters.
-        self.service_node = Node(DESIGNER_SERVICE_NODE, namespace=self.get_namespace(),
-                                 context=self.context, use_global_arguments=False,
-                                 start_parameter_services=False)
+        if self.service_node is None:
+            self.service_node = Node(DESIGNER_SERVICE_NODE, namespace=self.get_namespace(),
+                                     context=self.context, use_global_arguments=False,
+                                     start_parameter_services=False)
         self.redesign_service = self.service_node.create_service(
             Trigger, self.get_name() + REDESIGN_SERVICE_SUFFIX, self._on_redesign)
         self.export_bag_service = self.service_node.create_service(
@@ -381,6 +387,8 @@ class DesignerNode(Node):
         return response
 
     def _on_auto_tick(self):
+        if not self.active:
+            return
         period = self.settings.auto_redesign_period_s
         if period > 0 and time.monotonic() - self._last_redesign_end >= period:
             self.redesign(trigger='timer')
@@ -462,7 +470,7 @@ class DesignerNode(Node):
             result, K, offset = self._solve(snapshot, settings, under_gain)
         publishable = bool(K is not None
                            and np.shape(K) == (self.recorder.n_u, self.recorder.n_x)
-                           and np.all(np.isfinite(K)) and not self._closing)
+                           and np.all(np.isfinite(K)) and not self._closing and self.active)
         propose = publishable and settings.publish == 'approve'
         publish = publishable and not propose
         with self._persist_lock:
@@ -475,6 +483,8 @@ class DesignerNode(Node):
                                published=publish, trigger=trigger))
         if propose:
             body.update(proposed=True, proposal=iteration)
+        if K is not None and not self.active:
+            body['not_published'] = INACTIVE_NOTE
         try:
             self.persist()
             save_json(os.path.join(self.output_dir, 'design_%04d.json' % iteration), body)
@@ -547,6 +557,8 @@ class DesignerNode(Node):
         """
         with self._redesign_lock:
             record = self._proposal
+            if not self.active:
+                return {'approved': False, 'reason': INACTIVE_NOTE}
             if record is None:
                 return {'approved': False, 'reason': 'no pending proposal'}
             K = np.asarray(record['K'], dtype=float)
