@@ -24,13 +24,14 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
-  <!-- pip: cvxpy clarabel rosbags (no rosdep key installs the pinned versions; the README
+  <!-- pip: cvxpy clarabel rosbags distributed (no rosdep key installs the pinned versions; the README
        gives the pip command, requirements.txt the versions and hashes) -->
   <!-- pip test: mcap mcap_ros2 (the independent MCAP reader of the round-trip tests) -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-psutil</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

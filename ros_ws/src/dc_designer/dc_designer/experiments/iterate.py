@@ -47,7 +47,8 @@ from dc_designer.core.sdp.spec import FORMULATIONS
 from dc_designer.experiments.arguments import (add_model_arguments, integer,
                                                join_negative_lists, model_from_arguments,
                                                MODEL_LIST_OPTIONS, number, number_list)
-from dc_designer.experiments.parallel import report_progress, run_tasks
+from dc_designer.experiments.parallel import (report_progress, run_tasks, scheduler_address,
+                                              SCHEDULER_ENV, SchedulerError)
 from dc_designer.experiments.plots import plot_iterate
 from dc_designer.experiments.progress import Progress
 from dc_designer.recording.datafiles import save_json
@@ -330,7 +331,7 @@ def run_seed(settings, index):
                        diverged_block=diverged_block, designs=designs, design_times_s=times)
 
 
-def run_seeds(settings, workers=1, progress=None):
+def run_seeds(settings, workers=1, progress=None, scheduler=None):
     """
     Run every seed, in this process or in ``workers`` spawned processes.
 
@@ -341,7 +342,8 @@ def run_seeds(settings, workers=1, progress=None):
 
     """
     return run_tasks(run_seed, [(settings, index) for index in range(settings.seeds)],
-                     workers, progress)
+                     workers, progress, scheduler=scheduler,
+                     units=[settings.redesigns + 1] * settings.seeds)
 
 
 def _finite_or_none(value):
@@ -521,6 +523,9 @@ def build_parser():
                         help='base seed; seed i draws from SeedSequence([seed, i])')
     parser.add_argument('--workers', type=integer(1), default=1,
                         help='processes (spawn); the numbers do not depend on it')
+    parser.add_argument('--scheduler', default=None,
+                        help='a Dask scheduler, tcp://HOST:PORT (default $%s): run the seeds '
+                        'on its workers instead; the numbers do not change' % SCHEDULER_ENV)
     parser.add_argument('--accept', choices=ACCEPT_MODES, default='none',
                         help="'simulate': apply a design only through the designer node's "
                         'acceptance test on the model (default none)')
@@ -606,7 +611,11 @@ def main(argv=None):
                         enabled=not args.no_progress, width=24)
     started = time.perf_counter()
     try:
-        outcomes = run_seeds(settings, args.workers, progress)
+        outcomes = run_seeds(settings, args.workers, progress,
+                             scheduler_address(args.scheduler))
+    except SchedulerError as error:
+        print('iterate: %s' % error, file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print('interrupted', file=sys.stderr)
         return 130

@@ -1,10 +1,13 @@
 """
-Independent tasks in worker processes, with progress: the one process pool of the project.
+Independent tasks in worker processes, with progress: the one way the project runs them.
 
-:func:`run_tasks` runs ``function(*task)`` for every task, in this process (``workers=1``)
-or in spawned worker processes, and returns the results in task order; a task reports its
-progress with :func:`report_progress`, which reaches the caller's ``progress`` either way.
-Results depend only on the tasks (each seeds itself), never on the number of workers.
+:func:`run_tasks` runs ``function(*task)`` for every task, in this process (``workers=1``),
+in spawned worker processes, or on a Dask cluster (``scheduler='tcp://HOST:PORT'``, or the
+environment variable ``DC_DASK_SCHEDULER``), and returns the results in task order; a task
+reports its progress with :func:`report_progress`, which reaches the caller's ``progress``
+from this process and the local pool; on Dask the progress counts finished tasks (their
+``units``). Results depend only on the tasks (each seeds itself), never on the back end or
+the number of workers. Dask reschedules the tasks of a worker that died.
 
 Every worker process (:func:`spawn_pool`, also the designer node's solver process):
 
@@ -19,6 +22,7 @@ Every worker process (:func:`spawn_pool`, also the designer node's solver proces
 
 import concurrent.futures
 import contextlib
+import importlib
 import multiprocessing
 import os
 import queue
@@ -27,6 +31,9 @@ import threading
 import time
 
 POLL_S = 1.0
+SCHEDULER_ENV = 'DC_DASK_SCHEDULER'
+# How long a client waits for the scheduler before it says it cannot reach it.
+CONNECT_TIMEOUT_S = 10.0
 _DRAIN_S = 0.5
 _reporter = None
 
@@ -112,9 +119,19 @@ def _drain(report_queue, update):
             update(count)
 
 
-def run_tasks(function, tasks, workers=1, progress=None):
+class SchedulerError(RuntimeError):
+    """The Dask scheduler could not be reached; the message says where and what to check."""
+
+
+def scheduler_address(option=None):
+    """Return the Dask scheduler to use: ``option``, else ``$DC_DASK_SCHEDULER``, else None."""
+    return option or os.environ.get(SCHEDULER_ENV) or None
+
+
+def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=None,
+              connect_timeout_s=CONNECT_TIMEOUT_S):
     """
-    Return ``[function(*task) for task in tasks]``, run in ``workers`` processes.
+    Return ``[function(*task) for task in tasks]``, run in ``workers`` processes or on Dask.
 
     Parameters
     ----------
@@ -125,15 +142,31 @@ def run_tasks(function, tasks, workers=1, progress=None):
     workers : int
         1: in this process; more: spawned processes (:func:`spawn_pool`).
     progress : dc_designer.experiments.progress.Progress, optional
-        Receives what the tasks report with :func:`report_progress`.
+        Receives what the tasks report with :func:`report_progress` (on Dask: ``units``
+        of each finished task).
+    scheduler : str, optional
+        A Dask scheduler's address (``tcp://HOST:PORT``): the tasks run on its workers,
+        ``workers`` is not used.
+    units : list of int, optional
+        The progress units of each task on Dask (default 1 each).
+    connect_timeout_s : float
+        How long to wait for the scheduler.
 
     Raises
     ------
+    SchedulerError
+        The scheduler did not answer within ``connect_timeout_s``.
     Exception
         The first exception a task raised (the other tasks are cancelled).
 
     """
     global _reporter
+    if scheduler is not None:
+        # Loaded only for a cluster run: importing distributed costs half a second, which
+        # the designer node and its solver process (they use this module) need not pay.
+        cluster = importlib.import_module('dc_designer.experiments.cluster')
+        return cluster.run_on_dask(function, tasks, scheduler, progress, units,
+                                   connect_timeout_s)
     update = progress.update if progress else None
     if workers == 1:
         _reporter, previous = update, _reporter

@@ -28,7 +28,8 @@ import time
 from dc_designer.experiments import protocol as paper_protocol
 from dc_designer.experiments.arguments import (add_model_arguments, integer,
                                                model_from_arguments, number)
-from dc_designer.experiments.parallel import run_tasks
+from dc_designer.experiments.parallel import (run_tasks, scheduler_address, SCHEDULER_ENV,
+                                              SchedulerError)
 from dc_designer.experiments.plots import plot_figure1, plot_sweep
 from dc_designer.experiments.progress import Progress
 from dc_designer.experiments.protocol import (CONTROLLERS, DEPARTURES, MODES, PAPER_TABLE1,
@@ -63,6 +64,9 @@ def build_parser():
     parser.add_argument('--seed', type=integer(0), default=0)
     parser.add_argument('--workers', type=integer(1), default=1,
                         help='processes (spawn); the numbers do not depend on it')
+    parser.add_argument('--scheduler', default=None,
+                        help='a Dask scheduler, tcp://HOST:PORT (default $%s): run the trials '
+                        'on its workers instead; the numbers do not change' % SCHEDULER_ENV)
     parser.add_argument('--gamma', type=number(0.0), default=10.0,
                         help='DC regularisation weight (default 10)')
     parser.add_argument('--json', metavar='FILE', help='write the results as JSON')
@@ -137,9 +141,9 @@ def sweep_path(explicit, base):
     return root + '_sweep' + ext
 
 
-def run_trials(protocol, n_trials, workers, progress):
+def run_trials(protocol, n_trials, workers, progress, scheduler=None):
     """
-    Run the trials of ``protocol``, in this process or in ``workers`` spawned processes.
+    Run the trials of ``protocol`` here, in ``workers`` processes, or on a Dask ``scheduler``.
 
     Returns
     -------
@@ -149,7 +153,8 @@ def run_trials(protocol, n_trials, workers, progress):
     """
     chunks = paper_protocol.split_trials(n_trials, workers)
     results = run_tasks(paper_protocol.run_chunk, [(protocol, chunk) for chunk in chunks],
-                        workers, progress)
+                        workers, progress, scheduler=scheduler,
+                        units=[len(chunk) for chunk in chunks])
     return [outcome for chunk in results for outcome in chunk]
 
 
@@ -346,7 +351,11 @@ def main(argv=None):
                                                    path=path, vertices=args.vertices,
                                                    model_name=args.model,
                                                    model_params=model_params)
-        outcomes = run_trials(protocol, args.trials, workers, progress)
+        outcomes = run_trials(protocol, args.trials, workers, progress,
+                              scheduler_address(args.scheduler))
+    except SchedulerError as error:
+        print('\nreproduce: %s' % error, file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print('\nreproduce: interrupted', file=sys.stderr)
         return 130

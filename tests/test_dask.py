@@ -1,0 +1,134 @@
+"""
+``reproduce`` on a real Dask cluster: ``dask scheduler`` and two ``dask worker`` processes.
+
+Everything on 127.0.0.1 (the HTTP server of the scheduler, which runs its health and metrics
+routes even with ``--no-dashboard``, too: ``--dashboard-address 127.0.0.1:0``), one thread per
+worker, no nanny (a killed worker stays dead). The numbers must be the ones the same command
+computes in one process:
+
+* the trials sent to the cluster give the report of ``--workers 1``, field for field;
+* a worker SIGKILLed in the middle of a run loses and duplicates nothing: Dask reschedules
+  its tasks on the other worker and the report is again the undisturbed one;
+* every socket the cluster listens on is on 127.0.0.1;
+* an unreachable scheduler ends ``reproduce`` with status 1 and what to check, not a hang.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from dc_designer.harness.processes import find_install_root, loop_environment
+import distributed
+import psutil
+import pytest
+
+BIN = os.path.dirname(sys.executable)
+# What a report may differ in between back ends: the wall time and the worker count.
+RUN_FIELDS_IGNORED = ('elapsed_s', 'workers')
+
+
+def reproduce(env, *options, timeout=300):
+    """Run ``reproduce`` with ``options``; return the completed process."""
+    return subprocess.run([sys.executable, '-m', 'dc_designer.experiments.reproduce',
+                           '--no-progress'] + list(options), env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def report(path):
+    with open(path) as handle:
+        data = json.load(handle)
+    return {key: value for key, value in data.items() if key not in RUN_FIELDS_IGNORED}
+
+
+@pytest.fixture(scope='module')
+def cluster(tmp_path_factory):
+    directory = tmp_path_factory.mktemp('dask')
+    env = loop_environment(find_install_root())
+    env.update(OMP_NUM_THREADS='1', OPENBLAS_NUM_THREADS='1', MKL_NUM_THREADS='1')
+    scheduler_file = str(directory / 'scheduler.json')
+    processes = [subprocess.Popen(
+        [os.path.join(BIN, 'dask'), 'scheduler', '--host', '127.0.0.1', '--port', '0',
+         '--no-dashboard', '--dashboard-address', '127.0.0.1:0',
+         '--scheduler-file', scheduler_file],
+        env=env, stdout=subprocess.DEVNULL, stderr=open(directory / 'scheduler.log', 'w'))]
+    deadline = time.monotonic() + 60.0
+    while not os.path.exists(scheduler_file):
+        assert time.monotonic() < deadline, 'the scheduler wrote no scheduler file'
+        time.sleep(0.1)
+    time.sleep(0.5)  # the file is written before it is complete
+    with open(scheduler_file) as handle:
+        address = json.load(handle)['address']
+    for index in range(2):
+        processes.append(subprocess.Popen(
+            [os.path.join(BIN, 'dask'), 'worker', address, '--nthreads', '1', '--no-nanny',
+             '--host', '127.0.0.1', '--no-dashboard', '--dashboard-address', '127.0.0.1:0',
+             '--name', 'worker%d' % index],
+            env=env, stdout=subprocess.DEVNULL,
+            stderr=open(directory / ('worker%d.log' % index), 'w')))
+    client = distributed.Client(address, set_as_default=False, timeout=30)
+    try:
+        client.wait_for_workers(2, timeout=60)
+    finally:
+        client.close()
+    yield {'address': address, 'env': env, 'dir': directory, 'processes': processes}
+    for process in processes:
+        process.send_signal(signal.SIGTERM)
+    for process in processes:
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout=5)
+
+
+def test_the_cluster_gives_the_one_process_report(cluster):
+    env, directory = cluster['env'], cluster['dir']
+    here, there = str(directory / 'here.json'), str(directory / 'there.json')
+    done = reproduce(env, '--mode', 'strict', '--trials', '12', '--json', here)
+    assert done.returncode == 0, done.stderr
+    done = reproduce(env, '--mode', 'strict', '--trials', '12', '--workers', '2',
+                     '--scheduler', cluster['address'], '--json', there)
+    assert done.returncode == 0, done.stderr
+    assert report(there) == report(here)
+    assert report(here)['trials'] == 12
+
+
+def test_every_listening_socket_is_on_localhost(cluster):
+    pids = {process.pid for process in cluster['processes'] if process.poll() is None}
+    assert len(pids) == 3
+    listening = [connection for connection in psutil.net_connections(kind='inet')
+                 if connection.status == psutil.CONN_LISTEN and connection.pid in pids]
+    assert {connection.pid for connection in listening} == pids, listening
+    assert {connection.laddr.ip for connection in listening} == {'127.0.0.1'}, listening
+
+
+def test_a_killed_worker_loses_and_duplicates_nothing(cluster):
+    env, directory = cluster['env'], cluster['dir']
+    here, there = str(directory / 'fp_here.json'), str(directory / 'fp_there.json')
+    options = ['--mode', 'fixedpoint', '--trials', '10']
+    done = reproduce(env, *options, '--json', here)
+    assert done.returncode == 0, done.stderr
+    run = subprocess.Popen([sys.executable, '-m', 'dc_designer.experiments.reproduce',
+                            '--no-progress', *options, '--workers', '2', '--scheduler',
+                            cluster['address'], '--json', there], env=env,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)  # the tasks are out on both workers (a trial takes about a second)
+    assert run.poll() is None, 'the run ended before the kill: %s' % (run.communicate(),)
+    victim = cluster['processes'][1]
+    victim.send_signal(signal.SIGKILL)
+    victim.wait(timeout=10)
+    out, err = run.communicate(timeout=300)
+    assert run.returncode == 0, err
+    assert report(there) == report(here)
+
+
+def test_unreachable_scheduler_is_an_error_not_a_hang(cluster):
+    started = time.monotonic()
+    done = reproduce(cluster['env'], '--mode', 'strict', '--trials', '2', '--scheduler',
+                     'tcp://127.0.0.1:9', timeout=60)
+    assert done.returncode == 1
+    assert 'cannot reach the Dask scheduler at tcp://127.0.0.1:9' in done.stderr
+    assert time.monotonic() - started < 40.0
