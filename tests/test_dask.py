@@ -32,6 +32,8 @@ RUN_FIELDS_IGNORED = ('elapsed_s', 'workers')
 
 def reproduce(env, *options, timeout=300):
     """Run ``reproduce`` with ``options``; return the completed process."""
+    env = dict(env)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return subprocess.run([sys.executable, '-m', 'dc_designer.experiments.reproduce',
                            '--no-progress'] + list(options), env=env, capture_output=True,
                           text=True, timeout=timeout)
@@ -109,6 +111,8 @@ def test_a_killed_worker_loses_and_duplicates_nothing(cluster):
     env, directory = cluster['env'], cluster['dir']
     here, there = str(directory / 'fp_here.json'), str(directory / 'fp_there.json')
     options = ['--mode', 'fixedpoint', '--trials', '10']
+    env = dict(env)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     done = reproduce(env, *options, '--json', here)
     assert done.returncode == 0, done.stderr
     run = subprocess.Popen([sys.executable, '-m', 'dc_designer.experiments.reproduce',

@@ -23,6 +23,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
   <!-- pip: cvxpy clarabel rosbags distributed (no rosdep key installs the pinned versions; the README
        gives the pip command, requirements.txt the versions and hashes) -->

@@ -330,7 +330,7 @@ def check(modules, rules=RULES,
 # Import name -> rosdep key, where they differ (ROS packages and dc_* are their own keys).
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
                'matplotlib': 'python3-matplotlib', 'pytest': 'python3-pytest',
-               'psutil': 'python3-psutil'}
+               'psutil': 'python3-psutil', 'tqdm': 'python3-tqdm'}
 ROS_PACKAGES = ROS_CLIENT + ('launch', 'launch_ros', 'ament_index_python', 'ament_flake8',
                              'ament_pep257')
 # No rosdep key installs these at the pinned versions: package.xml names them in a comment

@@ -552,7 +552,9 @@ def build_parser():
     parser.add_argument('--yardstick-cost', type=number(0.0),
                         help='yardstick cost (default for paper_example: %g)'
                         % YARDSTICK_COST)
-    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--no-progress', '--quiet', dest='no_progress', action='store_true',
+                        help='no progress bar (there is none either when stderr is not a '
+                        'terminal)')
     return parser
 
 

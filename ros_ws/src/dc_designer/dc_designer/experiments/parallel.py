@@ -7,7 +7,9 @@ environment variable ``DC_DASK_SCHEDULER``), and returns the results in task ord
 reports its progress with :func:`report_progress`, which reaches the caller's ``progress``
 from this process and the local pool; on Dask the progress counts finished tasks (their
 ``units``). Results depend only on the tasks (each seeds itself), never on the back end or
-the number of workers. Dask reschedules the tasks of a worker that died.
+the number of workers. Dask reschedules the tasks of a worker that died; the local pool runs
+them again in new processes (at most :data:`MAX_POOL_RESTARTS` times, then it stops naming
+them).
 
 Every worker process (:func:`spawn_pool`, also the designer node's solver process):
 
@@ -21,16 +23,20 @@ Every worker process (:func:`spawn_pool`, also the designer node's solver proces
 """
 
 import concurrent.futures
+from concurrent.futures.process import BrokenProcessPool
 import contextlib
 import importlib
 import multiprocessing
 import os
 import queue
 import signal
+import sys
 import threading
 import time
 
 POLL_S = 1.0
+# New pools a run may start for the tasks of workers that died before it stops.
+MAX_POOL_RESTARTS = 2
 SCHEDULER_ENV = 'DC_DASK_SCHEDULER'
 # How long a client waits for the scheduler before it says it cannot reach it.
 CONNECT_TIMEOUT_S = 10.0
@@ -119,6 +125,10 @@ def _drain(report_queue, update):
             update(count)
 
 
+class WorkerLostError(RuntimeError):
+    """Worker processes died again and again; the message names the tasks not completed."""
+
+
 class SchedulerError(RuntimeError):
     """The Dask scheduler could not be reached; the message says where and what to check."""
 
@@ -156,6 +166,9 @@ def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=N
     ------
     SchedulerError
         The scheduler did not answer within ``connect_timeout_s``.
+    WorkerLostError
+        Local worker processes died more than :data:`MAX_POOL_RESTARTS` times: the tasks of
+        a dead worker run again in a new pool (their results are the same) until then.
     Exception
         The first exception a task raised (the other tasks are cancelled).
 
@@ -175,22 +188,47 @@ def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=N
         finally:
             _reporter = previous
     report_queue = multiprocessing.get_context('spawn').Queue()
-    pool = spawn_pool(workers, report_queue=report_queue)
-    try:
-        with _sigint_ignored():
-            futures = [pool.submit(function, *task) for task in tasks]
-        pending = set(futures)
-        while pending:
-            done, pending = concurrent.futures.wait(pending, timeout=_DRAIN_S)
-            for future in done:
-                future.result()  # a task's exception surfaces here
-            _drain(report_queue, update)
-        results = [future.result() for future in futures]
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
+    results = [None] * len(tasks)
+    remaining = list(range(len(tasks)))
+    restarts = 0
+    while remaining:
+        lost = _run_in_pool(function, tasks, remaining, workers, report_queue, update,
+                            results)
+        if not lost:
+            break
+        restarts += 1
+        if restarts > MAX_POOL_RESTARTS:
+            raise WorkerLostError(
+                'a worker process died %d times (killed, or out of memory); tasks %s were '
+                'not completed (their results would be missing, so there are none)'
+                % (restarts, lost))
+        print('run_tasks: a worker process died; running tasks %s again in new processes '
+              '(the tasks seed themselves: same results)' % (lost,), file=sys.stderr)
+        remaining = lost
     # A worker's counts go through its queue's feeder thread, which can still hold the last
     # ones when its result is in; it flushes them as the worker exits, so drain after that.
     _drain(report_queue, update)
     return results
+
+
+def _run_in_pool(function, tasks, indices, workers, report_queue, update, results):
+    """Run ``tasks[i]`` for ``i`` in ``indices`` in a new pool; return the indices lost."""
+    pool = spawn_pool(min(workers, len(indices)), report_queue=report_queue)
+    lost = []
+    try:
+        with _sigint_ignored():
+            futures = {pool.submit(function, *tasks[index]): index for index in indices}
+        pending = set(futures)
+        while pending:
+            done, pending = concurrent.futures.wait(pending, timeout=_DRAIN_S)
+            for future in done:
+                try:
+                    results[futures[future]] = future.result()  # a task's exception too
+                except BrokenProcessPool:
+                    lost.append(futures[future])
+            _drain(report_queue, update)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return sorted(lost)

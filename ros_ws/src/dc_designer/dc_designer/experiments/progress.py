@@ -1,12 +1,14 @@
 """
-Text progress bar for the long offline runs (``reproduce``, ``iterate``).
+The progress bar of the long offline runs (``reproduce``, ``iterate``, ``affine``): tqdm.
 
-On a terminal the line is redrawn in place; otherwise a line is written about every 10 %
-so logs stay short. The time left is extrapolated from the rate so far.
+Units done, rate and time left, redrawn in place on a terminal; quiet when the stream is not
+a terminal (a log or a pipe gets no bar) or when the run asked for quiet (``--quiet``,
+``--no-progress``). The count is kept either way, so a caller can read :attr:`done`.
 """
 
 import sys
-import time
+
+from tqdm import tqdm
 
 
 class Progress:
@@ -18,15 +20,15 @@ class Progress:
     total : int
         Units to do.
     unit : str
-        Their name in the line (``'trials'``, ``'blocks'``).
+        Their name (``'trials'``, ``'blocks'``).
     stream : file, optional
-        Where to write, default ``sys.stderr``.
+        Where to draw, default ``sys.stderr``.
     enabled : bool
-        ``False`` writes nothing.
+        ``False`` draws nothing.
     width : int
-        Characters of the bar.
+        Characters of the bar itself.
     note : str, optional
-        Appended to the time-left estimate (e.g. why it may run low).
+        Shown after the bar (e.g. why the time left may run low).
 
     """
 
@@ -35,37 +37,20 @@ class Progress:
         self.unit = unit
         self.done = 0
         self.stream = sys.stderr if stream is None else stream
-        self.enabled = enabled
-        self.width = width
-        self.note = note
-        self.started = time.perf_counter()
         self.interactive = hasattr(self.stream, 'isatty') and self.stream.isatty()
-        self._last_decile = -1
-
-    def line(self):
-        """Return the current progress line."""
-        elapsed = time.perf_counter() - self.started
-        filled = int(self.width * self.done / self.total) if self.total else self.width
-        text = '[%s%s] %d/%d %s, %.0f s elapsed' % (
-            '#' * filled, '.' * (self.width - filled), self.done, self.total, self.unit,
-            elapsed)
-        if 0 < self.done < self.total:
-            text += ', ~%.0f s left%s' % (elapsed / self.done * (self.total - self.done),
-                                          self.note)
-        return text
+        self.enabled = bool(enabled and self.interactive)
+        self._bar = tqdm(total=total, unit=' ' + unit, file=self.stream,
+                         disable=not self.enabled, ncols=None, leave=True,
+                         bar_format='{l_bar}{bar:%d}{r_bar}' % width,
+                         postfix=note.strip(' ,') or None)
 
     def update(self, count):
-        """Record ``count`` more finished units and redraw."""
+        """Record ``count`` more finished units and redraw (closing the bar at the end)."""
         self.done += count
-        if not self.enabled:
-            return
-        if self.interactive:
-            self.stream.write('\r' + self.line())
-            if self.done >= self.total:
-                self.stream.write('\n')
-        else:
-            decile = 10 * self.done // max(1, self.total)
-            if decile != self._last_decile:
-                self._last_decile = decile
-                self.stream.write(self.line() + '\n')
-        self.stream.flush()
+        self._bar.update(count)
+        if self.done >= self.total:
+            self.close()
+
+    def close(self):
+        """End the bar (its last line stays)."""
+        self._bar.close()

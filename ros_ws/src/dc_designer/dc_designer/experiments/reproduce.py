@@ -77,7 +77,9 @@ def build_parser():
                         help='sweep JSON (default: the --json name with _sweep)')
     parser.add_argument('--sweep-plot', metavar='FILE.png',
                         help='sweep PNG (default: the --plot name with _sweep)')
-    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--no-progress', '--quiet', dest='no_progress', action='store_true',
+                        help='no progress bar (there is none either when stderr is not a '
+                        'terminal)')
     group = parser.add_argument_group(
         'published mode', "departures of the authors' code from the paper (docs/numerics.md), "
         'all on by default in --mode published; each flag switches one off')
