@@ -94,6 +94,10 @@ PLANT_PARAMETERS = model_parameters('plant model') + (
            'continues)', DIVERGENCE_POLICIES, read_only=True),
     flag('wait_for_designer', True, 'wait for the designer to subscribe /dc/state and '
          '/dc/input before the first step', read_only=True),
+    number('start_settle_s', 1.0, 'once every peer is there and matched, wait this long '
+           'before the first step: the controller-designer match, which the plant cannot see, '
+           'completes meanwhile (0: start at once)', 'a number of seconds in [0, 60]', low=0.0,
+           open_low=False, high=60.0, read_only=True),
     number('input_bound', 1e6, 'inputs with |u|_inf above this are refused',
            'a positive finite bound', read_only=True),
     integer('max_steps', 0, 'stop stepping once k reaches this (0: unlimited)',
@@ -135,6 +139,7 @@ class PlantConfig:
     u_max: np.ndarray = field(default_factory=lambda: np.empty(0))
     x_eq: np.ndarray = None
     u_eq: np.ndarray = None
+    start_settle_s: float = 1.0
 
     def build_model(self):
         """Return the plant model these parameters name."""
@@ -234,4 +239,5 @@ def plant_config(values):
                        on_divergence=p['on_divergence'],
                        wait_for_designer=p['wait_for_designer'],
                        input_bound=p['input_bound'], max_steps=p['max_steps'],
-                       u_min=p['u_min'], u_max=p['u_max'], x_eq=x_eq, u_eq=u_eq)
+                       u_min=p['u_min'], u_max=p['u_max'], x_eq=x_eq, u_eq=u_eq,
+                       start_settle_s=p['start_settle_s'])

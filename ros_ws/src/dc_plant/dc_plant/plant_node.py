@@ -37,6 +37,7 @@ published.
 """
 
 import array
+import time
 
 from dc_common.contract import (DESIGNER_NODE, DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S,
                                 DIAGNOSTICS_TOPIC, entry_names, INPUT_TOPIC, LOOP_QOS,
@@ -105,6 +106,7 @@ class PlantNode(Node):
                                                     self.publish_diagnostics)
         self._step_timer = None
         self._logged_wait = False
+        self._ready_since = None  # when every peer was last found there and matched
         self._peer_timer = self.create_timer(PEER_CHECK_PERIOD_S, self._check_peers)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
@@ -151,10 +153,18 @@ class PlantNode(Node):
     def _check_peers(self):
         missing = self.missing_peers()
         if missing:
+            self._ready_since = None
             if not self._logged_wait:
                 self._logged_wait = True
                 self.get_logger().info('waiting before the first step for: %s'
                                        % '; '.join(missing))
+            return
+        # The matches the plant sees are its own; the controller's writer and the
+        # designer's input reader match on their own schedule, so give them start_settle_s.
+        now = time.monotonic()
+        if self._ready_since is None:
+            self._ready_since = now
+        if now - self._ready_since < self.config.start_settle_s:
             return
         self._peer_timer.cancel()
         self.destroy_timer(self._peer_timer)
