@@ -47,8 +47,9 @@ LINEAR_GAMMA = 0.1
 # Steps per run. The loop runs at full speed (1-2.5 kHz) while the redesign is called after
 # REDESIGN_AFTER_STEPS pairs and answered seconds later, so the run must be long enough for
 # MIN_PAIRS_AFTER_SWITCH pairs after the switch even when the answer is slow (6000 steps
-# are not).
-MAX_STEPS = {'single': 15000, 'events': 15000}
+# are not; under CI load the EventsExecutor loop ran from step 500 to past 14,900 before a
+# redesign answered, its snapshot 10,114 pairs large, so it gets twice as many).
+MAX_STEPS = {'single': 15000, 'events': 30000}
 # Far above any answer time: every step waits for the input answering its state.
 LOCKSTEP_TIMEOUT_S = 10.0
 QUIESCENCE_TIMEOUT_S = 10.0
