@@ -105,6 +105,31 @@ def declare_parameters(node, schema, configure):
     return config, executor, cpus
 
 
+def declare_unchecked(node, schema):
+    """
+    Declare ``schema`` and :data:`COMMON_PARAMETERS` for a managed node; check only the common.
+
+    A managed node checks its own values in ``configure`` (:func:`parameter_values` reads
+    them then), so a bad value fails that transition instead of the start.
+
+    Returns
+    -------
+    executor : str
+    cpus : set of int or None
+        As :func:`declare_parameters`.
+
+    """
+    declare(node, schema)
+    executor, cpus = declare_common_parameters(node)
+    finish_declaration(node, tuple(schema) + COMMON_PARAMETERS)
+    return executor, cpus
+
+
+def parameter_values(node, schema):
+    """Return ``{name: value}`` of the declared parameters of ``schema`` on ``node``."""
+    return {spec.name: node.get_parameter(spec.name).value for spec in schema}
+
+
 class StopRequest:
     """
     SIGINT and SIGTERM set a flag; nothing else happens in the signal handler.

@@ -19,9 +19,8 @@ The same node as :mod:`dc_controller.controller_node`, brought up by transitions
 The plain executable ``controller`` keeps starting active with no transitions.
 """
 
-from dc_common.node_parameters import declare, finish_declaration
-from dc_common.parameters import COMMON_PARAMETERS, ParameterError
-from dc_common.runtime import declare_common_parameters, run_node
+from dc_common.parameters import ParameterError
+from dc_common.runtime import declare_unchecked, parameter_values, run_node
 from dc_controller.config import controller_config, CONTROLLER_PARAMETERS
 from dc_controller.controller_node import CONTROLLER_NODE, ControllerNode
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
@@ -54,9 +53,7 @@ class ManagedControllerNode(LifecycleNodeMixin, ControllerNode):
         self._io = []
         self._io_built = False
         try:
-            declare(self, CONTROLLER_PARAMETERS)
-            self.executor_kind, self.cpus = declare_common_parameters(self)
-            finish_declaration(self, tuple(CONTROLLER_PARAMETERS) + COMMON_PARAMETERS)
+            self.executor_kind, self.cpus = declare_unchecked(self, CONTROLLER_PARAMETERS)
         except ParameterError:
             self.destroy_node()
             raise
@@ -64,10 +61,8 @@ class ManagedControllerNode(LifecycleNodeMixin, ControllerNode):
 
     def on_configure(self, state):
         """Check every parameter; build the node's I/O, or fail naming the parameter."""
-        values = {spec.name: self.get_parameter(spec.name).value
-                  for spec in CONTROLLER_PARAMETERS}
         try:
-            config = controller_config(values)
+            config = controller_config(parameter_values(self, CONTROLLER_PARAMETERS))
         except ParameterError as error:
             self.get_logger().error('configure failed: invalid parameter %s' % error)
             return TransitionCallbackReturn.FAILURE
@@ -118,10 +113,6 @@ class ManagedControllerNode(LifecycleNodeMixin, ControllerNode):
             self.remove_on_set_parameters_callback(self._on_set_parameters)
             self._io_built = False
         self._io = []
-
-    def _publish_diagnostics(self):
-        if self._io:
-            super()._publish_diagnostics()
 
 
 def main(args=None):

@@ -360,6 +360,20 @@ def design_offset(model, K, Sigma, V, X, U, gamma, states, config, seed, W=None,
         elapsed_s=time.perf_counter() - started, **common)
 
 
+def origin_covariance(model, K, V, W):
+    """
+    Return a first round's ``Sigma`` for a gain with no design covariance.
+
+    The Lyapunov covariance of the linearisation at the origin under ``K`` (noise
+    ``B V B' + W``); the identity when that closed loop is not Schur stable.
+    """
+    A, B = model.jacobians(np.zeros(model.n_x), np.zeros(model.n_u))
+    closed = A + B @ np.asarray(K, dtype=float)
+    if max(abs(np.linalg.eigvals(closed))) >= 1.0:
+        return np.eye(model.n_x)
+    return solve_discrete_lyapunov(closed, B @ V @ B.T + W)
+
+
 def offset_for_design(model, K, design, X, U, config, acceptance, seed):
     """
     Run :func:`design_offset` for the gain ``K`` a design returned (the designer's step).
@@ -375,11 +389,6 @@ def offset_for_design(model, K, design, X, U, config, acceptance, seed):
     K = np.asarray(K, dtype=float)
     Sigma = getattr(design, 'Sigma', None)
     if Sigma is None or np.shape(Sigma) != (model.n_x, model.n_x):
-        A, B = model.jacobians(np.zeros(model.n_x), np.zeros(model.n_u))
-        closed = A + B @ K
-        if max(abs(np.linalg.eigvals(closed))) >= 1.0:
-            Sigma = np.eye(model.n_x)
-        else:
-            Sigma = solve_discrete_lyapunov(closed, B @ V @ B.T + W)
+        Sigma = origin_covariance(model, K, V, W)
     gamma = config.gamma if config.formulation == 'dc' else 0.0
     return design_offset(model, K, Sigma, V, X, U, gamma, X, acceptance, seed, W=W, Q=Q, R=R)

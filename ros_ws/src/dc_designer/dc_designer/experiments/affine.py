@@ -31,7 +31,7 @@ import sys
 import time
 
 from dc_designer.core.acceptance import AcceptanceConfig
-from dc_designer.core.affine import design_offset
+from dc_designer.core.affine import design_offset, origin_covariance
 from dc_designer.core.design import design_from_data
 from dc_designer.experiments.arguments import integer, join_negative_lists, number_list
 from dc_designer.experiments.plots import plot_affine
@@ -40,7 +40,6 @@ from dc_designer.experiments.protocol import design_seed, project_config, sample
 from dc_plant.model.models import make_model, MODELS
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
-from scipy.linalg import solve_discrete_lyapunov
 from scipy.optimize import minimize
 
 GAMMA = 10.0
@@ -115,9 +114,7 @@ def yardstick_rows(model, K, args):
     """Return the yardstick gain's linear, stage-two and best-affine figures (same trials)."""
     K = np.asarray(K, dtype=float).reshape(model.n_u, model.n_x)
     X, U = sample_grid(model, args.seed, 0)
-    A, B = model.jacobians(np.zeros(model.n_x), np.zeros(model.n_u))
-    closed = A + B @ K
-    Sigma = solve_discrete_lyapunov(closed, B @ model.V @ B.T + model.W)
+    Sigma = origin_covariance(model, K, model.V, model.W)
     offset = design_offset(model, K, Sigma, model.V, X, U, GAMMA, np.zeros((1, model.n_x)),
                            _acceptance(args.steps), seed=args.seed)
     linear = policy_cost(model, K, np.zeros(model.n_u), args.trials, args.steps, args.seed)

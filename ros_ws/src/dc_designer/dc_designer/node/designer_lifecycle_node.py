@@ -21,9 +21,8 @@ The plain executable ``designer`` keeps starting active with no transitions.
 """
 
 from dc_common.contract import DESIGNER_NODE, DESIGNER_SERVICE_NODE
-from dc_common.node_parameters import declare, finish_declaration
-from dc_common.parameters import COMMON_PARAMETERS, ParameterError
-from dc_common.runtime import declare_common_parameters, run_node
+from dc_common.parameters import ParameterError
+from dc_common.runtime import declare_unchecked, parameter_values, run_node
 from dc_designer.node.designer_node import DesignerNode
 from dc_designer.node.settings import DESIGNER_PARAMETERS, designer_settings
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
@@ -56,11 +55,8 @@ class ManagedDesignerNode(LifecycleNodeMixin, DesignerNode):
         self._pool = None
         self._persister = None
         self.active = False
-        self._configured = False
         try:
-            declare(self, DESIGNER_PARAMETERS)
-            self.executor_kind, self.cpus = declare_common_parameters(self)
-            finish_declaration(self, tuple(DESIGNER_PARAMETERS) + COMMON_PARAMETERS)
+            self.executor_kind, self.cpus = declare_unchecked(self, DESIGNER_PARAMETERS)
         except ParameterError:
             Node.destroy_node(self)
             raise
@@ -73,8 +69,7 @@ class ManagedDesignerNode(LifecycleNodeMixin, DesignerNode):
 
     def on_configure(self, state):
         """Check every parameter; open the data set and start recording, or fail naming it."""
-        values = {spec.name: self.get_parameter(spec.name).value
-                  for spec in DESIGNER_PARAMETERS}
+        values = parameter_values(self, DESIGNER_PARAMETERS)
         try:
             self._settings = designer_settings(values)
             self._values = values
@@ -84,7 +79,6 @@ class ManagedDesignerNode(LifecycleNodeMixin, DesignerNode):
         except ParameterError as error:
             self.get_logger().error('configure failed: invalid parameter %s' % error)
             return TransitionCallbackReturn.FAILURE
-        self._configured = True
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state):
@@ -114,11 +108,6 @@ class ManagedDesignerNode(LifecycleNodeMixin, DesignerNode):
         """Stop publishing after a failed transition callback."""
         self.active = False
         return TransitionCallbackReturn.FAILURE
-
-    def publish_diagnostics(self):
-        """Publish the diagnostics once configured."""
-        if self._configured:
-            super().publish_diagnostics()
 
 
 def main(args=None):

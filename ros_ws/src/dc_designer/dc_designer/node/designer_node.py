@@ -46,7 +46,7 @@ from dc_common.gain_wire import gain_message
 from dc_common.jsonable import json_ready
 from dc_common.node_parameters import accepted, changes, refused
 from dc_common.parameters import ParameterError
-from dc_common.runtime import declare_parameters, run_node
+from dc_common.runtime import declare_parameters, parameter_values, run_node
 from dc_designer.core.redesign import publish_statement
 from dc_designer.core.results import failed_design
 from dc_designer.node.settings import DESIGNER_PARAMETERS, designer_settings
@@ -112,8 +112,7 @@ class DesignerNode(Node):
             # starts: it inherits the affinity, and pins itself to the same CPUs as well.
             self._settings, self.executor_kind, self.cpus = declare_parameters(
                 self, DESIGNER_PARAMETERS, designer_settings)
-            self._values = {spec.name: self.get_parameter(spec.name).value
-                            for spec in DESIGNER_PARAMETERS}
+            self._values = parameter_values(self, DESIGNER_PARAMETERS)
             for warning in self._settings.warnings:
                 self.get_logger().warning(warning)
             self.active = True
