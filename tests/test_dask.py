@@ -10,6 +10,8 @@ computes in one process:
 * a worker SIGKILLed in the middle of a run loses and duplicates nothing: Dask reschedules
   its tasks on the other worker and the report is again the undisturbed one;
 * every socket the cluster listens on is on 127.0.0.1;
+* a ``sweep`` sent to the cluster, interrupted (SIGINT) once some of its tasks are saved and
+  run again, computes only the missing tasks and gives the one-process table;
 * an unreachable scheduler ends ``reproduce`` with status 1 and what to check, not a hang.
 """
 
@@ -37,6 +39,13 @@ def reproduce(env, *options, timeout=300):
     return subprocess.run([sys.executable, '-m', 'dc_designer.experiments.reproduce',
                            '--no-progress'] + list(options), env=env, capture_output=True,
                           text=True, timeout=timeout)
+
+
+def sweep_rows(path):
+    """Return a sweep table's rows without the wall-time columns."""
+    from dc_designer.experiments.sweep import read_rows, TIMING_COLUMNS
+    return [{key: value for key, value in row.items() if key not in TIMING_COLUMNS}
+            for row in read_rows(path)]
 
 
 def report(path):
@@ -96,6 +105,39 @@ def test_the_cluster_gives_the_one_process_report(cluster):
     assert done.returncode == 0, done.stderr
     assert report(there) == report(here)
     assert report(here)['trials'] == 12
+
+
+def test_an_interrupted_sweep_on_the_cluster_resumes_to_the_local_table(cluster):
+    directory = cluster['dir']
+    # Learned vertices and the soft relaxation: about a second per trial, one per task.
+    options = ['--models', 'paper_example', '--gammas', '1,10', '--relaxations', 'soft',
+               '--vertices', 'learned', '--trials', '8', '--chunk', '1', '--quiet']
+    env = dict(cluster['env'])
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    command = [sys.executable, '-m', 'dc_designer.experiments.sweep'] + options
+    done = subprocess.run(command + ['--out', str(directory / 'sweep_here')], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    there = directory / 'sweep_there'
+    run = subprocess.Popen(command + ['--out', str(there), '--scheduler', cluster['address']],
+                           env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120.0
+    while not (there / 'parts').is_dir() or not os.listdir(there / 'parts'):
+        assert run.poll() is None, 'the sweep ended before any part: %s' % (run.communicate(),)
+        assert time.monotonic() < deadline, 'no task saved within 120 s'
+        time.sleep(0.05)
+    run.send_signal(signal.SIGINT)
+    out, err = run.communicate(timeout=60)
+    assert run.returncode == 130, err
+    saved = len(os.listdir(there / 'parts'))
+    assert 1 <= saved < 8, 'the interrupt came too late to leave tasks to resume: %d' % saved
+    assert 'the same command resumes' in err
+    done = subprocess.run(command + ['--out', str(there), '--scheduler', cluster['address']],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert '%d already in %s, computing %d' % (saved, there, 8 - saved) in done.stderr
+    assert sweep_rows(there / 'trials.csv') == sweep_rows(directory / 'sweep_here' /
+                                                          'trials.csv')
 
 
 def test_every_listening_socket_is_on_localhost(cluster):

@@ -5,10 +5,10 @@
 #
 #   tools/regenerate_results.sh [reproduction] [sensitivity] [relaxations] [iterate] [speed]
 #                               [live_demo] [soak] [learned] [second_plant] [bags] [robot]
-#                               [affine]
+#                               [affine] [cluster_studies]
 #
-# About 80 minutes on 2 cores for all of them. Run it on an otherwise idle machine (the speed
-# figures need one), after `make build`. DDS stays on this machine; every loop takes a ROS
+# About 2 hours on 2 cores for all of them (cluster_studies: 40 minutes). Run it on an
+# otherwise idle machine (the speed figures need one), after `make build`. DDS stays on this machine; every loop takes a ROS
 # domain of its own.
 set -eo pipefail
 cd "$(dirname "$0")/.."
@@ -22,7 +22,7 @@ FIGURES=docs/results
 mkdir -p "$DATA"
 topics=("$@")
 [ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned second_plant bags robot
-                                affine)
+                                affine cluster_studies)
 
 say() { echo "[$(date +%H:%M:%S)] $*"; }
 
@@ -210,6 +210,52 @@ affine() {  # docs/results/affine.md: the two-stage u_bar against the linear des
     "$BIN/affine" --model paper_actuator --designs 20 \
         --yardstick-k=-0.2831,-3.1568,-2.0477,-1.6094 \
         --json "$DATA/affine_paper_actuator.json" --plot "$FIGURES/affine_paper_actuator.png"
+}
+
+cluster_start() {  # a scheduler and 2 single-threaded workers, all on 127.0.0.1 (interfaces §9)
+    CLUSTER_DIR=$(mktemp -d)
+    export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
+    command dask scheduler --host 127.0.0.1 --port 0 --no-dashboard --dashboard-address 127.0.0.1:0 \
+        --scheduler-file "$CLUSTER_DIR/scheduler.json" > "$CLUSTER_DIR/scheduler.log" 2>&1 &
+    CLUSTER_PIDS=($!)
+    for _ in $(seq 600); do [ -s "$CLUSTER_DIR/scheduler.json" ] && break; sleep 0.1; done
+    sleep 1  # the file is written before it is complete
+    DC_DASK_SCHEDULER=$(python -c 'import json, sys; print(json.load(open(sys.argv[1]))["address"])' \
+        "$CLUSTER_DIR/scheduler.json")
+    for index in 0 1; do
+        command dask worker "$DC_DASK_SCHEDULER" --nthreads 1 --host 127.0.0.1 --no-dashboard \
+            --dashboard-address 127.0.0.1:0 > "$CLUSTER_DIR/worker$index.log" 2>&1 &
+        CLUSTER_PIDS+=($!)
+    done
+    python -c 'import distributed, sys
+with distributed.Client(sys.argv[1], set_as_default=False, timeout=60) as client:
+    client.wait_for_workers(2, timeout=60)' "$DC_DASK_SCHEDULER"
+    export DC_DASK_SCHEDULER
+    say "Dask cluster at $DC_DASK_SCHEDULER (logs in $CLUSTER_DIR)"
+}
+
+cluster_stop() {
+    kill "${CLUSTER_PIDS[@]}" 2> /dev/null || true
+    wait "${CLUSTER_PIDS[@]}" 2> /dev/null || true
+    unset DC_DASK_SCHEDULER
+}
+
+cluster_studies() {  # docs/results/dask.md and sweep.md: through a Dask cluster, and its overhead
+    cluster_start
+    trap cluster_stop EXIT
+    say 'reproduce --mode fixedpoint (1000 trials) on the cluster'
+    "$BIN/reproduce" --mode fixedpoint --trials 1000 --seed 0 --no-progress \
+        --json "$DATA/reproduce_fixedpoint_dask.json"
+    say 'sweep: 2 plants x 5 gammas x 3 relaxations x 2 vertex modes x 100 trials'
+    rm -rf out/sweep
+    "$BIN/sweep" --out out/sweep --quiet | tee "$DATA/sweep_aggregate.txt"
+    cp out/sweep/trials.csv "$DATA/sweep_trials.csv"
+    cp out/sweep/aggregate.csv "$DATA/sweep_aggregate.csv"
+    cp out/sweep/sweep.png "$FIGURES/sweep.png"
+    cluster_stop
+    trap - EXIT
+    say 'the local pool against a LocalCluster, 1000 strict trials'
+    python tools/bench_dask.py --json "$DATA/bench_dask.json" | tee "$DATA/bench_dask.txt"
 }
 
 for topic in "${topics[@]}"; do

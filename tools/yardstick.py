@@ -1,7 +1,8 @@
 """
 Compute the yardstick (docs/numerics.md §10) of a built-in plant and print it.
 
-Usage: ``python tools/yardstick.py [--model NAME] [--k0 K] [--json FILE]``.
+Usage: ``python tools/yardstick.py [--model NAME] [--k0 K] [--json FILE] [--workers N]
+[--scheduler tcp://HOST:PORT]``.
 
 ``paper_example`` (the default): the K-plane grid and Nelder-Mead (about a minute on 2
 cores). Any other model: multi-start Nelder-Mead from ``--k0`` (default zeros) with the
@@ -15,6 +16,7 @@ import json
 import sys
 
 from dc_designer.core.identification import riccati_gain
+from dc_designer.experiments.parallel import scheduler_address, SCHEDULER_ENV, SchedulerError
 from dc_designer.experiments.yardstick import (find_yardstick, find_yardstick_multistart,
                                                gain_stability)
 from dc_plant.model.models import make_model, MODELS
@@ -36,7 +38,14 @@ def main():
                                      '(default zeros)')
     parser.add_argument('--json', help='write the result here')
     parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--workers', type=int, default=1,
+                        help='processes for the grid rows and the starts (same result)')
+    parser.add_argument('--scheduler', default=None,
+                        help='a Dask scheduler, tcp://HOST:PORT (default $%s)' % SCHEDULER_ENV)
     args = parser.parse_args()
+    if args.workers < 1:
+        parser.error('--workers: expected an integer >= 1 but found %d' % args.workers)
+    where = {'workers': args.workers, 'scheduler': scheduler_address(args.scheduler)}
     model = make_model(args.model)
 
     def progress(text):
@@ -44,10 +53,15 @@ def main():
 
     K0 = (np.zeros((model.n_u, model.n_x)) if args.k0 is None else
           np.array([float(v) for v in args.k0.split(',')]).reshape(model.n_u, model.n_x))
-    if args.model == 'paper_example':
-        result = find_yardstick(model, seed=args.seed, progress=progress)
-    else:
-        result = find_yardstick_multistart(model, K0, seed=args.seed, progress=progress)
+    try:
+        if args.model == 'paper_example':
+            result = find_yardstick(model, seed=args.seed, progress=progress, **where)
+        else:
+            result = find_yardstick_multistart(model, K0, seed=args.seed, progress=progress,
+                                               **where)
+    except SchedulerError as error:
+        print('yardstick: %s' % error, file=sys.stderr)
+        return 1
     out = dict(result.to_json_dict(), model=args.model)
     for name, K in (('K0', K0), ('origin_riccati', origin_riccati_gain(model))):
         fraction, cost = gain_stability(model, K, result.trials, result.steps, args.seed)
@@ -63,7 +77,8 @@ def main():
     if args.json:
         with open(args.json, 'w') as handle:
             json.dump(out, handle, indent=2)
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -38,6 +38,7 @@ setup(
             'soak = dc_designer.harness.soak:main',
             'supervisor_trace = dc_designer.harness.supervisor_trace:main',
             'affine = dc_designer.experiments.affine:main',
+            'sweep = dc_designer.experiments.sweep:main',
         ],
     },
 )

@@ -9,6 +9,7 @@ bit-identical outcomes.
 import dataclasses
 
 from dc_designer.experiments import protocol as paper_protocol
+from dc_designer.experiments import sweep
 from dc_designer.experiments.parallel import run_tasks, scheduler_address, SchedulerError
 from dc_designer.experiments.reproduce import run_trials
 import distributed
@@ -28,11 +29,15 @@ def cluster():
 
 
 def canonical(value):
-    """Return ``value`` as nested tuples of exact bits (floats by ``float.hex``)."""
+    """
+    Return ``value`` as nested tuples of exact bits (floats by ``float.hex``).
+
+    Fields a dataclass does not compare (wall times) are left out.
+    """
     if dataclasses.is_dataclass(value):
         return (type(value).__name__,) + tuple(
             (field.name, canonical(getattr(value, field.name)))
-            for field in dataclasses.fields(value))
+            for field in dataclasses.fields(value) if field.compare)
     if isinstance(value, np.ndarray):
         return ('array', str(value.dtype), value.shape, value.tobytes())
     if isinstance(value, (float, np.floating)):
@@ -62,6 +67,18 @@ def test_results_in_task_order_with_progress_units(cluster):
     assert counter.total == 40
 
 
+def _fail_on_three(value):
+    if value == 3:
+        raise ValueError('task 3 refused its input')
+    return value
+
+
+def test_a_task_exception_on_the_cluster_is_raised_to_the_caller(cluster):
+    with pytest.raises(ValueError, match='task 3 refused its input'):
+        run_tasks(_fail_on_three, [(value,) for value in range(6)],
+                  scheduler=cluster.scheduler_address)
+
+
 def test_trials_are_bit_identical_on_every_back_end(cluster):
     protocol = paper_protocol.prepare_protocol('strict', 3, [10.0])
     here = run_trials(protocol, TRIALS, 1, None)
@@ -72,6 +89,32 @@ def test_trials_are_bit_identical_on_every_back_end(cluster):
     # The comparison sees the numbers: another seed's trials differ.
     other = run_trials(paper_protocol.prepare_protocol('strict', 4, [10.0]), TRIALS, 1, None)
     assert canonical(other) != canonical(here)
+
+
+def test_a_sweep_on_the_cluster_gives_the_local_table(cluster, tmp_path):
+    options = ['--models', 'paper_example', '--gammas', '10', '--relaxations', 'soft',
+               '--vertices', 'jacobians', '--formulations', 'robust,dc', '--trials', '4',
+               '--chunk', '1', '--quiet']
+    assert sweep.main(['--out', str(tmp_path / 'here')] + options) == 0
+    assert sweep.main(['--out', str(tmp_path / 'dask'), '--scheduler',
+                       cluster.scheduler_address] + options) == 0
+    arrived = [sweep.read_rows(tmp_path / name / 'trials.csv') for name in ('here', 'dask')]
+    settled = [[{key: value for key, value in row.items() if key not in sweep.TIMING_COLUMNS}
+                for row in rows] for rows in arrived]
+    assert len(settled[0]) == 8 and settled[0] == settled[1]
+
+
+def test_the_yardstick_search_on_the_cluster_gives_the_local_one(cluster):
+    from dc_designer.experiments.yardstick import find_yardstick_multistart
+    from dc_plant.model.models import make_model
+    model = make_model('paper_example')
+    settings = {'starts': 2, 'screen_trials': 20, 'screen_evaluations': 30, 'refine': 1,
+                'refine_evaluations': 30, 'trials': 20, 'seed': 2}
+    here = find_yardstick_multistart(model, [[-0.1, -1.8]], **settings)
+    dask = find_yardstick_multistart(model, [[-0.1, -1.8]],
+                                     scheduler=cluster.scheduler_address, **settings)
+    assert dask.K.tobytes() == here.K.tobytes() and dask.cost == here.cost
+    assert dask.grid == here.grid and dask.evaluations == here.evaluations
 
 
 def test_every_listening_socket_of_the_cluster_is_on_localhost(cluster):
@@ -92,6 +135,14 @@ def test_unreachable_scheduler_is_a_clear_error_not_a_hang():
     with pytest.raises(SchedulerError, match=r'cannot reach the Dask scheduler at '
                        r'tcp://127\.0\.0\.1:9 within 1 s.*DC_DASK_SCHEDULER'):
         run_tasks(_square, [(1,)], scheduler='tcp://127.0.0.1:9', connect_timeout_s=1.0)
+
+
+def test_a_tls_address_without_tls_settings_is_a_clear_error(monkeypatch):
+    for name in ('CA_FILE', 'CLIENT__CERT', 'CLIENT__KEY'):
+        monkeypatch.delenv('DASK_DISTRIBUTED__COMM__TLS__' + name, raising=False)
+    with pytest.raises(SchedulerError, match=r'cannot connect to the Dask scheduler at '
+                       r'tls://127\.0\.0\.1:9 .*TLS settings'):
+        run_tasks(_square, [(1,)], scheduler='tls://127.0.0.1:9', connect_timeout_s=1.0)
 
 
 def test_scheduler_address_comes_from_the_option_or_the_environment(monkeypatch):

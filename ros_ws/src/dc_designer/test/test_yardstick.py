@@ -55,3 +55,13 @@ def test_the_penalised_cost_ranks_more_stable_gains_lower():
     diverging = penalised_cost(model, [[0.5, 0.0]], trials=50, seed=3)
     faster = penalised_cost(model, [[2.0, 0.0]], trials=50, seed=3)
     assert stable < diverging < faster <= 3 * UNSTABLE_PENALTY
+
+
+def test_the_search_gives_the_same_yardstick_in_worker_processes():
+    model = make_model('paper_example')
+    settings = {'k1_range': (-0.3, 0.1), 'k2_range': (-2.2, -1.0), 'grid_shape': (3, 4),
+                'grid_trials': 30, 'trials': 30, 'seed': 5, 'starts': 2}
+    here = find_yardstick(model, **settings)
+    pool = find_yardstick(model, workers=2, **settings)
+    assert pool.K.tobytes() == here.K.tobytes() and pool.cost == here.cost
+    assert (pool.evaluations, pool.grid) == (here.evaluations, here.grid)

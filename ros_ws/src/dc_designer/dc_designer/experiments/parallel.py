@@ -42,6 +42,8 @@ SCHEDULER_ENV = 'DC_DASK_SCHEDULER'
 CONNECT_TIMEOUT_S = 10.0
 _DRAIN_S = 0.5
 _reporter = None
+# The index of the task a pool worker runs, sent with its progress counts.
+_task_index = None
 
 
 def _watch(parent_pid, poll_s):
@@ -110,19 +112,60 @@ def spawn_pool(workers, initializer=None, initargs=(), report_queue=None, warm_u
 
 def report_progress(count=1):
     """Report ``count`` finished units of work to the caller of :func:`run_tasks`."""
-    if _reporter is not None:
+    if _reporter is None:
+        return
+    if _task_index is None:
         _reporter(count)
+    else:
+        _reporter((_task_index, count))
 
 
-def _drain(report_queue, update):
-    """Pass every queued count to ``update``."""
+def _run_indexed(index, function, task):
+    """Run ``function(*task)`` in a pool worker, its progress counted as task ``index``'s."""
+    global _task_index
+    _task_index = index
+    try:
+        return function(*task)
+    finally:
+        _task_index = None
+
+
+class _Tally:
+    """
+    Progress counted once per task.
+
+    A task run again (its worker died) counts only past what its earlier attempts
+    reported, so the total never exceeds the work.
+    """
+
+    def __init__(self, update):
+        self.update = update
+        self.credited = {}
+        self.attempt = {}
+
+    def restart(self, indices):
+        """Start new attempts of the tasks ``indices``."""
+        for index in indices:
+            self.attempt[index] = 0
+
+    def add(self, index, count):
+        """Record ``count`` units of task ``index``'s current attempt."""
+        self.attempt[index] = self.attempt.get(index, 0) + count
+        new = self.attempt[index] - self.credited.get(index, 0)
+        if new > 0:
+            self.credited[index] = self.attempt[index]
+            if self.update:
+                self.update(new)
+
+
+def _drain(report_queue, tally):
+    """Pass every queued ``(task, count)`` to ``tally``."""
     while True:
         try:
-            count = report_queue.get_nowait()
+            index, count = report_queue.get_nowait()
         except queue.Empty:
             return
-        if update:
-            update(count)
+        tally.add(index, count)
 
 
 class WorkerLostError(RuntimeError):
@@ -138,8 +181,26 @@ def scheduler_address(option=None):
     return option or os.environ.get(SCHEDULER_ENV) or None
 
 
+def parallelism(workers=1, scheduler=None, connect_timeout_s=CONNECT_TIMEOUT_S):
+    """
+    Return how many tasks can run at once: ``workers``, or the cluster's worker threads.
+
+    Callers split their work by it (results never depend on the split).
+
+    Raises
+    ------
+    SchedulerError
+        The scheduler did not answer within ``connect_timeout_s``.
+
+    """
+    if scheduler is None:
+        return max(1, int(workers))
+    cluster = importlib.import_module('dc_designer.experiments.cluster')
+    return cluster.worker_threads(scheduler, connect_timeout_s)
+
+
 def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=None,
-              connect_timeout_s=CONNECT_TIMEOUT_S):
+              connect_timeout_s=CONNECT_TIMEOUT_S, on_result=None):
     """
     Return ``[function(*task) for task in tasks]``, run in ``workers`` processes or on Dask.
 
@@ -161,6 +222,9 @@ def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=N
         The progress units of each task on Dask (default 1 each).
     connect_timeout_s : float
         How long to wait for the scheduler.
+    on_result : callable, optional
+        ``on_result(index, result)``, called in this process as each task's result arrives
+        (in completion order), e.g. to save it at once; what it raises stops the run.
 
     Raises
     ------
@@ -179,21 +243,28 @@ def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=N
         # the designer node and its solver process (they use this module) need not pay.
         cluster = importlib.import_module('dc_designer.experiments.cluster')
         return cluster.run_on_dask(function, tasks, scheduler, progress, units,
-                                   connect_timeout_s)
+                                   connect_timeout_s, on_result)
     update = progress.update if progress else None
     if workers == 1:
         _reporter, previous = update, _reporter
         try:
-            return [function(*task) for task in tasks]
+            results = []
+            for index, task in enumerate(tasks):
+                results.append(function(*task))
+                if on_result:
+                    on_result(index, results[-1])
+            return results
         finally:
             _reporter = previous
     report_queue = multiprocessing.get_context('spawn').Queue()
+    tally = _Tally(update)
     results = [None] * len(tasks)
     remaining = list(range(len(tasks)))
     restarts = 0
     while remaining:
-        lost = _run_in_pool(function, tasks, remaining, workers, report_queue, update,
-                            results)
+        tally.restart(remaining)
+        lost = _run_in_pool(function, tasks, remaining, workers, report_queue, tally,
+                            results, on_result)
         if not lost:
             break
         restarts += 1
@@ -205,30 +276,35 @@ def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=N
         print('run_tasks: a worker process died; running tasks %s again in new processes '
               '(the tasks seed themselves: same results)' % (lost,), file=sys.stderr)
         remaining = lost
-    # A worker's counts go through its queue's feeder thread, which can still hold the last
-    # ones when its result is in; it flushes them as the worker exits, so drain after that.
-    _drain(report_queue, update)
     return results
 
 
-def _run_in_pool(function, tasks, indices, workers, report_queue, update, results):
+def _run_in_pool(function, tasks, indices, workers, report_queue, tally, results, on_result):
     """Run ``tasks[i]`` for ``i`` in ``indices`` in a new pool; return the indices lost."""
     pool = spawn_pool(min(workers, len(indices)), report_queue=report_queue)
     lost = []
     try:
         with _sigint_ignored():
-            futures = {pool.submit(function, *tasks[index]): index for index in indices}
+            futures = {pool.submit(_run_indexed, index, function, tasks[index]): index
+                       for index in indices}
         pending = set(futures)
         while pending:
             done, pending = concurrent.futures.wait(pending, timeout=_DRAIN_S)
             for future in done:
+                index = futures[future]
                 try:
-                    results[futures[future]] = future.result()  # a task's exception too
+                    results[index] = future.result()  # a task's exception too
                 except BrokenProcessPool:
-                    lost.append(futures[future])
-            _drain(report_queue, update)
+                    lost.append(index)
+                    continue
+                if on_result:
+                    on_result(index, results[index])
+            _drain(report_queue, tally)
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+    # A worker's counts go through its queue's feeder thread, which can still hold the last
+    # ones when its result is in; it flushes them as the worker exits, so drain after that.
+    _drain(report_queue, tally)
     return sorted(lost)

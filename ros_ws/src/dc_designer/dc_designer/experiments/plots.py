@@ -108,6 +108,58 @@ def plot_sweep(path, sweep):
     figure.savefig(path, dpi=110)
 
 
+def plot_grid_sweep(path, table, settings):
+    """
+    Write a sweep's aggregate (``sweep`` CLI) to ``path`` (PNG).
+
+    One column per vertex mode; per model, a row of stable percentages and a row of median
+    costs against gamma: a line per relaxation for DC, the robust gain of the same
+    relaxation as a dashed level.
+    """
+    models, columns = settings['models'], settings['vertices']
+    colours = dict(zip(settings['relaxations'], colormaps['tab10'].colors))
+    figure = Figure(figsize=(5.5 * len(columns), 3.4 * 2 * len(models)))
+    axes = np.atleast_2d(figure.subplots(2 * len(models), len(columns), squeeze=False))
+    for m, model in enumerate(models):
+        for v, vertices in enumerate(columns):
+            stable_axis, cost_axis = axes[2 * m, v], axes[2 * m + 1, v]
+            for relaxation in settings['relaxations']:
+                rows = [row for row in table if (row['model'], row['vertices'],
+                                                 row['relaxation']) == (model, vertices,
+                                                                        relaxation)]
+                dc = [row for row in rows if row['formulation'] == 'dc']
+                gammas = [float(row['gamma']) for row in dc]
+                colour = colours[relaxation]
+                if dc:
+                    stable_axis.errorbar(gammas, [row['stable_pct'] for row in dc],
+                                         yerr=[row['stable_se_pp'] for row in dc], fmt='o-',
+                                         color=colour, capsize=2, label='DC, %s' % relaxation)
+                    cost_axis.plot(gammas, [np.nan if row['median_cost'] is None
+                                            else row['median_cost'] for row in dc], 'o-',
+                                   color=colour, label='DC, %s' % relaxation)
+                for row in rows:
+                    if row['formulation'] == 'robust':
+                        stable_axis.axhline(row['stable_pct'], color=colour, linestyle='--',
+                                            linewidth=1, label='robust, %s' % relaxation)
+                        if row['median_cost'] is not None:
+                            cost_axis.axhline(row['median_cost'], color=colour, linestyle='--',
+                                              linewidth=1)
+            stable_axis.set_ylim(-2, 102)
+            stable_axis.set_ylabel('stable trials (%)')
+            cost_axis.set_ylabel('median cost (stable trials)')
+            stable_axis.set_title('%s, %s vertices' % (model, vertices), fontsize=10)
+            for axis in (stable_axis, cost_axis):
+                axis.set_xscale('symlog', linthresh=0.1)
+                axis.set_xlabel('gamma')
+                axis.grid(alpha=0.3)
+            stable_axis.legend(fontsize=7)
+    trials = settings['trials'] * len(settings['seeds'])
+    figure.suptitle('sweep: %d trials per point (error bars: one binomial standard error)'
+                    % trials)
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+
+
 def _window(values, margin=1.0):
     """Return ``(low, high)``: the range of ``values`` widened by ``margin`` spans."""
     low, high = float(np.min(values)), float(np.max(values))

@@ -62,6 +62,7 @@ the Python package); the project tightens the tolerances to ``1e-9`` elsewhere.
 """
 
 from dataclasses import dataclass, field
+import time
 from typing import Optional
 
 from dc_common.validation import psd_factor
@@ -182,6 +183,7 @@ class Protocol:
     vertices: str = 'jacobians'
     model_name: str = MODEL_NAME
     model_params: dict = field(default_factory=dict)
+    lqr_design_s: float = field(default=float('nan'), compare=False)
 
     def model(self):
         """Build the plant model of the run."""
@@ -200,6 +202,8 @@ class ControllerOutcome:
 
     ``cost`` is the trial's mean ``x'Qx + u'Ru`` when the run stayed finite and bounded,
     else NaN; ``nan_only`` marks a run counted stable only by the ``nan_stable`` rule.
+    ``K`` is the gain simulated (rows of floats, ``None`` without a gain); ``design_s`` the
+    wall time of its design (the LQR gain's once per run), not compared between outcomes.
     """
 
     status: str
@@ -210,6 +214,8 @@ class ControllerOutcome:
     full_hull: bool = False
     nan_only: bool = False
     basis: str = 'none'
+    K: Optional[tuple] = None
+    design_s: float = field(default=float('nan'), compare=False)
 
 
 @dataclass
@@ -221,6 +227,7 @@ class TrialOutcome:
     (outside the published mode). ``grid`` is ``(X, U)`` of the sample and
     ``trajectories`` maps ``'lqr'``, ``'robust'`` and ``('dc', gamma)`` to ``(X, U)`` of
     the closed loop (``None`` without a gain); both only for the recorded trial.
+    ``simulate_s`` is the wall time of the trial's one batched simulation (not compared).
     """
 
     index: int
@@ -230,6 +237,7 @@ class TrialOutcome:
     ce: Optional[ControllerOutcome] = None
     grid: Optional[tuple] = None
     trajectories: Optional[dict] = None
+    simulate_s: float = field(default=float('nan'), compare=False)
 
 
 def trial_rng(seed, trial, stream):
@@ -461,7 +469,9 @@ def prepare_protocol(mode, seed, gammas, departures=None, record_trial=0, path=N
     X, U = sample_grid(model, seed, 0)
     design_model = trial_design_model(model, protocol, X, U,
                                       sample_transitions(model, X, U, seed, 0), 0)
+    started = time.perf_counter()
     protocol.lqr = design_gain(design_model, X, U, protocol, 'lqr')
+    protocol.lqr_design_s = time.perf_counter() - started
     if protocol.published and departures['first_hull_dc']:
         A, B = model_vertices(model, X, U, 'dc')
         indices = hull_of_models(A, B)
@@ -526,22 +536,32 @@ def run_trial(model, protocol, trial):
     per_trial_hull = not (protocol.published and protocol.departures['first_hull_dc'])
     X_next = sample_transitions(model, X, U, protocol.seed, trial)
     design_model = trial_design_model(model, protocol, X, U, X_next, trial)
-    designs = {'lqr': protocol.lqr,
-               'robust': design_gain(design_model, X, U, protocol, 'robust',
-                                     use_hull=per_trial_hull, trial=trial)}
+    designs = {'lqr': protocol.lqr}
+    seconds = {'lqr': protocol.lqr_design_s}
+
+    def timed(name, design, *args, **kwargs):
+        started = time.perf_counter()
+        designs[name] = design(*args, **kwargs)
+        seconds[name] = time.perf_counter() - started
+
+    timed('robust', design_gain, design_model, X, U, protocol, 'robust',
+          use_hull=per_trial_hull, trial=trial)
     for gamma in protocol.gammas:
-        designs[('dc', gamma)] = design_gain(design_model, X, U, protocol, 'dc', gamma,
-                                             trial=trial, vertices=protocol.first_hull)
+        timed(('dc', gamma), design_gain, design_model, X, U, protocol, 'dc', gamma,
+              trial=trial, vertices=protocol.first_hull)
     if not protocol.published:
-        designs['ce'] = certainty_equivalence_design(model, X, U, X_next)
+        timed('ce', certainty_equivalence_design, model, X, U, X_next)
     names = [name for name, design in designs.items() if design.designed]
     outcomes = {name: ControllerOutcome(status=design.status, designed=False, stable=False,
-                                        cost=float('nan'))
+                                        cost=float('nan'), design_s=seconds[name])
                 for name, design in designs.items()}
     trajectories = dict.fromkeys(designs)
+    simulate_s = 0.0
     if names:
         gains = np.stack([designs[name].K for name in names])
+        started = time.perf_counter()
         run = simulate_gains(model, gains, trial_rng(protocol.seed, trial, _NOISE_STREAM))
+        simulate_s = time.perf_counter() - started
         stable, strictly = closed_loop_verdicts(run, protocol.departures['nan_stable'])
         for row, name in enumerate(names):
             design = designs[name]
@@ -550,14 +570,16 @@ def run_trial(model, protocol, trial):
                 status=design.status, designed=True, stable=bool(stable[row]),
                 cost=cost if np.isfinite(cost) else float('nan'), certified=design.certified,
                 full_hull=design.full_hull, nan_only=bool(stable[row] and not strictly[row]),
-                basis=design.basis)
+                basis=design.basis, K=tuple(tuple(float(v) for v in line) for line in gains[row]),
+                design_s=seconds[name])
             trajectories[name] = (run.X[row], run.U[row])
     recorded = trial == protocol.record_trial
     return TrialOutcome(index=trial, lqr=outcomes['lqr'], robust=outcomes['robust'],
                         dc={gamma: outcomes[('dc', gamma)] for gamma in protocol.gammas},
                         ce=outcomes.get('ce'),
                         grid=(X, U) if recorded else None,
-                        trajectories=trajectories if recorded else None)
+                        trajectories=trajectories if recorded else None,
+                        simulate_s=simulate_s)
 
 
 def run_chunk(protocol, trials):

@@ -28,8 +28,8 @@ import time
 from dc_designer.experiments import protocol as paper_protocol
 from dc_designer.experiments.arguments import (add_model_arguments, integer,
                                                model_from_arguments, number)
-from dc_designer.experiments.parallel import (run_tasks, scheduler_address, SCHEDULER_ENV,
-                                              SchedulerError)
+from dc_designer.experiments.parallel import (parallelism, run_tasks, scheduler_address,
+                                              SCHEDULER_ENV, SchedulerError)
 from dc_designer.experiments.plots import plot_figure1, plot_sweep
 from dc_designer.experiments.progress import Progress
 from dc_designer.experiments.protocol import (CONTROLLERS, DEPARTURES, MODES, PAPER_TABLE1,
@@ -147,13 +147,16 @@ def run_trials(protocol, n_trials, workers, progress, scheduler=None):
     """
     Run the trials of ``protocol`` here, in ``workers`` processes, or on a Dask ``scheduler``.
 
+    The trials go out in chunks, about eight per worker process or, on Dask, per worker
+    thread of the cluster (:func:`split_trials`); the outcomes do not depend on the split.
+
     Returns
     -------
     list of TrialOutcome
         In trial order.
 
     """
-    chunks = paper_protocol.split_trials(n_trials, workers)
+    chunks = paper_protocol.split_trials(n_trials, parallelism(workers, scheduler))
     results = run_tasks(paper_protocol.run_chunk, [(protocol, chunk) for chunk in chunks],
                         workers, progress, scheduler=scheduler,
                         units=[len(chunk) for chunk in chunks])

@@ -17,11 +17,17 @@ random numbers: one seed), so costs of different gains are compared on equal ter
   random gains about it, first on a stability-penalised cost over ``screen_trials``
   trials (it leads a search out of the gains that diverge), then on the definition's cost
   over the full ``trials`` from the best few of those.
+
+Both run their independent parts (grid rows, starts, refinements) through
+:func:`dc_designer.experiments.parallel.run_tasks`: here, in ``workers`` processes or on a
+Dask ``scheduler``; each part is deterministic, so the result does not depend on where it
+ran (only ``elapsed_s`` does).
 """
 
 from dataclasses import dataclass, field
 import time
 
+from dc_designer.experiments.parallel import run_tasks
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 from scipy.optimize import minimize
@@ -91,9 +97,31 @@ def _run(model, K, trials, steps, seed):
                                 steps, np.random.default_rng(seed), trials=trials)
 
 
+def _grid_row(model, k1, k2_values, trials, steps, seed):
+    """Return the costs of ``K = [k1, k2]`` for each ``k2`` (one task of the grid)."""
+    return [gain_cost(model, [k1, k2], trials, steps, seed) for k2 in k2_values]
+
+
+def _nelder_mead(model, point, trials, steps, seed, options, penalised=False):
+    """Return ``(cost, K, evaluations)`` of Nelder-Mead from ``point`` (one task)."""
+    cost = penalised_cost if penalised else gain_cost
+    found = minimize(lambda k: cost(model, k, trials, steps, seed), point,
+                     method='Nelder-Mead', options=options)
+    return float(found.fun), np.array(found.x), int(found.nfev)
+
+
+def _screen(model, point, trials, steps, seed, evaluations):
+    """Return the first stage from ``point``: cost, K, evaluations and its stable fraction."""
+    cost, K, nfev = _nelder_mead(model, point, trials, steps, seed,
+                                 {'maxfev': evaluations,
+                                  'initial_simplex': _simplex(point, 0.2)}, penalised=True)
+    fraction, _ = gain_stability(model, K, trials, steps, seed)
+    return cost, K, nfev + 1, fraction
+
+
 def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape=(26, 36),
                    grid_trials=200, trials=1000, steps=500, seed=0, starts=3,
-                   progress=None):
+                   progress=None, workers=1, scheduler=None):
     """
     Search for the best fixed gain of a single-input, two-state model.
 
@@ -113,6 +141,8 @@ def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape
         Nelder-Mead runs, from the best grid points.
     progress : callable, optional
         Called with a short text after each grid row and refinement.
+    workers, scheduler
+        Where the grid rows and the refinements run (:func:`run_tasks`).
 
     Returns
     -------
@@ -122,29 +152,36 @@ def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape
     if (model.n_x, model.n_u) != (2, 1):
         raise ValueError('model: the K-plane search needs n_x = 2 and n_u = 1')
     started = time.perf_counter()
-    evaluations = 0
-    grid = []
-    for row, k1 in enumerate(np.linspace(*k1_range, grid_shape[0])):
-        for k2 in np.linspace(*k2_range, grid_shape[1]):
-            grid.append((gain_cost(model, [k1, k2], grid_trials, steps, seed), k1, k2))
-            evaluations += 1
+    k1_values = np.linspace(*k1_range, grid_shape[0])
+    k2_values = np.linspace(*k2_range, grid_shape[1])
+
+    def row_done(index, _):
         if progress:
-            progress('grid row %d/%d' % (row + 1, grid_shape[0]))
+            progress('grid row %d of %d' % (index + 1, grid_shape[0]))
+
+    costs = run_tasks(_grid_row, [(model, k1, k2_values, grid_trials, steps, seed)
+                                  for k1 in k1_values], workers, scheduler=scheduler,
+                      on_result=row_done)
+    grid = [(cost, k1, k2) for k1, row in zip(k1_values, costs)
+            for k2, cost in zip(k2_values, row)]
+    evaluations = len(grid)
     finite = sorted(item for item in grid if np.isfinite(item[0]))
     if not finite:
         raise RuntimeError('no gain on the grid is stable in every trial')
+    points = [(k1, k2) for _, k1, k2 in finite[:starts]]
+    refined = run_tasks(
+        _nelder_mead,
+        [(model, [k1, k2], trials, steps, seed,
+          {'xatol': 1e-3, 'fatol': 1e-4, 'maxfev': 120,
+           'initial_simplex': [[k1, k2], [k1 + 0.05, k2], [k1, k2 + 0.1]]})
+         for k1, k2 in points], workers, scheduler=scheduler)
     best_K, best_cost = None, float('inf')
-    for _, k1, k2 in finite[:starts]:
-        found = minimize(lambda k: gain_cost(model, k, trials, steps, seed), [k1, k2],
-                         method='Nelder-Mead',
-                         options={'xatol': 1e-3, 'fatol': 1e-4, 'maxfev': 120,
-                                  'initial_simplex': [[k1, k2], [k1 + 0.05, k2],
-                                                      [k1, k2 + 0.1]]})
-        evaluations += found.nfev
-        if found.fun < best_cost:
-            best_K, best_cost = np.array(found.x).reshape(1, 2), float(found.fun)
+    for (k1, k2), (cost, K, nfev) in zip(points, refined):
+        evaluations += nfev
+        if cost < best_cost:
+            best_K, best_cost = K.reshape(1, 2), cost
         if progress:
-            progress('refined from (%.2f, %.2f): cost %.4f' % (k1, k2, found.fun))
+            progress('refined from (%.2f, %.2f): cost %.4f' % (k1, k2, cost))
     return Yardstick(K=best_K, cost=best_cost, trials=trials, steps=steps, seed=seed,
                      evaluations=evaluations, elapsed_s=time.perf_counter() - started,
                      grid={'k1_range': list(k1_range), 'k2_range': list(k2_range),
@@ -154,7 +191,8 @@ def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape
 
 def find_yardstick_multistart(model, K0, starts=8, start_scale=0.5, screen_trials=200,
                               screen_evaluations=200, refine=3, refine_evaluations=150,
-                              trials=1000, steps=500, seed=0, progress=None):
+                              trials=1000, steps=500, seed=0, progress=None, workers=1,
+                              scheduler=None):
     """
     Search for the best fixed gain of any model by multi-start Nelder-Mead.
 
@@ -169,6 +207,9 @@ def find_yardstick_multistart(model, K0, starts=8, start_scale=0.5, screen_trial
     3. From the ``refine`` best gains of step 2 stable in every screening trial, Nelder-Mead
        on the definition's cost (:func:`gain_cost`) over ``trials`` trials (initial steps
        0.05; ``xatol`` 1e-3, ``fatol`` 1e-4).
+
+    The starts of step 2, and the refinements of step 3, run as tasks of :func:`run_tasks`
+    (``workers``, ``scheduler``).
 
     Returns
     -------
@@ -189,32 +230,35 @@ def find_yardstick_multistart(model, K0, starts=8, start_scale=0.5, screen_trial
                      for _ in range(starts - 1)]
     evaluations = 0
     screened = []
-    for index, point in enumerate(points):
-        found = minimize(lambda k: penalised_cost(model, k, screen_trials, steps, seed), point,
-                         method='Nelder-Mead',
-                         options={'maxfev': screen_evaluations, 'initial_simplex':
-                                  _simplex(point, 0.2)})
-        fraction, _ = gain_stability(model, found.x, screen_trials, steps, seed)
-        evaluations += found.nfev + 1
-        screened.append((float(found.fun), np.array(found.x), fraction))
+
+    def start_done(index, result):
         if progress:
-            progress('start %d/%d: screened cost %.4f, stable in %.1f %% of %d trials'
-                     % (index + 1, starts, found.fun, 100 * fraction, screen_trials))
+            progress('start %d of %d: screened cost %.4f, stable in %.1f %% of %d trials'
+                     % (index + 1, starts, result[0], 100 * result[3], screen_trials))
+
+    for cost, point, nfev, fraction in run_tasks(
+            _screen, [(model, point, screen_trials, steps, seed, screen_evaluations)
+                      for point in points], workers, scheduler=scheduler,
+            on_result=start_done):
+        evaluations += nfev
+        screened.append((cost, point, fraction))
     finite = sorted((item for item in screened if item[2] == 1.0), key=lambda item: item[0])
     if not finite:
         raise RuntimeError('no start reached a gain stable in every one of the %d screening '
                            'trials' % screen_trials)
     best_K, best_cost = None, float('inf')
-    for _, point, _ in finite[:refine]:
-        found = minimize(lambda k: gain_cost(model, k, trials, steps, seed), point,
-                         method='Nelder-Mead',
-                         options={'xatol': 1e-3, 'fatol': 1e-4, 'maxfev': refine_evaluations,
-                                  'initial_simplex': _simplex(point, 0.05)})
-        evaluations += found.nfev
-        if found.fun < best_cost:
-            best_K, best_cost = np.array(found.x).reshape(model.n_u, model.n_x), float(found.fun)
+    refined = run_tasks(
+        _nelder_mead,
+        [(model, point, trials, steps, seed,
+          {'xatol': 1e-3, 'fatol': 1e-4, 'maxfev': refine_evaluations,
+           'initial_simplex': _simplex(point, 0.05)}) for _, point, _ in finite[:refine]],
+        workers, scheduler=scheduler)
+    for cost, K, nfev in refined:
+        evaluations += nfev
+        if cost < best_cost:
+            best_K, best_cost = K.reshape(model.n_u, model.n_x), cost
         if progress:
-            progress('refined: cost %.4f over %d trials' % (found.fun, trials))
+            progress('refined: cost %.4f over %d trials' % (cost, trials))
     if best_K is None:
         raise RuntimeError('no refined gain was stable in every one of the %d trials' % trials)
     return Yardstick(K=best_K, cost=best_cost, trials=trials, steps=steps, seed=seed,

@@ -117,6 +117,11 @@ def set_aside(path):
     return target
 
 
+def save_text(path, text):
+    """Write ``text`` (UTF-8) to ``path`` atomically: a reader sees all of it or no file."""
+    _atomic_write(path, lambda handle: handle.write(text.encode()))
+
+
 def save_json(path, obj):
     """Write ``obj`` as indented, strict JSON atomically (non-finite floats as ``null``)."""
     text = json.dumps(json_ready(obj), indent=2, sort_keys=False, allow_nan=False) + '\n'
