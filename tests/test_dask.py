@@ -28,8 +28,9 @@ import psutil
 import pytest
 
 BIN = os.path.dirname(sys.executable)
-# What a report may differ in between back ends: the wall time and the worker count.
-RUN_FIELDS_IGNORED = ('elapsed_s', 'workers')
+# What a report may differ in between back ends: the wall time, the worker count and the
+# scheduler's address.
+RUN_FIELDS_IGNORED = ('elapsed_s', 'workers', 'scheduler')
 
 
 def reproduce(env, *options, timeout=300):
@@ -100,11 +101,15 @@ def test_the_cluster_gives_the_one_process_report(cluster):
     here, there = str(directory / 'here.json'), str(directory / 'there.json')
     done = reproduce(env, '--mode', 'strict', '--trials', '12', '--json', here)
     assert done.returncode == 0, done.stderr
-    done = reproduce(env, '--mode', 'strict', '--trials', '12', '--workers', '2',
+    done = reproduce(env, '--mode', 'strict', '--trials', '12',
                      '--scheduler', cluster['address'], '--json', there)
     assert done.returncode == 0, done.stderr
     assert report(there) == report(here)
     assert report(here)['trials'] == 12
+    with open(there) as handle:
+        run = json.load(handle)
+    # The trials were split for the cluster's two worker threads, and the report says where.
+    assert (run['workers'], run['scheduler']) == (2, cluster['address'])
 
 
 def test_an_interrupted_sweep_on_the_cluster_resumes_to_the_local_table(cluster):

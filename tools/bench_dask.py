@@ -86,16 +86,56 @@ def model_time(trials, workers, trial_s, task_s, setup_s):
     return rounds * size * trial_s + len(chunks) * task_s + setup_s, len(chunks), size
 
 
+def throughput_model(figures, trials, fixedpoint_trial_s):
+    """Return the model's rows for the strict and fixedpoint trials (see the module doc)."""
+    model = {}
+    for study, trial_s in (('strict', figures['trial_s']), ('fixedpoint', fixedpoint_trial_s)):
+        base, _, _ = model_time(trials, 1, trial_s, figures['task_s'], figures['setup_s'])
+        rows = []
+        for workers in (1, 2, 8, 32, 128):
+            wall, tasks, size = model_time(trials, workers, trial_s, figures['task_s'],
+                                           figures['setup_s'])
+            rows.append({'workers': workers, 'tasks': tasks, 'trials_per_task': size,
+                         'wall_s': wall, 'speedup': base / wall,
+                         'scheduler_share': tasks * figures['task_s'] / wall})
+        model[study] = {'trial_s': trial_s, 'rows': rows}
+    return model
+
+
+def print_model(figures):
+    """Print the model's tables."""
+    for study, model in figures['model'].items():
+        print('\nmodel, %s trials (%.3f s each):' % (study, model['trial_s']))
+        print('| workers | tasks x trials | wall s | speed-up | scheduler share |')
+        print('|---|---|---|---|---|')
+        for row in model['rows']:
+            print('| %d | %d x %d | %.1f | %.1f | %.0f %% |'
+                  % (row['workers'], row['tasks'], row['trials_per_task'], row['wall_s'],
+                     row['speedup'], 100 * row['scheduler_share']))
+
+
 def main():
     """Run the benchmark and print its tables."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
     parser.add_argument('--trials', type=int, default=1000)
     parser.add_argument('--repeats', type=int, default=3)
-    parser.add_argument('--fixedpoint-trial-s', type=float, default=1.1,
-                        help='one fixedpoint trial on one core (default: 548 s for 1000 '
-                        'trials on 2 workers, docs/results/relaxations.md)')
+    parser.add_argument('--fixedpoint-trial-s', type=float, default=2.01,
+                        help='one fixedpoint trial on one core (default: 1006.8 s for 1000 '
+                        'trials on 2 workers, docs/results/dask.md)')
+    parser.add_argument('--model-from', metavar='FILE',
+                        help="recompute only the model from this file's measurements (with "
+                        '--fixedpoint-trial-s) and write it back')
     parser.add_argument('--json', help='write the figures here')
     args = parser.parse_args()
+    if args.model_from:
+        with open(args.model_from) as handle:
+            figures = json.load(handle)
+        figures['model'] = throughput_model(figures, args.trials, args.fixedpoint_trial_s)
+        print_model(figures)
+        with open(args.model_from, 'w') as handle:
+            json.dump(figures, handle, indent=2)
+            handle.write('\n')
+        return 0
     protocol = paper_protocol.prepare_protocol('strict', 0, [10.0])
     figures = {'trials': args.trials, 'repeats': args.repeats, 'mode': 'strict',
                'machine': '%s, %d cores, Python %s' % (platform.platform(), os.cpu_count(),
@@ -142,18 +182,7 @@ def main():
     figures['setup_s'] = max(0.0, figures['runs'][1]['dask']['median_s'] - pool1
                              - len(paper_protocol.split_trials(args.trials, 1))
                              * figures['task_s'])
-    figures['model'] = {}
-    for study, trial_s in (('strict', figures['trial_s']),
-                           ('fixedpoint', args.fixedpoint_trial_s)):
-        base, _, _ = model_time(args.trials, 1, trial_s, figures['task_s'], figures['setup_s'])
-        rows = []
-        for workers in (1, 2, 8, 32, 128):
-            wall, tasks, size = model_time(args.trials, workers, trial_s, figures['task_s'],
-                                           figures['setup_s'])
-            rows.append({'workers': workers, 'tasks': tasks, 'trials_per_task': size,
-                         'wall_s': wall, 'speedup': base / wall,
-                         'scheduler_share': tasks * figures['task_s'] / wall})
-        figures['model'][study] = {'trial_s': trial_s, 'rows': rows}
+    figures['model'] = throughput_model(figures, args.trials, args.fixedpoint_trial_s)
     print('| workers | local pool, median s | Dask LocalCluster, median s | Dask / pool |')
     print('|---|---|---|---|')
     for workers, run in figures['runs'].items():
@@ -163,14 +192,7 @@ def main():
           '%.0f bytes per trial; fixed cost of a cluster run %.2f s'
           % (figures['trial_s'], 1e3 * figures['task_s'], figures['result_bytes_per_trial'],
              figures['setup_s']))
-    for study, model in figures['model'].items():
-        print('\nmodel, %s trials (%.3f s each):' % (study, model['trial_s']))
-        print('| workers | tasks x trials | wall s | speed-up | scheduler share |')
-        print('|---|---|---|---|---|')
-        for row in model['rows']:
-            print('| %d | %d x %d | %.1f | %.1f | %.0f %% |'
-                  % (row['workers'], row['tasks'], row['trials_per_task'], row['wall_s'],
-                     row['speedup'], 100 * row['scheduler_share']))
+    print_model(figures)
     if args.json:
         with open(args.json, 'w') as handle:
             json.dump(figures, handle, indent=2)

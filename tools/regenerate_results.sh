@@ -248,9 +248,11 @@ cluster_studies() {  # docs/results/dask.md and sweep.md: through a Dask cluster
         --json "$DATA/reproduce_fixedpoint_dask.json"
     say 'sweep: 2 plants x 5 gammas x 3 relaxations x 2 vertex modes x 100 trials'
     rm -rf out/sweep
-    "$BIN/sweep" --out out/sweep --quiet | tee "$DATA/sweep_aggregate.txt"
+    "$BIN/sweep" --out out/sweep --quiet
+    cp out/sweep/sweep.json "$DATA/sweep.json"
     cp out/sweep/trials.csv "$DATA/sweep_trials.csv"
     cp out/sweep/aggregate.csv "$DATA/sweep_aggregate.csv"
+    cp out/sweep/aggregate.md "$DATA/sweep_aggregate.md"
     cp out/sweep/sweep.png "$FIGURES/sweep.png"
     cluster_stop
     trap - EXIT

@@ -117,6 +117,15 @@ def test_the_yardstick_search_on_the_cluster_gives_the_local_one(cluster):
     assert dask.grid == here.grid and dask.evaluations == here.evaluations
 
 
+def test_iterate_seeds_on_the_cluster_are_the_local_ones(cluster):
+    from dc_designer.experiments.iterate import IterateSettings, run_seeds
+    settings = IterateSettings(seeds=2, redesigns=2, steps=200, relax='none',
+                               k0=[[0.0, 0.0]])
+    here = run_seeds(settings)
+    dask = run_seeds(settings, scheduler=cluster.scheduler_address)
+    assert canonical(dask) == canonical(here) and len(dask) == 2
+
+
 def test_every_listening_socket_of_the_cluster_is_on_localhost(cluster):
     client = distributed.Client(cluster.scheduler_address, set_as_default=False)
     try:

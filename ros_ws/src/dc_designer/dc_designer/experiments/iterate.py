@@ -181,7 +181,8 @@ class SeedOutcome:
         ``'none'``) and, with an acceptance test, ``accept`` (the test's record, with the
         fitted gain in force's pairs).
     design_times_s : list of float
-        Wall time of each redesign (kept apart: it is the only non-reproducible output).
+        Wall time of each redesign (kept apart and not compared: it is the only
+        non-reproducible output).
 
     """
 
@@ -190,7 +191,7 @@ class SeedOutcome:
     K_path: list
     diverged_block: object
     designs: list
-    design_times_s: list
+    design_times_s: list = field(compare=False)
 
 
 def seed_rng(base_seed, index):

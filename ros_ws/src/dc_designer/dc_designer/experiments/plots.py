@@ -150,6 +150,8 @@ def plot_grid_sweep(path, table, settings):
             stable_axis.set_title('%s, %s vertices' % (model, vertices), fontsize=10)
             for axis in (stable_axis, cost_axis):
                 axis.set_xscale('symlog', linthresh=0.1)
+                # gamma >= 0: no room for the negative half of the symlog axis.
+                axis.set_xlim(-0.02, 1.5 * max(settings['gammas']) + 0.02)
                 axis.set_xlabel('gamma')
                 axis.grid(alpha=0.3)
             stable_axis.legend(fontsize=7)

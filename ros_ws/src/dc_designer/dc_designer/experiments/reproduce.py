@@ -147,8 +147,9 @@ def run_trials(protocol, n_trials, workers, progress, scheduler=None):
     """
     Run the trials of ``protocol`` here, in ``workers`` processes, or on a Dask ``scheduler``.
 
-    The trials go out in chunks, about eight per worker process or, on Dask, per worker
-    thread of the cluster (:func:`split_trials`); the outcomes do not depend on the split.
+    The trials go out in chunks, about eight per worker (:func:`split_trials`; on Dask give
+    the cluster's worker threads, :func:`parallelism`); the outcomes do not depend on the
+    split.
 
     Returns
     -------
@@ -156,7 +157,7 @@ def run_trials(protocol, n_trials, workers, progress, scheduler=None):
         In trial order.
 
     """
-    chunks = paper_protocol.split_trials(n_trials, parallelism(workers, scheduler))
+    chunks = paper_protocol.split_trials(n_trials, workers)
     results = run_tasks(paper_protocol.run_chunk, [(protocol, chunk) for chunk in chunks],
                         workers, progress, scheduler=scheduler,
                         units=[len(chunk) for chunk in chunks])
@@ -356,8 +357,10 @@ def main(argv=None):
                                                    path=path, vertices=args.vertices,
                                                    model_name=args.model,
                                                    model_params=model_params)
-        outcomes = run_trials(protocol, args.trials, workers, progress,
-                              scheduler_address(args.scheduler))
+        scheduler = scheduler_address(args.scheduler)
+        if scheduler is not None:
+            workers = parallelism(workers, scheduler)  # the cluster's worker threads
+        outcomes = run_trials(protocol, args.trials, workers, progress, scheduler)
     except SchedulerError as error:
         print('\nreproduce: %s' % error, file=sys.stderr)
         return 1
@@ -370,6 +373,7 @@ def main(argv=None):
         return 1
     elapsed = time.perf_counter() - started
     report = build_report(args, protocol, outcomes, elapsed, workers)
+    report['scheduler'] = scheduler
     if args.json:
         write_json(args.json, report)
     if args.plot:
