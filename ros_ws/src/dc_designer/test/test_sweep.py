@@ -29,7 +29,9 @@ def run(directory, *options):
 
 def test_each_row_is_its_gain_simulated_again_on_the_trials_noise():
     cell = ('paper_example', 'soft', 'jacobians', 3)
-    rows = sweep.run_sweep_task(cell, 0, 3, (10.0,), ('robust', 'dc', 'ce'))
+    result = sweep.run_sweep_task(cell, 0, 3, (10.0,), ('robust', 'dc', 'ce'))
+    assert result['code'] == sweep.code_identity()
+    rows = result['rows']
     assert len(rows) == 3 * 3
     model = make_model('paper_example')
     designed = [row for row in rows if row['designed']]
@@ -125,6 +127,29 @@ def test_a_directory_of_another_sweep_is_refused_naming_the_setting(tmp_path, ca
                     'robust,dc,ce', '--trials', '2', '--chunk', '2', '--quiet'])
     assert stop.value.code == 2
     assert 'other settings (gammas: [1.0, 10.0] there, [1.0] here)' in capsys.readouterr().err
+
+
+def test_rows_of_other_code_are_refused_not_mixed(tmp_path, capsys):
+    directory = tmp_path / 'sweep'
+    assert run(directory, '--chunk', '2', '--trials', '2') == 0
+    manifest = directory / 'sweep.json'
+    record = json.loads(manifest.read_text())
+    assert record['code'] == sweep.code_identity()
+    settings = sweep.check_settings({key: record[key] for key in sweep.SETTINGS})
+    holder = sweep.SweepDirectory(str(directory), settings)
+    task = sweep.tasks_of(settings, sweep.cells_of(settings)[0])[0]
+    before = (directory / 'parts' / sweep.task_file(task)).read_text()
+    other = dict(record['code'], sources_sha256='0' * 64)
+    with pytest.raises(sweep.SweepError, match='computed by other code'):
+        holder.save(task, {'rows': [], 'code': other})
+    assert (directory / 'parts' / sweep.task_file(task)).read_text() == before
+    record['code'] = other
+    manifest.write_text(json.dumps(record))
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:
+        run(directory, '--chunk', '2', '--trials', '2')
+    assert stop.value.code == 2
+    assert 'holds rows computed by other code' in capsys.readouterr().err
 
 
 @pytest.mark.parametrize('options, message', [

@@ -34,6 +34,11 @@ far stay); 2 on bad options or a directory that holds another sweep; 130 when in
 
 import argparse
 import csv
+import functools
+import glob
+import hashlib
+import importlib
+import importlib.metadata
 import io
 import json
 import math
@@ -74,8 +79,45 @@ DEFAULTS = {'models': ('paper_example', 'paper_actuator'),
             'seeds': (0,), 'trials': 100, 'chunk': 10}
 
 
+# What computes a row: a sweep's rows must all come from one version of it.
+CODE_PACKAGES = ('dc_common', 'dc_designer.core', 'dc_plant.model')
+CODE_MODULES = ('dc_designer.experiments.protocol', 'dc_designer.experiments.sweep')
+CODE_LIBRARIES = ('numpy', 'scipy', 'cvxpy', 'clarabel')
+
+
 class SweepError(ValueError):
     """The sweep's directory or settings cannot be used; the message says why."""
+
+
+@functools.lru_cache(maxsize=1)
+def code_identity():
+    """
+    Return the identity of the code that computes a row, as a dict.
+
+    ``sources_sha256``: the SHA-256 of the Python sources of :data:`CODE_PACKAGES` and
+    :data:`CODE_MODULES` (each file's name and bytes, in sorted order); ``libraries``: the
+    installed versions of :data:`CODE_LIBRARIES`. A sweep records it and every task returns
+    its worker's, so rows of two versions (a resumed sweep after an update, a worker host
+    with another installation) are refused, not mixed.
+    """
+    files = []
+    for name in CODE_PACKAGES:
+        for root in importlib.import_module(name).__path__:
+            for path in glob.glob(os.path.join(root, '**', '*.py'), recursive=True):
+                files.append((name + ':' + os.path.relpath(path, root).replace(os.sep, '/'),
+                              path))
+    files.extend((name, importlib.import_module(name).__file__) for name in CODE_MODULES)
+    digest = hashlib.sha256()
+    for label, path in sorted(files):
+        with open(path, 'rb') as handle:
+            digest.update(label.encode() + b'\0' + handle.read() + b'\0')
+    libraries = {}
+    for name in CODE_LIBRARIES:
+        try:
+            libraries[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            libraries[name] = None
+    return {'sources_sha256': digest.hexdigest(), 'libraries': libraries}
 
 
 def mode_of(relaxation):
@@ -199,8 +241,9 @@ def run_sweep_task(cell, start, stop, gammas, formulations):
 
     Returns
     -------
-    list of dict
-        One per controller and trial, with the keys of :data:`COLUMNS`.
+    dict
+        ``rows``: one per controller and trial, with the keys of :data:`COLUMNS`; ``code``:
+        this process's :func:`code_identity`.
 
     """
     model_name, relaxation, vertices, seed = cell
@@ -225,7 +268,7 @@ def run_sweep_task(cell, start, stop, gammas, formulations):
                     'stable': result.stable, 'cost': result.cost, 'K': result.K,
                     'design_s': result.design_s, 'simulate_s': outcome.simulate_s})
         report_progress(1)
-    return rows
+    return {'rows': rows, 'code': code_identity()}
 
 
 def _cell_text(value):
@@ -285,13 +328,15 @@ class SweepDirectory:
     Raises
     ------
     SweepError
-        The directory holds a sweep of other settings, naming the first that differs.
+        The directory holds a sweep of other settings, naming the first that differs, or
+        one computed by other code (:func:`code_identity`).
 
     """
 
     def __init__(self, path, settings):
         self.path = path
         self.settings = settings
+        self.code = code_identity()
         self.parts = os.path.join(path, 'parts')
         manifest = os.path.join(path, 'sweep.json')
         record = {key: list(value) if isinstance(value, tuple) else value
@@ -307,9 +352,15 @@ class SweepDirectory:
                         '--out %s holds a sweep with other settings (%s: %s there, %s here); '
                         'give the same options to resume it, or another --out'
                         % (path, key, existing.get(key), record[key]))
+            if existing.get('code') != self.code:
+                raise SweepError(
+                    '--out %s holds rows computed by other code (%s there, %s here): a '
+                    'resumed sweep would mix two versions; give another --out'
+                    % (path, existing.get('code'), self.code))
         else:
             os.makedirs(self.parts, exist_ok=True)
-            save_json(manifest, dict(format=FORMAT, columns=list(COLUMNS), **record))
+            save_json(manifest, dict(format=FORMAT, columns=list(COLUMNS), code=self.code,
+                                     **record))
         os.makedirs(self.parts, exist_ok=True)
 
     def done(self, task):
@@ -323,9 +374,22 @@ class SweepDirectory:
         except (SweepError, csv.Error, UnicodeDecodeError):
             return False
 
-    def save(self, task, rows):
-        """Write ``task``'s rows to its part file (atomically)."""
-        save_text(os.path.join(self.parts, task_file(task)), rows_csv(rows))
+    def save(self, task, result):
+        """
+        Write a task's rows (:func:`run_sweep_task`'s result) to its part file, atomically.
+
+        Raises
+        ------
+        SweepError
+            The rows were computed by other code than this sweep's (another installation
+            on a worker's host); nothing is written.
+
+        """
+        if result['code'] != self.code:
+            raise SweepError('task %s was computed by other code (%s) than this sweep (%s): '
+                             'install the same version on every worker host'
+                             % (task_file(task), result['code'], self.code))
+        save_text(os.path.join(self.parts, task_file(task)), rows_csv(result['rows']))
 
     def rows(self, tasks):
         """Return the rows of ``tasks`` (all done), as text, in task order."""
@@ -502,8 +566,8 @@ def main(argv=None):
     progress = Progress(trials, enabled=not args.quiet)
     saved = []
 
-    def save(index, rows):
-        directory.save(missing[index], rows)
+    def save(index, result):
+        directory.save(missing[index], result)
         saved.append(index)
 
     try:
