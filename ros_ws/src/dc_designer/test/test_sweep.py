@@ -167,6 +167,24 @@ def test_bad_settings_are_refused_naming_them(tmp_path, capsys, options, message
     assert message in capsys.readouterr().err
 
 
+def test_an_unusable_directory_is_refused_naming_it(tmp_path, capsys):
+    blocker = tmp_path / 'a_file'
+    blocker.write_text('not a directory')
+    with pytest.raises(SystemExit) as stop:
+        run(blocker / 'sweep')
+    assert stop.value.code == 2
+    assert '--out %s: cannot use the directory' % (blocker / 'sweep') in capsys.readouterr().err
+
+
+def test_a_grid_with_no_runnable_cell_is_refused_and_writes_nothing(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        sweep.main(['--out', str(tmp_path / 'sweep'), '--relaxations', 'scenario',
+                    '--vertices', 'learned', '--models', 'paper_example', '--quiet'])
+    assert stop.value.code == 2
+    assert 'no cell of the grid can run' in capsys.readouterr().err
+    assert not (tmp_path / 'sweep').exists()
+
+
 def test_a_combination_the_protocol_refuses_is_skipped_with_its_reason():
     settings = sweep.check_settings(dict(sweep.DEFAULTS, relaxations=('scenario', 'soft')))
     cells, skipped = sweep.cells_of(settings)

@@ -547,7 +547,6 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         settings = check_settings({key: getattr(args, key) for key in SETTINGS})
-        directory = SweepDirectory(args.out, settings)
     except SweepError as error:
         parser.error(str(error))
     cells, skipped = cells_of(settings)
@@ -556,6 +555,12 @@ def main(argv=None):
               file=sys.stderr)
     if not cells:
         parser.error('no cell of the grid can run (every combination was skipped)')
+    try:
+        directory = SweepDirectory(args.out, settings)
+    except SweepError as error:
+        parser.error(str(error))
+    except OSError as error:
+        parser.error('--out %s: cannot use the directory (%s)' % (args.out, error))
     tasks = tasks_of(settings, cells)
     missing = [task for task in tasks if not directory.done(task)]
     trials = sum(stop - start for _, start, stop in missing)
