@@ -575,8 +575,12 @@ def main(argv=None):
         directory.save(missing[index], result)
         saved.append(index)
 
+    # The task by its module's name: run as `python -m`, this module is __main__, whose
+    # functions a worker cannot import (they would be pickled by value, with references to
+    # __main__ inside).
+    task_function = importlib.import_module('dc_designer.experiments.sweep').run_sweep_task
     try:
-        run_tasks(run_sweep_task,
+        run_tasks(task_function,
                   [(cell, start, stop, settings['gammas'], settings['formulations'])
                    for cell, start, stop in missing],
                   min(args.workers, max(1, len(missing))), progress,
