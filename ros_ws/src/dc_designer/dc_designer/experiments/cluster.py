@@ -6,6 +6,8 @@ each seeds itself, so the results are those of any other back end, bit for bit.
 """
 
 import functools
+import importlib
+import sys
 
 from dc_designer.experiments.parallel import (CONNECT_TIMEOUT_S, SCHEDULER_ENV,
                                               SchedulerError)
@@ -15,6 +17,22 @@ import distributed
 def _star(function, task):
     """Return ``function(*task)`` (what a cluster task runs)."""
     return function(*task)
+
+
+def _importable(function):
+    """
+    Return ``function`` as a worker can import it.
+
+    A tool run as ``python -m MODULE`` has its functions in ``__main__``; cloudpickle would
+    send those by value, with references to ``__main__`` a worker cannot resolve. The same
+    function of ``MODULE`` (imported here under its name) goes by reference instead.
+    """
+    if getattr(function, '__module__', None) != '__main__':
+        return function
+    spec = getattr(sys.modules['__main__'], '__spec__', None)
+    if spec is None or not spec.name or spec.name == '__main__':
+        return function
+    return getattr(importlib.import_module(spec.name), function.__qualname__)
 
 
 def _client(address, connect_timeout_s):
@@ -67,7 +85,8 @@ def run_on_dask(function, tasks, address, progress=None, units=None,
     try:
         # One map: the tasks go to the scheduler in one message, not one round trip each.
         # pure=False: every task runs, even two with equal arguments.
-        futures = client.map(functools.partial(_star, function), list(tasks), pure=False)
+        futures = client.map(functools.partial(_star, _importable(function)), list(tasks),
+                             pure=False)
         positions = {future.key: index for index, future in enumerate(futures)}
         results = [None] * len(futures)
         # with_results: the results come in batches, not one round trip per future; a

@@ -33,7 +33,6 @@ options, 130 when interrupted.
 
 import argparse
 from dataclasses import asdict, dataclass, field
-import importlib
 import sys
 import time
 
@@ -343,10 +342,7 @@ def run_seeds(settings, workers=1, progress=None, scheduler=None):
         In seed order; identical for any ``workers``.
 
     """
-    # The task by its module's name: run as `python -m`, this module is __main__, whose
-    # functions a cluster's worker cannot import.
-    task = importlib.import_module('dc_designer.experiments.iterate').run_seed
-    return run_tasks(task, [(settings, index) for index in range(settings.seeds)],
+    return run_tasks(run_seed, [(settings, index) for index in range(settings.seeds)],
                      workers, progress, scheduler=scheduler,
                      units=[settings.redesigns + 1] * settings.seeds)
 

@@ -181,6 +181,13 @@ def scheduler_address(option=None):
     return option or os.environ.get(SCHEDULER_ENV) or None
 
 
+def _cluster():
+    """Return the Dask back end, :mod:`dc_designer.experiments.cluster`."""
+    # Loaded only for a cluster run: importing distributed costs half a second, which the
+    # designer node and its solver process (they use this module) need not pay.
+    return importlib.import_module('dc_designer.experiments.cluster')
+
+
 def parallelism(workers=1, scheduler=None, connect_timeout_s=CONNECT_TIMEOUT_S):
     """
     Return how many tasks can run at once: ``workers``, or the cluster's worker threads.
@@ -195,8 +202,7 @@ def parallelism(workers=1, scheduler=None, connect_timeout_s=CONNECT_TIMEOUT_S):
     """
     if scheduler is None:
         return max(1, int(workers))
-    cluster = importlib.import_module('dc_designer.experiments.cluster')
-    return cluster.worker_threads(scheduler, connect_timeout_s)
+    return _cluster().worker_threads(scheduler, connect_timeout_s)
 
 
 def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=None,
@@ -239,11 +245,8 @@ def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=N
     """
     global _reporter
     if scheduler is not None:
-        # Loaded only for a cluster run: importing distributed costs half a second, which
-        # the designer node and its solver process (they use this module) need not pay.
-        cluster = importlib.import_module('dc_designer.experiments.cluster')
-        return cluster.run_on_dask(function, tasks, scheduler, progress, units,
-                                   connect_timeout_s, on_result)
+        return _cluster().run_on_dask(function, tasks, scheduler, progress, units,
+                                      connect_timeout_s, on_result)
     update = progress.update if progress else None
     if workers == 1:
         _reporter, previous = update, _reporter

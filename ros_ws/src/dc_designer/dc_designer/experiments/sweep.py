@@ -178,16 +178,14 @@ def cells_of(settings):
     (the scenario relaxation with learned vertices) is skipped: ``skipped`` lists it with the
     protocol's reason.
     """
-    cells, skipped, reasons = [], [], {}
+    cells, skipped = [], []
     for model in settings['models']:
         for relaxation in settings['relaxations']:
             for vertices in settings['vertices']:
-                key = (model, relaxation, vertices)
-                if key not in reasons:
-                    reasons[key] = _refusal(model, relaxation, vertices)
-                if reasons[key]:
+                reason = _refusal(model, relaxation, vertices)
+                if reason:
                     skipped.append({'model': model, 'relaxation': relaxation,
-                                    'vertices': vertices, 'reason': reasons[key]})
+                                    'vertices': vertices, 'reason': reason})
                     continue
                 cells.extend((model, relaxation, vertices, seed) for seed in settings['seeds'])
     return cells, skipped
@@ -358,7 +356,7 @@ class SweepDirectory:
                     'resumed sweep would mix two versions; give another --out'
                     % (path, existing.get('code'), self.code))
         else:
-            os.makedirs(self.parts, exist_ok=True)
+            os.makedirs(path, exist_ok=True)
             save_json(manifest, dict(format=FORMAT, columns=list(COLUMNS), code=self.code,
                                      **record))
         os.makedirs(self.parts, exist_ok=True)
@@ -529,12 +527,7 @@ def finish(directory, tasks):
     """Write the full and aggregate tables and the plot; return the aggregate table."""
     rows = directory.rows(tasks)
     table = aggregate(rows)
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator='\n')
-    writer.writerow(COLUMNS)
-    for row in rows:
-        writer.writerow([row[column] for column in COLUMNS])
-    save_text(os.path.join(directory.path, 'trials.csv'), buffer.getvalue())
+    save_text(os.path.join(directory.path, 'trials.csv'), rows_csv(rows))
     save_text(os.path.join(directory.path, 'aggregate.csv'), aggregate_csv(table))
     save_text(os.path.join(directory.path, 'aggregate.md'), aggregate_markdown(table))
     plot_grid_sweep(os.path.join(directory.path, 'sweep.png'), table, directory.settings)
@@ -575,12 +568,8 @@ def main(argv=None):
         directory.save(missing[index], result)
         saved.append(index)
 
-    # The task by its module's name: run as `python -m`, this module is __main__, whose
-    # functions a worker cannot import (they would be pickled by value, with references to
-    # __main__ inside).
-    task_function = importlib.import_module('dc_designer.experiments.sweep').run_sweep_task
     try:
-        run_tasks(task_function,
+        run_tasks(run_sweep_task,
                   [(cell, start, stop, settings['gammas'], settings['formulations'])
                    for cell, start, stop in missing],
                   min(args.workers, max(1, len(missing))), progress,

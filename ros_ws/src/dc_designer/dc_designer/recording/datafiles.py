@@ -124,5 +124,5 @@ def save_text(path, text):
 
 def save_json(path, obj):
     """Write ``obj`` as indented, strict JSON atomically (non-finite floats as ``null``)."""
-    text = json.dumps(json_ready(obj), indent=2, sort_keys=False, allow_nan=False) + '\n'
-    _atomic_write(path, lambda handle: handle.write(text.encode()))
+    save_text(path, json.dumps(json_ready(obj), indent=2, sort_keys=False, allow_nan=False)
+              + '\n')
