@@ -87,10 +87,8 @@ class TestClippedByTheController:
         applied = applied_as_sent(clipped_run)
         assert applied == list(range(STEPS))
         recorded = clipped_run['recorded']
-        # The designer's start may miss the first pairs (its readers match one by one; how
-        # many depends on the load): from its first pair on, every step is recorded.
-        first = min(recorded)
-        assert first < STEPS // 2 and sorted(recorded) == list(range(first, STEPS))
+        # The plant's first step waited for the designer's readers to report their matches.
+        assert sorted(recorded) == list(range(STEPS))
         assert all(recorded[k] == clipped_run['inputs'][k][0] for k in recorded)
 
 
@@ -107,7 +105,5 @@ class TestSaturatedByThePlant:
         applied = set(applied_as_sent(saturated_run))
         assert STEPS - len(applied) == counter(saturated_run['plant'], 'saturated_steps')
         recorded = saturated_run['recorded']
-        first = min(recorded)
-        assert first < STEPS // 2
-        assert sorted(recorded) == sorted(k for k in applied if k >= first)
+        assert sorted(recorded) == sorted(applied)
         assert saturated_run['plant']['late_inputs'] == '0'

@@ -313,11 +313,18 @@ class TestRefusedRedesign:
 
 @pytest.fixture(scope='class')
 def fixedpoint_run(start_loop):
-    """Run the paper example under ``K0``, redesign with ``relax fixedpoint``."""
+    """
+    Run the paper example under ``K0`` for ``PAPER_STEPS``, redesign with ``relax fixedpoint``.
+
+    The plant stops after ``PAPER_STEPS`` and its first step waits for the designer's readers,
+    so the designer records steps ``0 .. PAPER_STEPS - 1`` of seeded noise: the same data, so
+    the same gain and the same validation, on every run.
+    """
     loop = start_loop(
         'paper_fixedpoint',
         plant={'model': 'paper_example', 'mode': 'lockstep', 'seed': 7,
-               'on_divergence': 'reset', 'cpu_affinity': LOOP_CPUS},
+               'on_divergence': 'reset', 'max_steps': PAPER_STEPS,
+               'cpu_affinity': LOOP_CPUS},
         controller={'K': PAPER_K0, 'seed': 8, 'cpu_affinity': LOOP_CPUS},
         designer={'model': 'paper_example', 'formulation': 'dc', 'gamma': 10.0,
                   'relax': 'fixedpoint', 'min_samples': 50, 'persist_every': 0,
@@ -362,6 +369,7 @@ class TestFixedPointRedesign:
         body = fixedpoint_run['body']
         assert fixedpoint_run['success'] is True, body
         assert body['status'] == 'optimal' and body['relaxation'] == 'fixedpoint', body
+        assert body['n_samples'] == PAPER_STEPS, 'every step recorded, from step 0'
         # Never certified on this plant; published on its fresh validation's bound.
         assert body['certified'] is False and body['published'] is True, body
         assert body['basis'] == body['publish_basis'] == 'validation', body

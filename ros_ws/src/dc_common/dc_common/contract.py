@@ -70,7 +70,8 @@ PLANT_DIAGNOSTICS = ('step', 'max_abs_x', 'diverged', 'late_inputs', 'refused_in
                      'saturated_steps')
 CONTROLLER_DIAGNOSTICS = ('gain_version', 'gain', 'refused_gains', 'refused_states',
                           'gain_source', 'last_refusal', 'inputs_published', 'supervisor',
-                          'reverts', 'last_supervisor_event', 'clipped_steps', 'offset')
+                          'reverts', 'last_supervisor_event', 'clipped_steps', 'offset',
+                          'matched_state_publishers', 'matched_input_subscriptions')
 BRIDGE_DIAGNOSTICS = ('joint_states', 'refused_joint_states', 'states_published',
                       'missed_ticks', 'commands_forwarded', 'stale_inputs', 'refused_inputs',
                       'last_refusal')
@@ -79,7 +80,8 @@ DESIGNER_DIAGNOSTICS = ('samples', 'unpaired', 'dropped_late', 'last_status', 'l
                         'redesigns',
                         'published_gains', 'kept_pairs', 'pending_states', 'pending_inputs',
                         'reordered_pairs', 'last_redesign_ms', 'redesign_running',
-                        'pending_proposal', 'output_dir')
+                        'pending_proposal', 'output_dir', 'matched_state_publishers',
+                        'matched_input_publishers')
 
 
 def entry_names(prefix, count):

@@ -7,9 +7,9 @@ Interface (docs/interfaces.md):
 - publishes ``/dc/input`` (same type and QoS): ``name = ['u1', ..]``, ``effort = u``,
   ``header.stamp`` copied from the state it answers;
 - subscribes ``/dc/gain`` (``std_msgs/Float64MultiArray``, reliable, transient local, depth 1);
-- publishes ``/diagnostics`` at ~1 Hz (keys ``gain_version``, ``gain``, ``refused_gains``,
-  ``refused_states``, ``gain_source``, ``last_refusal``, ``inputs_published``, ``supervisor``,
-  ``reverts``, ``last_supervisor_event``);
+- publishes ``/diagnostics`` at ~1 Hz and whenever its ``/dc/state`` reader or ``/dc/input``
+  writer matches a peer (keys :data:`dc_common.contract.CONTROLLER_DIAGNOSTICS`; the plant's
+  first step waits for the matched counts);
 - with ``supervise: true``, watches each new gain on probation and reverts a misbehaving one
   to the last gain that held (:mod:`dc_controller.supervisor`), publishing each event
   (``revert``, ``held``) as JSON on the latched ``/dc_controller/supervisor``
@@ -45,6 +45,7 @@ from dc_controller.gain import (check_state, control_input, ExplorationNoise, Ga
 from dc_controller.supervisor import event_json, Supervisor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -111,12 +112,17 @@ class ControllerNode(Node):
                                                      GAIN_QOS)
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._input_pub = self.create_publisher(JointState, INPUT_TOPIC, LOOP_QOS)
+        # A match is reported at once (diagnostics): the plant's first step waits for it.
+        self._input_pub = self.create_publisher(
+            JointState, INPUT_TOPIC, LOOP_QOS,
+            event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                                       DIAGNOSTICS_DEPTH)
+        self._state_sub = self.create_subscription(
+            JointState, STATE_TOPIC, self._on_state, LOOP_QOS,
+            event_callbacks=SubscriptionEventCallbacks(matched=self._on_matched))
         self._io = [self._supervisor_pub, self._input_pub, self._diagnostics_pub,
-                    self.create_subscription(JointState, STATE_TOPIC, self._on_state,
-                                             LOOP_QOS),
+                    self._state_sub,
                     self.create_subscription(Float64MultiArray, GAIN_TOPIC, self._on_gain,
                                              GAIN_QOS),
                     self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)]
@@ -276,6 +282,9 @@ class ControllerNode(Node):
                 self.get_logger().info('supervisor: %s' % held.reason)
                 self._publish_event(held)
 
+    def _on_matched(self, status):
+        self._publish_diagnostics()
+
     def _publish_diagnostics(self):
         """Publish one ``DiagnosticStatus``; WARN if anything was refused since the last."""
         record = self.gain_state.current
@@ -310,6 +319,8 @@ class ControllerNode(Node):
              '%s: %s' % (self.supervisor.last_event.kind, self.supervisor.last_event.reason)),
             ('clipped_steps', self._clipped_steps),
             ('offset', json.dumps(record.offset.tolist())),
+            ('matched_state_publishers', self._state_sub.get_publisher_count()),
+            ('matched_input_subscriptions', self._input_pub.get_subscription_count()),
         ]
         status.values = [KeyValue(key=key, value=str(value)) for key, value in fields]
         array = DiagnosticArray(status=[status])

@@ -299,7 +299,9 @@ def test_diagnostics_report_the_gain_in_force(make_loop):
                     return {value.key: value.value for value in status.values}
         return None
 
-    assert loop.spin_until(lambda: controller_status() is not None, timeout=5.0)
+    # A report comes at once on each match, so wait for one made after the answer.
+    assert loop.spin_until(lambda: (controller_status() or {}).get('inputs_published') == '1',
+                           timeout=5.0)
     values = controller_status()
     assert json.loads(values['gain']) == [[0.5, -0.25]]
     assert values['gain_version'] == '0'
@@ -309,6 +311,9 @@ def test_diagnostics_report_the_gain_in_force(make_loop):
     assert values['inputs_published'] == '1'
     assert 'gain size' in values['last_refusal']
     assert tuple(values) == CONTROLLER_DIAGNOSTICS
+    # The test's one state writer and one input reader, as the node's endpoints count them.
+    assert values['matched_state_publishers'] == '1'
+    assert values['matched_input_subscriptions'] == '1'
 
 
 @pytest.mark.parametrize('overrides, message', [

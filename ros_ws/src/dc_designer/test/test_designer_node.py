@@ -242,6 +242,8 @@ def test_records_pairs_and_reports_diagnostics(make_designer, driver):
     assert values['dropped_late'] == '1'
     assert values['last_status'] == 'none'
     assert tuple(values) == DESIGNER_DIAGNOSTICS
+    # The driver's one state writer and one input writer, as the node's readers count them.
+    assert values['matched_state_publishers'] == values['matched_input_publishers'] == '1'
     np.testing.assert_allclose(designer.recorder.snapshot().X, X)
 
 

@@ -93,10 +93,11 @@ PLANT_PARAMETERS = model_parameters('plant model') + (
     choice('on_divergence', 'halt', "'halt' (stop stepping) or 'reset' (back to x0, k "
            'continues)', DIVERGENCE_POLICIES, read_only=True),
     flag('wait_for_designer', True, 'wait for the designer to subscribe /dc/state and '
-         '/dc/input before the first step', read_only=True),
-    number('start_settle_s', 1.0, 'once every peer is there and matched, wait this long '
-           'before the first step: the controller-designer match, which the plant cannot see, '
-           'completes meanwhile (0: start at once)', 'a number of seconds in [0, 60]', low=0.0,
+         '/dc/input, and to report its readers matched, before the first step',
+         read_only=True),
+    number('start_settle_s', 1.0, 'once every peer is there and matched (as seen and as '
+           'reported), wait this long before the first step, for readers no report covers '
+           '(0: start at once)', 'a number of seconds in [0, 60]', low=0.0,
            open_low=False, high=60.0, read_only=True),
     number('input_bound', 1e6, 'inputs with |u|_inf above this are refused',
            'a positive finite bound', read_only=True),

@@ -26,7 +26,11 @@ Before publishing ``x_0`` the node waits until the controller (a node publishing
 and, since the graph lists a reader before it is matched to our endpoints, until the
 ``/dc/state`` publisher has as many matched subscriptions as readers are expected (the
 controller, plus the designer with ``wait_for_designer``) and the ``/dc/input``
-subscription has a matched publisher. So no step goes unrecorded and ``x_0`` is not lost.
+subscription has a matched publisher. The matches between the other nodes it reads off
+their diagnostics (:mod:`dc_plant.startup`): the designer's readers (with
+``wait_for_designer``) and, when the controller is ``dc_controller``, its reader and its
+writer must report every listed peer matched. So no step goes unrecorded and ``x_0`` is not
+lost.
 
 Parameters: :mod:`dc_plant.config` (and the common ``executor`` and ``cpu_affinity``,
 :mod:`dc_common.runtime`); ``rate_hz`` and ``input_timeout_s`` may change at run time.
@@ -39,7 +43,8 @@ published.
 import array
 import time
 
-from dc_common.contract import (DESIGNER_NODE, DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S,
+from dc_common.contract import (CONTROLLER_NODE, DESIGNER_NODE, DIAGNOSTICS_DEPTH,
+                                DIAGNOSTICS_PERIOD_S,
                                 DIAGNOSTICS_TOPIC, entry_names, INPUT_TOPIC, LOOP_QOS,
                                 PLANT_NODE, PLANT_RESET_SERVICE, STATE_NAME_PREFIX,
                                 STATE_TOPIC)
@@ -48,10 +53,11 @@ from dc_common.parameters import ParameterError
 from dc_common.runtime import declare_parameters, run_node
 from dc_plant.config import (check_runtime_parameter, plant_config, PLANT_PARAMETERS,
                              RUNTIME_PARAMETERS)
+from dc_plant.startup import unreported_matches
 from dc_plant.stepper import PlantStepper, REFUSALS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -61,6 +67,18 @@ REFUSAL_WARN_PERIOD_S = 5.0
 
 def _flag(value):
     return 'true' if value else 'false'
+
+
+def _volatile_readers(infos):
+    """Count the listed readers a reliable, volatile writer matches (not transient local)."""
+    return sum(1 for info in infos
+               if info.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _reliable_writers(infos):
+    """Count the listed writers a reliable reader matches."""
+    return sum(1 for info in infos
+               if info.qos_profile.reliability == ReliabilityPolicy.RELIABLE)
 
 
 class PlantNode(Node):
@@ -107,6 +125,10 @@ class PlantNode(Node):
         self._step_timer = None
         self._logged_wait = False
         self._ready_since = None  # when every peer was last found there and matched
+        # The peers' reports of their own matches (dc_plant.startup), until the first step.
+        self._reports = {}
+        self._reports_sub = self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC,
+                                                     self._on_report, DIAGNOSTICS_DEPTH)
         self._peer_timer = self.create_timer(PEER_CHECK_PERIOD_S, self._check_peers)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
@@ -119,21 +141,22 @@ class PlantNode(Node):
 
     def missing_peers(self):
         """Return what the first step still waits for (empty when it can start)."""
-        publishers = {(info.node_namespace, info.node_name)
-                      for info in self.get_publishers_info_by_topic(INPUT_TOPIC)}
+        input_writers = self.get_publishers_info_by_topic(INPUT_TOPIC)
+        publishers = {(info.node_namespace, info.node_name) for info in input_writers}
         readers = self.get_subscriptions_info_by_topic(STATE_TOPIC)
         subscribers = {(info.node_namespace, info.node_name) for info in readers}
+        controllers = publishers & subscribers
         missing = []
-        if not publishers & subscribers:
+        if not controllers:
             missing.append('the controller (a node publishing %s that subscribes %s)'
                            % (INPUT_TOPIC, STATE_TOPIC))
+        input_readers = self.get_subscriptions_info_by_topic(INPUT_TOPIC)
         wanted_subscriptions = 1
         if self.config.wait_for_designer:
             wanted_subscriptions = 2
             if not any(name == DESIGNER_NODE for _, name in subscribers):
                 missing.append('node %s subscribing %s (wait_for_designer)'
                                % (DESIGNER_NODE, STATE_TOPIC))
-            input_readers = self.get_subscriptions_info_by_topic(INPUT_TOPIC)
             if not any(info.node_name == DESIGNER_NODE for info in input_readers):
                 missing.append('node %s subscribing %s (wait_for_designer)'
                                % (DESIGNER_NODE, INPUT_TOPIC))
@@ -141,14 +164,27 @@ class PlantNode(Node):
         # before the match would be lost, so wait for the matched counts too. A matched
         # count does not say whose reader matched, so with other readers around (a monitor)
         # wait for every listed reader that can match our volatile writer.
-        listed = sum(1 for info in readers
-                     if info.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL)
-        wanted_subscriptions = max(wanted_subscriptions, listed)
+        wanted_subscriptions = max(wanted_subscriptions, _volatile_readers(readers))
         if self._input_sub.get_publisher_count() < 1:
             missing.append('a matched %s publisher' % INPUT_TOPIC)
         if self._state_pub.get_subscription_count() < wanted_subscriptions:
             missing.append('%d matched %s subscription(s)' % (wanted_subscriptions, STATE_TOPIC))
+        # The other halves of the loop's matches, which only the peers see: the designer's
+        # (wait_for_designer) and, if the controller is ours, the controller's.
+        peers = []
+        if self.config.wait_for_designer:
+            peers.append((DESIGNER_NODE, 'designer', self._reports.get(DESIGNER_NODE)))
+        if any(name == CONTROLLER_NODE for _, name in controllers):
+            peers.append((CONTROLLER_NODE, 'controller', self._reports.get(CONTROLLER_NODE)))
+        missing += unreported_matches(
+            peers, _reliable_writers(self.get_publishers_info_by_topic(STATE_TOPIC)),
+            _reliable_writers(input_writers), _volatile_readers(input_readers))
         return missing
+
+    def _on_report(self, msg):
+        for status in msg.status:
+            if status.name in (DESIGNER_NODE, CONTROLLER_NODE):
+                self._reports[status.name] = {kv.key: kv.value for kv in status.values}
 
     def _check_peers(self):
         missing = self.missing_peers()
@@ -159,8 +195,8 @@ class PlantNode(Node):
                 self.get_logger().info('waiting before the first step for: %s'
                                        % '; '.join(missing))
             return
-        # The matches the plant sees are its own; the controller's writer and the
-        # designer's input reader match on their own schedule, so give them start_settle_s.
+        # A reader the plant cannot see matched and no peer reports (a monitor of
+        # /dc/input, a controller of another name) gets start_settle_s.
         now = time.monotonic()
         if self._ready_since is None:
             self._ready_since = now
@@ -169,6 +205,8 @@ class PlantNode(Node):
         self._peer_timer.cancel()
         self.destroy_timer(self._peer_timer)
         self._peer_timer = None
+        self.destroy_subscription(self._reports_sub)
+        self._reports_sub = None
         self._start()
 
     def _start(self):

@@ -17,7 +17,7 @@ from dc_common.parameters import ParameterError
 from dc_common.ros_env import isolated_ros_env
 from dc_plant.model.models import make_model
 from dc_plant.plant_node import PlantNode
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import pytest
 from rclpy.executors import SingleThreadedExecutor
@@ -211,11 +211,31 @@ def test_waits_for_controller_and_designer_before_the_first_step(loop):
     assert any('dc_designer' in item for item in plant.missing_peers())
     designer_seen = []
     designer = loop.add(Node('dc_designer', context=loop.context))
-    designer.create_subscription(JointState, '/dc/state', designer_seen.append, LOOP_QOS)
+    states = designer.create_subscription(JointState, '/dc/state', designer_seen.append,
+                                          LOOP_QOS)
     loop.spin_for(1.0)
     assert not plant.started, 'the designer does not record /dc/input yet'
     assert any('/dc/input' in item for item in plant.missing_peers())
-    designer.create_subscription(JointState, '/dc/input', lambda msg: None, LOOP_QOS)
+    inputs = designer.create_subscription(JointState, '/dc/input', lambda msg: None, LOOP_QOS)
+    loop.spin_for(1.0)
+    assert not plant.started, 'the designer has not reported its readers matched'
+    waiting = [item for item in plant.missing_peers() if 'to report' in item]
+    assert waiting and all('dc_designer' in item for item in waiting), waiting
+    report = designer.create_publisher(DiagnosticArray, '/diagnostics', 10)
+
+    def publish_report(state_count, input_count):
+        status = DiagnosticStatus(name='dc_designer', values=[
+            KeyValue(key='matched_state_publishers', value=str(state_count)),
+            KeyValue(key='matched_input_publishers', value=str(input_count))])
+        report.publish(DiagnosticArray(status=[status]))
+
+    publish_report(1, 0)  # the input reader not matched yet
+    loop.spin_for(1.5)
+    assert not plant.started
+    assert any('matched_input_publishers >= 1' in item for item in plant.missing_peers())
+    assert loop.spin_until(lambda: states.get_publisher_count() == 1
+                           and inputs.get_publisher_count() == 1)
+    publish_report(states.get_publisher_count(), inputs.get_publisher_count())
     assert loop.spin_until(lambda: len(fake.states) == 4 and len(designer_seen) == 4)
     assert fake.states[0][0] == 0  # the first state reached both peers
     assert designer_seen[0].header.stamp.sec == 0 and designer_seen[0].header.stamp.nanosec == 0

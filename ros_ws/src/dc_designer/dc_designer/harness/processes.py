@@ -36,8 +36,9 @@ MANAGED_NODES = {
     'designer_lifecycle': ('dc_designer', 'designer_lifecycle', DESIGNER_NODE),
 }
 PACKAGES = ('dc_common', 'dc_plant', 'dc_controller', 'dc_designer')
-# After the designer and the controller are up, the time the controller-designer match
-# needs, which the graph cannot show, before the plant starts stepping.
+# After the designer and the controller are up, a margin before the plant starts. The plant
+# itself waits for the matches its peers report; the margin is for a watcher's readers (an
+# observer, a probe), which report nothing.
 PEER_SETTLE_S = 1.0
 
 

@@ -4,7 +4,8 @@ The designer node: record ``(x_k, u_k)`` pairs, redesign on request, publish by 
 Node ``dc_designer`` declares the parameters (:mod:`dc_designer.node.settings`, and the
 common ``executor`` and ``cpu_affinity``), subscribes ``/dc/input`` and ``/dc/state`` (into a
 :class:`dc_designer.recording.recorder.PairRecorder`), publishes ``/dc/gain`` and
-``/diagnostics`` (the contract: ``docs/interfaces.md``). An internal second node,
+``/diagnostics`` (the contract: ``docs/interfaces.md``; also whenever a reader matches a
+writer, since the plant's first step waits for the matched counts). An internal second node,
 ``dc_designer_service``, holds the service ``/dc_designer/redesign`` (std_srvs/Trigger) and
 the auto-redesign timer. Each node is spun by its own executor in its own thread, so the
 service callback can block on a solve while the recording callbacks keep running; the solve
@@ -58,6 +59,7 @@ from dc_designer.recording.provenance import Provenance, PROVENANCE_KEY, resume_
 from dc_designer.recording.recorder import PairRecorder
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -157,10 +159,12 @@ class DesignerNode(Node):
 
         # The input subscription first: when both topics are ready in one wait, the
         # executor then takes u_k before x_{k+1}, so no in-time input is called late.
+        # A match is reported at once (diagnostics): the plant's first step waits for it.
+        matched = SubscriptionEventCallbacks(matched=self._on_matched)
         self._input_sub = self.create_subscription(JointState, INPUT_TOPIC, self._on_input,
-                                                   RECORDER_QOS)
+                                                   RECORDER_QOS, event_callbacks=matched)
         self._state_sub = self.create_subscription(JointState, STATE_TOPIC, self._on_state,
-                                                   RECORDER_QOS)
+                                                   RECORDER_QOS, event_callbacks=matched)
         self.gain_publisher = self.create_publisher(Float64MultiArray, GAIN_TOPIC, GAIN_QOS)
         self.proposal_publisher = self.create_publisher(String, '~' + PROPOSAL_TOPIC_SUFFIX,
                                                         GAIN_QOS)
@@ -633,8 +637,13 @@ class DesignerNode(Node):
             'pending_proposal': ('none' if self._proposal is None
                                  else str(self._proposal['proposal'])),
             'output_dir': self.output_dir,
+            'matched_state_publishers': str(self._state_sub.get_publisher_count()),
+            'matched_input_publishers': str(self._input_sub.get_publisher_count()),
         }
         return {key: values[key] for key in DESIGNER_DIAGNOSTICS}
+
+    def _on_matched(self, status):
+        self.publish_diagnostics()
 
     def publish_diagnostics(self):
         """Publish one DiagnosticArray with one status named after this node."""
