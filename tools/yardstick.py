@@ -2,13 +2,15 @@
 Compute the yardstick (docs/numerics.md §10) of a built-in plant and print it.
 
 Usage: ``python tools/yardstick.py [--model NAME] [--k0 K] [--json FILE] [--workers N]
-[--scheduler tcp://HOST:PORT]``.
+[--scheduler tcp://HOST:PORT] [--quiet]``.
 
 ``paper_example`` (the default): the K-plane grid and Nelder-Mead (about a minute on 2
 cores). Any other model: multi-start Nelder-Mead from ``--k0`` (default zeros) with the
 budget of :func:`~dc_designer.experiments.yardstick.find_yardstick_multistart` (about 10
 minutes for ``paper_actuator``). Beside the yardstick it reports, on the same 1000 trials,
 the stability of ``K0`` and of the Riccati gain of the linearisation at the origin.
+A tqdm bar per stage of the search shows its progress on a terminal (none with ``--quiet``
+or when stderr is not a terminal).
 """
 
 import argparse
@@ -17,6 +19,7 @@ import sys
 
 from dc_designer.core.identification import riccati_gain
 from dc_designer.experiments.parallel import scheduler_address, SCHEDULER_ENV, SchedulerError
+from dc_designer.experiments.progress import Progress
 from dc_designer.experiments.yardstick import (find_yardstick, find_yardstick_multistart,
                                                gain_stability)
 from dc_plant.model.models import make_model, MODELS
@@ -42,14 +45,20 @@ def main():
                         help='processes for the grid rows and the starts (same result)')
     parser.add_argument('--scheduler', default=None,
                         help='a Dask scheduler, tcp://HOST:PORT (default $%s)' % SCHEDULER_ENV)
+    parser.add_argument('--quiet', action='store_true', help='no progress bars')
     args = parser.parse_args()
     if args.workers < 1:
         parser.error('--workers: expected an integer >= 1 but found %d' % args.workers)
     where = {'workers': args.workers, 'scheduler': scheduler_address(args.scheduler)}
     model = make_model(args.model)
 
-    def progress(text):
-        print(text, file=sys.stderr, flush=True)
+    bars = {}
+
+    def progress(stage, done, total):
+        # One bar per stage of the search (grid rows or starts, then refinements).
+        if stage not in bars:
+            bars[stage] = Progress(total, unit=stage, enabled=not args.quiet)
+        bars[stage].update(done - bars[stage].done)
 
     K0 = (np.zeros((model.n_u, model.n_x)) if args.k0 is None else
           np.array([float(v) for v in args.k0.split(',')]).reshape(model.n_u, model.n_x))

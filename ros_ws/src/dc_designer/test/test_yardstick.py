@@ -38,10 +38,13 @@ def test_multistart_search_on_a_linear_plant_finds_the_riccati_gain():
     K_lqr = -np.linalg.solve(model.R + B.T @ P @ B, B.T @ P @ A)
     # K0 = 0 diverges (A is unstable): the penalised first stage has to leave it.
     assert gain_cost(model, np.zeros((1, 2)), trials=100, seed=4) == float('inf')
+    reports = []
     result = find_yardstick_multistart(model, np.zeros((1, 2)), starts=2, start_scale=1.0,
                                        screen_trials=100, screen_evaluations=120, refine=1,
-                                       refine_evaluations=120, trials=100, seed=4)
+                                       refine_evaluations=120, trials=100, seed=4,
+                                       progress=lambda *report: reports.append(report))
     assert result.grid['stable_starts'] >= 1 and result.evaluations <= 2 * 121 + 120
+    assert reports == [('starts', 1, 2), ('starts', 2, 2), ('refinements', 1, 1)]
     lqr_cost = gain_cost(model, K_lqr, trials=100, seed=4)
     assert result.cost <= 1.01 * lqr_cost
     np.testing.assert_allclose(result.K, K_lqr, atol=0.25 * np.abs(K_lqr).max())
@@ -62,6 +65,11 @@ def test_the_search_gives_the_same_yardstick_in_worker_processes():
     settings = {'k1_range': (-0.3, 0.1), 'k2_range': (-2.2, -1.0), 'grid_shape': (3, 4),
                 'grid_trials': 30, 'trials': 30, 'seed': 5, 'starts': 2}
     here = find_yardstick(model, **settings)
-    pool = find_yardstick(model, workers=2, **settings)
+    reports = []
+    pool = find_yardstick(model, workers=2, progress=lambda *report: reports.append(report),
+                          **settings)
     assert pool.K.tobytes() == here.K.tobytes() and pool.cost == here.cost
     assert (pool.evaluations, pool.grid) == (here.evaluations, here.grid)
+    # Each stage counts its finished tasks up to its total, whatever order they finish in.
+    assert reports == [('grid rows', done, 3) for done in (1, 2, 3)] + [
+        ('refinements', done, 2) for done in (1, 2)]

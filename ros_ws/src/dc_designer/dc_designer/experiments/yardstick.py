@@ -119,6 +119,17 @@ def _screen(model, point, trials, steps, seed, evaluations):
     return cost, K, nfev + 1, fraction
 
 
+def _stage_counter(progress, stage, total):
+    """Return a :func:`run_tasks` ``on_result`` calling ``progress(stage, done, total)``."""
+    done = [0]
+
+    def task_done(index, result):
+        done[0] += 1
+        if progress:
+            progress(stage, done[0], total)
+    return task_done
+
+
 def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape=(26, 36),
                    grid_trials=200, trials=1000, steps=500, seed=0, starts=3,
                    progress=None, workers=1, scheduler=None):
@@ -140,7 +151,8 @@ def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape
     starts : int
         Nelder-Mead runs, from the best grid points.
     progress : callable, optional
-        Called with a short text after each grid row and refinement.
+        ``progress(stage, done, total)`` after each grid row (stage ``'grid rows'``) and
+        each refinement (``'refinements'``), in the order they finish.
     workers, scheduler
         Where the grid rows and the refinements run (:func:`run_tasks`).
 
@@ -155,13 +167,9 @@ def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape
     k1_values = np.linspace(*k1_range, grid_shape[0])
     k2_values = np.linspace(*k2_range, grid_shape[1])
 
-    def row_done(index, _):
-        if progress:
-            progress('grid row %d of %d' % (index + 1, grid_shape[0]))
-
     costs = run_tasks(_grid_row, [(model, k1, k2_values, grid_trials, steps, seed)
                                   for k1 in k1_values], workers, scheduler=scheduler,
-                      on_result=row_done)
+                      on_result=_stage_counter(progress, 'grid rows', grid_shape[0]))
     grid = [(cost, k1, k2) for k1, row in zip(k1_values, costs)
             for k2, cost in zip(k2_values, row)]
     evaluations = len(grid)
@@ -174,14 +182,13 @@ def find_yardstick(model, k1_range=(-1.5, 1.0), k2_range=(-3.0, 0.5), grid_shape
         [(model, [k1, k2], trials, steps, seed,
           {'xatol': 1e-3, 'fatol': 1e-4, 'maxfev': 120,
            'initial_simplex': [[k1, k2], [k1 + 0.05, k2], [k1, k2 + 0.1]]})
-         for k1, k2 in points], workers, scheduler=scheduler)
+         for k1, k2 in points], workers, scheduler=scheduler,
+        on_result=_stage_counter(progress, 'refinements', len(points)))
     best_K, best_cost = None, float('inf')
-    for (k1, k2), (cost, K, nfev) in zip(points, refined):
+    for cost, K, nfev in refined:
         evaluations += nfev
         if cost < best_cost:
             best_K, best_cost = K.reshape(1, 2), cost
-        if progress:
-            progress('refined from (%.2f, %.2f): cost %.4f' % (k1, k2, cost))
     return Yardstick(K=best_K, cost=best_cost, trials=trials, steps=steps, seed=seed,
                      evaluations=evaluations, elapsed_s=time.perf_counter() - started,
                      grid={'k1_range': list(k1_range), 'k2_range': list(k2_range),
@@ -231,15 +238,10 @@ def find_yardstick_multistart(model, K0, starts=8, start_scale=0.5, screen_trial
     evaluations = 0
     screened = []
 
-    def start_done(index, result):
-        if progress:
-            progress('start %d of %d: screened cost %.4f, stable in %.1f %% of %d trials'
-                     % (index + 1, starts, result[0], 100 * result[3], screen_trials))
-
     for cost, point, nfev, fraction in run_tasks(
             _screen, [(model, point, screen_trials, steps, seed, screen_evaluations)
                       for point in points], workers, scheduler=scheduler,
-            on_result=start_done):
+            on_result=_stage_counter(progress, 'starts', starts)):
         evaluations += nfev
         screened.append((cost, point, fraction))
     finite = sorted((item for item in screened if item[2] == 1.0), key=lambda item: item[0])
@@ -252,13 +254,12 @@ def find_yardstick_multistart(model, K0, starts=8, start_scale=0.5, screen_trial
         [(model, point, trials, steps, seed,
           {'xatol': 1e-3, 'fatol': 1e-4, 'maxfev': refine_evaluations,
            'initial_simplex': _simplex(point, 0.05)}) for _, point, _ in finite[:refine]],
-        workers, scheduler=scheduler)
+        workers, scheduler=scheduler,
+        on_result=_stage_counter(progress, 'refinements', len(finite[:refine])))
     for cost, K, nfev in refined:
         evaluations += nfev
         if cost < best_cost:
             best_K, best_cost = K.reshape(model.n_u, model.n_x), cost
-        if progress:
-            progress('refined: cost %.4f over %d trials' % (cost, trials))
     if best_K is None:
         raise RuntimeError('no refined gain was stable in every one of the %d trials' % trials)
     return Yardstick(K=best_K, cost=best_cost, trials=trials, steps=steps, seed=seed,
