@@ -1,8 +1,10 @@
 """The ament style (flake8 and pep257) over the system tests and the tools, as in the packages."""
 
 import os
+import subprocess
+import sys
 
-from ament_flake8.main import main_with_errors
+from ament_flake8 import main as ament_flake8
 from ament_pep257.main import main as pep257_main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -10,8 +12,13 @@ CHECKED = [os.path.join(ROOT, 'tests'), os.path.join(ROOT, 'tools')]
 
 
 def test_flake8():
-    rc, errors = main_with_errors(argv=CHECKED)
-    assert rc == 0, 'Found %d code style errors / warnings:\n' % len(errors) + '\n'.join(errors)
+    # In a fresh interpreter: flake8 forks its workers, and forked from this process (whose
+    # earlier tests ran rclpy) a worker can crash on the DDS objects it inherited (3.12).
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')  # every process start confines
+    result = subprocess.run([sys.executable, '-m', ament_flake8.__name__] + CHECKED, env=env,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, 'style errors:\n' + result.stdout + result.stderr
 
 
 def test_pep257():
