@@ -5,16 +5,33 @@ Usage::
 
     python tools/golden.py --write [--only design|reproduce]   # record tests/golden/*.json
     python tools/golden.py --check [--only design|reproduce]   # compare, print a table
+    python tools/golden.py --write --case design_grid_dc_scenario  # one case
 
 The cases run the *installed* executables (``ros_ws/install/dc_designer/lib/dc_designer/``:
 ``design --json`` on the committed data files of ``tests/golden/data`` and ``reproduce
 --trials 50 --seed 0`` in every mode), so the same command measures the code before and
 after a restructuring. Timings are dropped before the comparison (every key ending in
-``_s`` or ``_ms``, the ``timings`` objects, ``workers``); everything else must be equal. The
-check reports per case whether the outputs are identical to the last digit and otherwise
-the largest relative difference of a number, and exits 1 when a case differs in anything
-but numbers within ``--rtol`` (default 0: identical). Keys that only the new output has are
-listed as extensions (outputs may grow; a key must never disappear or change its meaning).
+``_s`` or ``_ms``, the ``timings`` objects, ``workers``), and so is the solver's path
+(:data:`SOLVER_PATH_KEYS`: Clarabel's own status word and iteration count, which rounding
+may move without changing the answer). Strings, booleans, integers and statuses must be
+equal; a real number must agree within the tolerance of its quantity (:func:`tolerance`):
+
+- a solved quantity (gains, covariances, costs, every number without a rule of its own) to
+  :data:`SOLUTION_RTOL` of its scale: ``sqrt(REQUIRED_ACCURACY)``, since the gain sits on a
+  flat optimum and its error is about the square root of the objective's (numerics.md §5);
+  the scale of a matrix or list is its largest entry, so a small entry is not held to more
+  digits than the solve gives its matrix;
+- the objective to :data:`OBJECTIVE_RTOL`, ten times the accuracy the solve must reach;
+- a margin already relative to ``||Sigma||`` (an LMI eigenvalue, a violation, a slack) to
+  :data:`MARGIN_ATOL` absolutely, the required feasibility (at the optimum the binding
+  margin is zero up to the solver's residual, so its relative digits are rounding), plus
+  :data:`SOLUTION_RTOL` of its size.
+
+The check reports per case whether the outputs are identical to the last digit, and
+otherwise the largest difference as a fraction of its tolerance, and exits 1 when a case
+differs in anything but numbers within their tolerances (``--exact``: in any number).
+Keys that only the new output has are listed as extensions (outputs may grow; a key must
+never disappear or change its meaning).
 
 The data files are made by ``--make-data`` (deterministic; they are committed).
 """
@@ -26,6 +43,7 @@ import subprocess
 import sys
 import time
 
+from dc_designer.core.sdp.spec import REQUIRED_ACCURACY
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -91,47 +109,94 @@ def make_data():
              U=rng.normal(size=(300, 1)))
 
 
-def strip_timings(value):
-    """Return ``value`` without timing keys (``*_s``, ``*_ms``, ``timings``, ``workers``)."""
+# Clarabel's status word and iteration count: the answer's provenance, not the answer (a solve
+# that ends Solved on one CPU may stall, AlmostSolved, one iteration later on another; both
+# met the required accuracy, and the design's own status must still be equal).
+SOLVER_PATH_KEYS = ('solver_status', 'iterations')
+SOLUTION_RTOL = float(np.sqrt(REQUIRED_ACCURACY))
+OBJECTIVE_RTOL = 10 * REQUIRED_ACCURACY
+MARGIN_ATOL = REQUIRED_ACCURACY
+OBJECTIVE_KEYS = ('objective',)
+MARGIN_KEYS = ('worst_lmi_margin', 'max_violation', 'vertex_violation', 'slack_rel')
+
+
+def strip_timings(value, parent=None):
+    """
+    Return ``value`` without timing keys (``*_s``, ``*_ms``, ``timings``, ``workers``).
+
+    The solver's path (:data:`SOLVER_PATH_KEYS`) goes too, inside a ``solver`` object.
+    """
     if isinstance(value, dict):
         timing = ('timings', 'workers')
-        return {key: strip_timings(item) for key, item in value.items()
-                if not (key.endswith('_s') or key.endswith('_ms') or key in timing)}
+        return {key: strip_timings(item, key) for key, item in value.items()
+                if not (key.endswith('_s') or key.endswith('_ms') or key in timing
+                        or (parent == 'solver' and key in SOLVER_PATH_KEYS))}
     if isinstance(value, list):
-        return [strip_timings(item) for item in value]
+        return [strip_timings(item, parent) for item in value]
     return value
 
 
-def compare(old, new, path='', out=None, added=None):
+def tolerance(key, scale, factor=1.0):
+    """Return the largest difference that passes for a real number of ``key`` (x ``factor``)."""
+    if key in OBJECTIVE_KEYS:
+        return factor * OBJECTIVE_RTOL * scale
+    if key in MARGIN_KEYS:
+        return factor * (MARGIN_ATOL + SOLUTION_RTOL * scale)
+    return factor * SOLUTION_RTOL * scale
+
+
+def _is_real(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _magnitude(value):
+    """Return the largest absolute number in ``value`` (a number or nested lists)."""
+    if isinstance(value, list):
+        return max([_magnitude(item) for item in value] or [0.0])
+    return abs(value) if _is_real(value) and np.isfinite(value) else 0.0
+
+
+def compare(old, new, path='', out=None, added=None, key=None, scale=None, factor=1.0):
     """
-    Return ``(differences, largest relative difference of a number, keys added)``.
+    Return ``(differences, worst difference as a fraction of its tolerance, keys added)``.
 
     A key only in ``new`` is an extension (the outputs may grow, never lose or rename a
-    key): it is listed in ``added``, not counted as a difference.
+    key): it is listed in ``added``, not counted as a difference. Integers, strings and
+    booleans must be equal; a real number within :func:`tolerance` of its key, on the scale
+    of the largest entry of the list it stands in (``scale``), or its own; ``factor``
+    multiplies every tolerance (a test tightens them to show the check can fail).
     """
     out = [] if out is None else out
     added = [] if added is None else added
     worst = 0.0
     if isinstance(old, dict) and isinstance(new, dict):
-        for key in sorted(set(old) | set(new)):
-            if key not in new:
-                out.append('%s.%s: missing' % (path, key))
+        for name in sorted(set(old) | set(new)):
+            if name not in new:
+                out.append('%s.%s: missing' % (path, name))
                 continue
-            if key not in old:
-                added.append('%s.%s' % (path, key))
+            if name not in old:
+                added.append('%s.%s' % (path, name))
                 continue
-            worst = max(worst, compare(old[key], new[key], '%s.%s' % (path, key), out,
-                                       added)[1])
+            worst = max(worst, compare(old[name], new[name], '%s.%s' % (path, name), out,
+                                       added, name, factor=factor)[1])
     elif isinstance(old, list) and isinstance(new, list):
         if len(old) != len(new):
             out.append('%s: length %d != %d' % (path, len(old), len(new)))
         else:
+            scale = _magnitude(old) if scale is None else scale
             for index, (a, b) in enumerate(zip(old, new)):
-                worst = max(worst, compare(a, b, '%s[%d]' % (path, index), out, added)[1])
-    elif (isinstance(old, (int, float)) and isinstance(new, (int, float))
-          and not isinstance(old, bool) and not isinstance(new, bool)):
+                worst = max(worst, compare(a, b, '%s[%d]' % (path, index), out, added, key,
+                                           scale, factor)[1])
+    elif _is_real(old) and _is_real(new) and (isinstance(old, float) or
+                                              isinstance(new, float)):
         if old != new:
-            worst = abs(old - new) / max(abs(old), abs(new), 1e-300)
+            allowed = tolerance(key, abs(old) if scale is None else scale, factor)
+            if not (np.isfinite(old) and np.isfinite(new)):
+                out.append('%s: %r != %r' % (path, old, new))
+            elif allowed == 0 or abs(old - new) > allowed:
+                out.append('%s: %r != %r (tolerance %.2g)' % (path, old, new, allowed))
+            else:
+                worst = abs(old - new) / allowed
     elif old != new:
         out.append('%s: %r != %r' % (path, old, new))
     return out, worst, added
@@ -155,8 +220,19 @@ def run_reproduce(mode, tmp):
         return json.load(handle)
 
 
-def cases(only):
-    """Yield ``(file name, function returning the output)`` of the selected cases."""
+def cases(only, names=None):
+    """
+    Yield ``(file name, function returning the output)`` of the selected cases.
+
+    ``names``: the file names (without ``.json``) to keep; ``None``: all of ``only``.
+    """
+    for file_name, produce in _all_cases(only):
+        if names is None or file_name[:-len('.json')] in names:
+            yield file_name, produce
+
+
+def _all_cases(only):
+    """Yield every case of ``only`` (``None``: design and reproduce)."""
     tmp = os.path.join(ROOT, 'out', 'golden_tmp')
     os.makedirs(tmp, exist_ok=True)
     if only in (None, 'design'):
@@ -175,16 +251,23 @@ def main(argv=None):
     action.add_argument('--check', action='store_true')
     action.add_argument('--make-data', action='store_true')
     parser.add_argument('--only', choices=('design', 'reproduce'))
-    parser.add_argument('--rtol', type=float, default=0.0,
-                        help='largest relative difference of a number that passes')
+    parser.add_argument('--case', action='append', dest='names', metavar='NAME',
+                        help='only this case (a golden file name without .json); repeatable')
+    parser.add_argument('--exact', action='store_true',
+                        help='fail on any difference of the answer (timings and the '
+                        'solver path aside), even within the tolerances')
     args = parser.parse_args(argv)
     if args.make_data:
         make_data()
         return 0
+    selected = list(cases(args.only, args.names))
+    if args.names and len(selected) != len(set(args.names)):
+        parser.error('--case: expected golden names such as design_grid_dc_scenario but '
+                     'found %s' % ', '.join(args.names))
     failed = 0
-    print('| case | outcome | largest relative difference | seconds |')
+    print('| case | outcome | worst difference / tolerance | seconds |')
     print('|---|---|---|---|')
-    for file_name, produce in cases(args.only):
+    for file_name, produce in selected:
         started = time.perf_counter()
         output = produce()
         seconds = time.perf_counter() - started
@@ -198,10 +281,11 @@ def main(argv=None):
         with open(path) as handle:
             golden = json.load(handle)
         problems, worst, added = compare(strip_timings(golden), strip_timings(output))
-        if problems or worst > args.rtol:
+        identical = not problems and strip_timings(golden) == strip_timings(output)
+        if problems or (args.exact and not identical):
             failed += 1
-        outcome = ('identical' if not problems and worst == 0 else
-                   'numbers differ' if not problems else
+        outcome = ('identical' if identical else
+                   'within tolerances' if not problems else
                    'DIFFERS: ' + '; '.join(problems[:3]))
         if added:
             outcome += ' (new keys: %s)' % ', '.join(sorted({key.split('.')[-1].split('[')[0]

@@ -255,19 +255,41 @@ def test_bad_arguments_raise_naming_the_field():
                 solve_spec(bad, backend=backend)
 
 
-def test_a_stalled_reduced_solve_is_repeated_in_the_literal_statement():
-    # Seed 14 of the agreement cases: the reduced statement stops AlmostSolved at the
-    # project's 1e-9 tolerances (primal residual 6e-9 after 17 iterations), the literal
-    # one solves it; found in the agreement test, kept as a regression case.
+def stall_case():
+    """Return seed 14 of the agreement cases: its reduced statement stalls near 7e-9."""
     case = [case for case in _cases()
             if case['seed'] == 14 and case['assembly'] == 'reduced'][0]
-    spec = random_spec(**case)
-    assert clarabel_backend._solve_once(spec, None).solver_status == 'AlmostSolved'
-    solution = solve_spec_clarabel(spec)
-    assert solution.status == 'optimal'
-    assert solution.stats.fallback.solver_status == 'AlmostSolved'
+    return random_spec(**case)
+
+
+# A target no double-precision solve reaches, so the solver stops where it stalls.
+UNREACHABLE_TARGET = {'tol_feas': 1e-14, 'tol_gap_abs': 1e-14, 'tol_gap_rel': 1e-14}
+
+
+def test_a_stall_past_the_required_accuracy_is_optimal():
+    spec = stall_case()
+    stalled = solve_spec_clarabel(spec, UNREACHABLE_TARGET)
+    assert stalled.solver_status == 'AlmostSolved' and stalled.status == 'optimal'
+    assert stalled.stats.fallback is None and stalled.stats.assembly == 'reduced'
+    for backend in backend_names():
+        solved = solve_spec(spec, backend=backend)
+        assert solved.status == 'optimal'
+        np.testing.assert_allclose(gain(stalled), gain(solved), atol=1e-4)
+        assert stalled.objective == pytest.approx(solved.objective, rel=1e-6)
+
+
+def test_a_stall_short_of_the_required_accuracy_is_repeated_in_the_literal_statement():
+    # Required as tight as the target: the reduced statement stalls short of it and the
+    # literal one is tried; it stalls too, and its answer (no gain) is the one returned.
+    required = {'reduced_' + name: value for name, value in UNREACHABLE_TARGET.items()}
+    spec = stall_case()
+    first = clarabel_backend._solve_once(spec, dict(UNREACHABLE_TARGET, **required))
+    assert first.solver_status in clarabel_backend.FALLBACK_SOLVER_STATUSES
+    solution = solve_spec_clarabel(spec, dict(UNREACHABLE_TARGET, **required))
+    assert solution.stats.fallback.solver_status == first.solver_status
     assert solution.stats.to_json_dict()['fallback']['from'] == 'reduced'
     assert solution.stats.assembly == 'literal'
+    assert solution.status != 'optimal' and solution.Sigma is None
     assert solution.solve_time_s > solution.stats.solver_time_s
 
 

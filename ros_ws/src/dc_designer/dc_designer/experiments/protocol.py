@@ -70,7 +70,7 @@ from dc_designer.core.design import (design_from_data, DesignConfig, hull_of_mod
                                      learned_model_for, model_vertices)
 from dc_designer.core.identification import certainty_equivalence_gain
 from dc_designer.core.moments import data_statistics
-from dc_designer.core.sdp import solve_spec
+from dc_designer.core.sdp import load_backend, solve_spec
 from dc_designer.core.sdp.spec import SdpSpec
 from dc_designer.experiments.parallel import report_progress
 from dc_plant.model.models import make_model
@@ -257,9 +257,12 @@ def sample_grid(model, seed, trial):
 def published_solver_options(path):
     """Return Clarabel's default settings, as the authors ran them, with ``path``'s changes."""
     tol = float(path['tol'])
+    # Clarabel's own reduced tolerances, not the project's required accuracy.
+    reduced = load_backend('clarabel').clarabel_defaults(
+        ('reduced_tol_gap_abs', 'reduced_tol_gap_rel', 'reduced_tol_feas'))
     return {'tol_gap_abs': tol, 'tol_gap_rel': tol, 'tol_feas': tol, 'max_iter': 200,
             'equilibrate_enable': True, 'presolve_enable': True,
-            'chordal_decomposition_enable': bool(path['chordal'])}
+            'chordal_decomposition_enable': bool(path['chordal']), **reduced}
 
 
 def check_path(path):

@@ -47,8 +47,8 @@ NAME = 'clarabel'
 # Clarabel defaults of the reduced assembly, under the caller's solver_options.
 REDUCED_SOLVER_OPTIONS = {'chordal_decomposition_enable': False}
 # Outcomes of the reduced statement that send the problem to the literal one: the solver
-# stalled short of the tolerances, not a verdict about the problem.
-FALLBACK_SOLVER_STATUSES = ('AlmostSolved', 'InsufficientProgress', 'NumericalError')
+# stalled short of the required accuracy, not a verdict about the problem.
+FALLBACK_SOLVER_STATUSES = ('InsufficientProgress', 'NumericalError')
 
 # Only PrimalInfeasible is a verdict of infeasibility. AlmostPrimalInfeasible is one at
 # reduced accuracy; DualInfeasible (and its Almost) would mean an unbounded objective, which
@@ -56,7 +56,8 @@ FALLBACK_SOLVER_STATUSES = ('AlmostSolved', 'InsufficientProgress', 'NumericalEr
 # NumericalError, InsufficientProgress, ...) is a solver_error naming it.
 _STATUS = {
     'Solved': 'optimal',
-    'AlmostSolved': 'inaccurate',
+    # With the project's settings AlmostSolved is a stall past spec.REQUIRED_ACCURACY.
+    'AlmostSolved': 'optimal',
     'PrimalInfeasible': 'infeasible',
     'AlmostPrimalInfeasible': 'inaccurate',
     'DualInfeasible': 'solver_error',
@@ -238,6 +239,12 @@ def _settings(solver_options, assembly='literal'):
             raise ValueError('solver_options: %r is not a Clarabel setting' % (name,))
         setattr(settings, name, value)
     return settings
+
+
+def clarabel_defaults(names):
+    """Return Clarabel's own default value of each setting in ``names`` (a dict)."""
+    defaults = clarabel.DefaultSettings()
+    return {name: getattr(defaults, name) for name in names}
 
 
 def _cones(cones):

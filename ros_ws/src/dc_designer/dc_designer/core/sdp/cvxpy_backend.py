@@ -12,6 +12,7 @@ the direct backend is the default.
 from dataclasses import dataclass
 import time
 from typing import Optional
+import warnings
 
 import cvxpy as cp
 from dc_common.validation import psd_sqrt
@@ -21,11 +22,12 @@ import numpy as np
 
 NAME = 'cvxpy'
 
-# As the Clarabel backend: infeasibility at reduced accuracy is 'inaccurate', an unbounded
-# objective (excluded by tr((Q + K'RK) Sigma) >= 0) a solver_error.
+# As the Clarabel backend: cvxpy's optimal_inaccurate is Clarabel's AlmostSolved, a stall past
+# spec.REQUIRED_ACCURACY (the reduced tolerances); infeasibility at reduced accuracy is
+# 'inaccurate', an unbounded objective (excluded by tr((Q + K'RK) Sigma) >= 0) a solver_error.
 _STATUS = {
     cp.OPTIMAL: 'optimal',
-    cp.OPTIMAL_INACCURATE: 'inaccurate',
+    cp.OPTIMAL_INACCURATE: 'optimal',
     cp.INFEASIBLE: 'infeasible',
     cp.INFEASIBLE_INACCURATE: 'inaccurate',
 }
@@ -129,7 +131,10 @@ def solve_problem(built, solver_options=None):
     start = time.perf_counter()
     problem = built.problem
     try:
-        problem.solve(solver=cp.CLARABEL, **options)
+        with warnings.catch_warnings():
+            # cvxpy warns on optimal_inaccurate, which here is the required accuracy met.
+            warnings.filterwarnings('ignore', message='Solution may be inaccurate')
+            problem.solve(solver=cp.CLARABEL, **options)
     except (cp.error.SolverError, ValueError, ArithmeticError) as error:
         return SdpSolution(status='solver_error', Sigma=None, L=None, objective=None,
                            setup_time_s=built.build_time_s,
@@ -163,7 +168,7 @@ def solve(spec, solver_options=None):
 
 def solve_fixed_gain(problem, solver_options=None):
     """
-    Solve the fixed-gain Lyapunov problem in cvxpy (Clarabel's own tolerances).
+    Solve the fixed-gain Lyapunov problem in cvxpy (the project's tolerances).
 
     Returns
     -------
@@ -182,9 +187,13 @@ def solve_fixed_gain(problem, solver_options=None):
     cost = cp.trace((problem.Q + K.T @ problem.R @ K) @ Sigma)
     lyapunov = cp.Problem(cp.Minimize(cost), constraints)
     try:
-        lyapunov.solve(solver=cp.CLARABEL, **(solver_options or {}))
+        with warnings.catch_warnings():
+            warnings.filterwarnings('ignore', message='Solution may be inaccurate')
+            lyapunov.solve(solver=cp.CLARABEL,
+                           **dict(DEFAULT_SOLVER_OPTIONS, **(solver_options or {})))
     except (cp.error.SolverError, ValueError, ArithmeticError):
         return FixedGainSolution('solver_error')
-    if lyapunov.status != cp.OPTIMAL or Sigma.value is None:
-        return FixedGainSolution(_STATUS.get(lyapunov.status, 'solver_error'))
+    status = _STATUS.get(lyapunov.status, 'solver_error')
+    if status != 'optimal' or Sigma.value is None:
+        return FixedGainSolution(status)
     return FixedGainSolution('optimal', 0.5 * (Sigma.value + Sigma.value.T))

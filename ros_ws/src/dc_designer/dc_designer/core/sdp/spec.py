@@ -55,10 +55,20 @@ FORMULATIONS = ('lqr', 'robust', 'dc')
 Z1_BLOCKS = ('paper', 'published')
 ASSEMBLIES = ('reduced', 'literal')
 SOLUTION_STATUSES = ('optimal', 'inaccurate', 'infeasible', 'solver_error')
-# Clarabel's defaults stop at 1e-8; the gain K = L Sigma^-1 sits on a flat (quadratic)
-# optimum, so its error is about the square root of the objective's: 1e-9 keeps K within
-# ~5e-5 of the Riccati gain (test_sdp_backends.py) at one or two extra iterations.
-DEFAULT_SOLVER_OPTIONS = {'tol_gap_abs': 1e-9, 'tol_gap_rel': 1e-9, 'tol_feas': 1e-9}
+# Two accuracies (docs/numerics.md section 5). Clarabel aims for TARGET_ACCURACY on the gap
+# and the feasibility (tol_*): the gain K = L Sigma^-1 sits on a flat optimum, so its error is
+# about the square root of the objective's, and 1e-9 keeps K within ~5e-5 of the Riccati gain
+# (test_sdp_backends.py). A solve counts as optimal once it has REQUIRED_ACCURACY (the
+# reduced_tol_*: Clarabel then says AlmostSolved), because the paper example's problems stall
+# between 1e-10 and a few 1e-9 (tools/solver_margin.py), so a status decided at 1e-9 is decided
+# by rounding and flips with the CPU. A stall short of the requirement stays 'inaccurate'.
+TARGET_ACCURACY = 1e-9
+REQUIRED_ACCURACY = 1e-7
+DEFAULT_SOLVER_OPTIONS = {
+    'tol_gap_abs': TARGET_ACCURACY, 'tol_gap_rel': TARGET_ACCURACY, 'tol_feas': TARGET_ACCURACY,
+    'reduced_tol_gap_abs': REQUIRED_ACCURACY, 'reduced_tol_gap_rel': REQUIRED_ACCURACY,
+    'reduced_tol_feas': REQUIRED_ACCURACY,
+}
 
 
 @dataclass(frozen=True)
