@@ -70,8 +70,15 @@ def declare(node, schema):
 
 
 def finish_declaration(node, schema):
-    """Give every parameter of ``schema`` its final descriptor (step 2)."""
+    """
+    Give every parameter of ``schema`` its final descriptor (step 2).
+
+    A read-only parameter has its final descriptor already (rclpy refuses a new one): a
+    managed node configured again after a cleanup finishes its declaration again.
+    """
     for spec in schema:
+        if node.describe_parameter(spec.name).read_only:
+            continue
         parameter = node.get_parameter(spec.name)
         if spec.kind in _ARRAY_TYPES and not len(parameter.value or ()):
             # An empty list declares as a byte array; say which array it is.

@@ -20,6 +20,10 @@ the SingleThreadedExecutor, or ``'events'``, ``rclpy.experimental.EventsExecutor
 twice as fast per message in these wheels but looped with ``spin_once(timeout_sec=...)``,
 since its ``spin()`` runs no callback here) and ``cpu_affinity`` (:mod:`dc_common.affinity`).
 
+:class:`ActiveNode` is the plain variant of a node that also runs managed
+(``rclpy.lifecycle``): the same logic, active from the start; :func:`declare_unchecked` and
+:func:`check_declared` split the declaration so that the managed one checks in ``configure``.
+
 :class:`BackgroundNode` is the node of the processes that watch or drive the loop from
 outside (the live demo's observer, the benchmark, the system tests' probes).
 """
@@ -34,15 +38,19 @@ from dc_common.affinity import PARAMETER as AFFINITY_PARAMETER, pin_process
 from dc_common.node_parameters import declare, finish_declaration
 from dc_common.parameters import COMMON_PARAMETERS, EXECUTOR_PARAMETER, ParameterError
 from dc_common.ros_env import confine_to_localhost
+from lifecycle_msgs.msg import State
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.lifecycle import LifecyclePublisher, LifecycleState
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 SPIN_POLL_S = 0.1
 STARTUP_ERROR_EXIT = 2
+# The state an ActiveNode's lifecycle publishers enter at their creation.
+ACTIVE_STATE = LifecycleState(label='active', state_id=State.PRIMARY_STATE_ACTIVE)
 
 
 def declare_common_parameters(node):
@@ -98,19 +106,17 @@ def declare_parameters(node, schema, configure):
         The CPUs the process was pinned to.
 
     """
-    values = declare(node, schema)
-    executor, cpus = declare_common_parameters(node)
-    config = configure(values)
-    finish_declaration(node, tuple(schema) + COMMON_PARAMETERS)
-    return config, executor, cpus
+    executor, cpus = declare_unchecked(node, schema)
+    return check_declared(node, schema, configure), executor, cpus
 
 
 def declare_unchecked(node, schema):
     """
-    Declare ``schema`` and :data:`COMMON_PARAMETERS` for a managed node; check only the common.
+    Declare ``schema`` and :data:`COMMON_PARAMETERS`; check and pin only the common ones.
 
-    A managed node checks its own values in ``configure`` (:func:`parameter_values` reads
-    them then), so a bad value fails that transition instead of the start.
+    The values of ``schema`` are checked by :func:`check_declared`, which a managed node calls
+    in ``configure``: until then any value is accepted (no range, not read-only), so a bad one
+    fails that transition, not the start, and can be fixed before the next ``configure``.
 
     Returns
     -------
@@ -121,13 +127,50 @@ def declare_unchecked(node, schema):
     """
     declare(node, schema)
     executor, cpus = declare_common_parameters(node)
-    finish_declaration(node, tuple(schema) + COMMON_PARAMETERS)
+    finish_declaration(node, COMMON_PARAMETERS)
     return executor, cpus
+
+
+def check_declared(node, schema, configure):
+    """
+    Check the declared values of ``schema`` as a whole; give them their final descriptors.
+
+    Returns
+    -------
+    object
+        ``configure(values)`` (:func:`declare_parameters`).
+
+    Raises
+    ------
+    ParameterError
+        From ``configure``: the descriptors stay as they were.
+
+    """
+    config = configure(parameter_values(node, schema))
+    finish_declaration(node, schema)
+    return config
 
 
 def parameter_values(node, schema):
     """Return ``{name: value}`` of the declared parameters of ``schema`` on ``node``."""
     return {spec.name: node.get_parameter(spec.name).value for spec in schema}
+
+
+class ActiveNode(Node):
+    """
+    A plain node running the logic of a managed one: active from its start, no transitions.
+
+    The node logic shared by a plain node and an ``rclpy.lifecycle.LifecycleNode`` creates the
+    publishers of its output with ``create_lifecycle_publisher`` and asks their
+    ``is_activated``, as ``ros2/demos``' ``lifecycle_py`` talker does. In the managed node
+    the transitions switch them; here each is a lifecycle publisher activated at once.
+    """
+
+    def create_lifecycle_publisher(self, *args, **kwargs):
+        """Return a lifecycle publisher, activated (the arguments of ``create_publisher``)."""
+        publisher = self.create_publisher(*args, publisher_class=LifecyclePublisher, **kwargs)
+        publisher.on_activate(ACTIVE_STATE)
+        return publisher
 
 
 class StopRequest:

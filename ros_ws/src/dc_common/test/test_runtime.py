@@ -7,12 +7,16 @@ import sys
 import threading
 import time
 
-from dc_common.parameters import ParameterError
+from dc_common.parameters import check_values, flag, integer, ParameterError
 from dc_common.ros_env import isolated_ros_env
-from dc_common.runtime import declare_common_parameters, spin, StopRequest
+from dc_common.runtime import (ActiveNode, check_declared, declare_common_parameters,
+                               declare_unchecked, spin, StopRequest)
 import pytest
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import LifecyclePublisher
 from rclpy.parameter import Parameter
+from std_msgs.msg import String
 
 
 def test_default_is_the_single_threaded_executor_and_no_pinning(ros_context):
@@ -39,6 +43,51 @@ def test_a_bad_common_parameter_is_a_parameter_error_naming_it(
         assert raised.value.name == name
         assert words in str(raised.value)
     finally:
+        node.destroy_node()
+
+
+def test_declared_unchecked_any_value_stands_until_the_check_then_the_descriptors_do(
+        ros_context):
+    schema = (integer('count', 3, 'a count', minimum=1),
+              flag('wait', True, 'a flag', read_only=True))
+    node = rclpy.create_node('runtime_unchecked', context=ros_context,
+                             parameter_overrides=[Parameter('count', value=0)])
+    try:
+        assert declare_unchecked(node, schema) == ('single', None)
+        with pytest.raises(ParameterError) as raised:
+            check_declared(node, schema, lambda values: check_values(schema, values))
+        assert raised.value.name == 'count'
+        # Before a check passes nothing is read-only and no range holds: fix, check again.
+        assert all(result.successful for result in node.set_parameters(
+            [Parameter('count', value=2), Parameter('wait', value=False)]))
+        checked = check_declared(node, schema, lambda values: check_values(schema, values))
+        assert checked == {'count': 2, 'wait': False}
+        assert not node.set_parameters([Parameter('wait', value=True)])[0].successful
+        assert not node.set_parameters([Parameter('count', value=0)])[0].successful
+        # Checked once more (a managed node configured again after a cleanup).
+        assert check_declared(node, schema, lambda values: check_values(schema, values)) == \
+            checked
+    finally:
+        node.destroy_node()
+
+
+def test_an_active_node_publishes_on_its_lifecycle_publishers_from_their_creation(
+        ros_context):
+    node = ActiveNode('runtime_active', context=ros_context)
+    received = []
+    node.create_subscription(String, 'runtime_active', received.append, 10)
+    publisher = node.create_lifecycle_publisher(String, 'runtime_active', 10)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        assert isinstance(publisher, LifecyclePublisher) and publisher.is_activated
+        deadline = time.monotonic() + 10.0
+        while not received and time.monotonic() < deadline:
+            publisher.publish(String(data='sent'))
+            executor.spin_once(timeout_sec=0.05)
+        assert [message.data for message in received[:1]] == ['sent']
+    finally:
+        executor.shutdown()
         node.destroy_node()
 
 
