@@ -21,9 +21,9 @@ Parameters: :mod:`dc_controller.config` (and the common ``executor`` and ``cpu_a
 of it passes (the old values stay). A gain accepted from ``/dc/gain`` is written back to
 ``K``, so reading ``K`` shows the gain in force.
 
-All the logic is in :mod:`dc_controller.gain`; this file converts messages and parameters.
-The managed variant (:mod:`dc_controller.controller_lifecycle_node`) builds the same node
-in its ``configure`` transition and answers states only while active.
+All the logic is in :mod:`dc_controller.gain`; this file converts messages and parameters
+(:class:`ControllerLogic`). The managed variant (:mod:`dc_controller.controller_lifecycle_node`)
+runs the same logic: ``configure`` builds it, and it answers states only while active.
 """
 
 import json
@@ -36,7 +36,7 @@ from dc_common.contract import (CONTROLLER_NODE, DIAGNOSTICS_DEPTH, DIAGNOSTICS_
 from dc_common.gain_wire import message_fields
 from dc_common.node_parameters import accepted, changes as parameter_changes, refused
 from dc_common.parameters import ParameterError
-from dc_common.runtime import declare_parameters, run_node
+from dc_common.runtime import ActiveNode, check_declared, declare_unchecked, run_node
 from dc_common.validation import has_limits
 from dc_controller.config import (check_runtime, controller_config, CONTROLLER_PARAMETERS,
                                   RUNTIME_PARAMETERS)
@@ -46,8 +46,9 @@ from dc_controller.supervisor import event_json, Supervisor
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
@@ -55,37 +56,49 @@ from std_msgs.msg import Float64MultiArray, String
 INACTIVE_REFUSAL = 'the controller is not active: the gain in force is held'
 
 
-class ControllerNode(Node):
+class ControllerLogic:
     """
-    State-feedback controller applying the validated gain in force.
+    The controller's topics, run-time parameters and diagnostics, mixed into an rclpy node.
 
-    Parameters
-    ----------
-    **node_kwargs
-        Passed to :class:`rclpy.node.Node` (e.g. ``context``, ``parameter_overrides``).
+    Shared by the plain :class:`ControllerNode` (:class:`dc_common.runtime.ActiveNode`) and
+    the managed :class:`dc_controller.controller_lifecycle_node.ManagedControllerNode`
+    (``rclpy.lifecycle.LifecycleNode``): construction declares the parameters,
+    :meth:`_configure` checks them and builds the I/O, :meth:`_unconfigure` destroys it.
+    ``/dc/input`` is a lifecycle publisher: while it is not activated the controller answers
+    no state and takes no gain (:attr:`active`).
 
-    Raises
-    ------
-    dc_common.parameters.ParameterError
-        A parameter is invalid at start-up (the node is destroyed first).
-
+    Constructed with the keyword arguments of :class:`rclpy.node.Node`; it raises
+    :class:`dc_common.parameters.ParameterError` (the node destroyed first) when rclpy
+    refuses a value at declaration, or on a bad ``executor`` or ``cpu_affinity``.
     """
 
     NODE_NAME = CONTROLLER_NODE
 
     def __init__(self, **node_kwargs):
         super().__init__(CONTROLLER_NODE, **node_kwargs)
+        self._io = ()
         try:
-            config, self.executor_kind, self.cpus = declare_parameters(
-                self, CONTROLLER_PARAMETERS, controller_config)
+            self.executor_kind, self.cpus = declare_unchecked(self, CONTROLLER_PARAMETERS)
         except ParameterError:
             self.destroy_node()
             raise
-        self.active = True
-        self._setup(config)
 
-    def _setup(self, config):
-        """Build the gain state, the supervisor and the node's I/O from a checked ``config``."""
+    @property
+    def active(self):
+        """Tell whether states are answered and gains taken (``/dc/input`` is activated)."""
+        return self._input_pub.is_activated
+
+    def _configure(self):
+        """
+        Check the parameters as a whole; build the gain state, the supervisor and the I/O.
+
+        Raises
+        ------
+        dc_common.parameters.ParameterError
+            A parameter is invalid (nothing is built).
+
+        """
+        config = check_declared(self, CONTROLLER_PARAMETERS, controller_config)
         self.n_x, self.n_u = config.n_x, config.n_u
         self.gain_state = GainState(config.K, self.n_x, self.n_u, config.gain_bound)
         self.noise = ExplorationNoise(config.V, self.n_u, config.seed)
@@ -113,7 +126,7 @@ class ControllerNode(Node):
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
         # A match is reported at once (diagnostics): the plant's first step waits for it.
-        self._input_pub = self.create_publisher(
+        self._input_pub = self.create_lifecycle_publisher(
             JointState, INPUT_TOPIC, LOOP_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
@@ -121,16 +134,31 @@ class ControllerNode(Node):
         self._state_sub = self.create_subscription(
             JointState, STATE_TOPIC, self._on_state, LOOP_QOS,
             event_callbacks=SubscriptionEventCallbacks(matched=self._on_matched))
-        self._io = [self._supervisor_pub, self._input_pub, self._diagnostics_pub,
+        self._io = (self._supervisor_pub, self._input_pub, self._diagnostics_pub,
                     self._state_sub,
                     self.create_subscription(Float64MultiArray, GAIN_TOPIC, self._on_gain,
                                              GAIN_QOS),
-                    self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)]
+                    self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics))
         self.get_logger().info(
             'controller ready: n_x=%d n_u=%d K=%s V=%s seed=%d gain_bound=%g state_bound=%g'
             % (self.n_x, self.n_u, self.gain_state.gain.tolist(),
                self.noise.covariance.tolist(), self.noise.seed, self.gain_state.gain_bound,
                self.state_bound))
+
+    def _unconfigure(self):
+        """Destroy the I/O :meth:`_configure` built, if any (a managed node's cleanup)."""
+        if not self._io:
+            return
+        self.remove_on_set_parameters_callback(self._on_set_parameters)
+        for entity in self._io:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            else:
+                # Also drops a lifecycle publisher from the transitions.
+                self.destroy_lifecycle_publisher(entity)
+        self._io = ()
 
     # -- parameters ---------------------------------------------------------------------
 
@@ -247,7 +275,7 @@ class ControllerNode(Node):
     def _on_state(self, msg):
         """Answer a state with ``u = u_eq + K (x - x_eq) + u_bar + v``, or count a refusal."""
         if not self.active:
-            return  # a managed controller, not active: no input
+            return  # a managed controller, not active: no input (nor noise drawn)
         try:
             state = check_state(msg.position, self.n_x, self.state_bound)
         except StateError as error:
@@ -336,6 +364,31 @@ class ControllerNode(Node):
     def inputs_published(self):
         """Return how many inputs were published on ``/dc/input``."""
         return self._inputs_published
+
+
+class ControllerNode(ControllerLogic, ActiveNode):
+    """
+    State-feedback controller applying the validated gain in force, active from its start.
+
+    Parameters
+    ----------
+    **node_kwargs
+        Passed to :class:`rclpy.node.Node` (e.g. ``context``, ``parameter_overrides``).
+
+    Raises
+    ------
+    dc_common.parameters.ParameterError
+        A parameter is invalid at start-up (the node is destroyed first).
+
+    """
+
+    def __init__(self, **node_kwargs):
+        super().__init__(**node_kwargs)
+        try:
+            self._configure()
+        except ParameterError:
+            self.destroy_node()
+            raise
 
 
 def main(args=None):

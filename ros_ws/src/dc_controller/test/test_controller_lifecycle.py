@@ -11,6 +11,7 @@ from dc_controller.controller_node import INACTIVE_REFUSAL
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 import pytest
+from rclpy.parameter import Parameter
 from test_controller_node import array_param, gain_message, Loop, state_message
 
 
@@ -57,7 +58,8 @@ def test_configure_activate_deactivate_holds_the_gain(managed):
     assert loop.transition(Transition.TRANSITION_CONFIGURE)
     assert loop.state() == State.PRIMARY_STATE_INACTIVE
     assert loop.spin_until(lambda: loop.state_pub.get_subscription_count() > 0)
-    # Inactive: a state gets no input.
+    # Inactive: the input writer exists (the plant sees its peer), but a state gets no input.
+    assert loop.spin_until(lambda: loop.probe.count_publishers('/dc/input') == 1)
     loop.state_pub.publish(state_message([1.0, 1.0], sec=1))
     loop.spin_for(0.5)
     assert loop.inputs == []
@@ -98,3 +100,17 @@ def test_configure_fails_on_a_bad_parameter_and_succeeds_once_fixed(managed):
     loop.gain_pub.publish(gain_message(*gain_to_fields([[0.0, 1.0]], [0.5])))
     assert loop.spin_until(lambda: loop.node.gain_state.offset.tolist() == [0.5])
     assert loop.answer([1.0, 2.0], sec=5).effort[0] == pytest.approx(2.5, abs=1e-4)
+
+
+def test_a_value_out_of_range_fails_configure_not_the_start(managed):
+    # n_x below its range, and read-only once configured: until configure any value is taken.
+    loop = managed([array_param('K', [0.5, -1.0]), Parameter('n_x', value=0)])
+    assert loop.state() == State.PRIMARY_STATE_UNCONFIGURED
+    assert not loop.transition(Transition.TRANSITION_CONFIGURE)
+    assert loop.state() == State.PRIMARY_STATE_UNCONFIGURED
+    assert loop.node.set_parameters([Parameter('n_x', value=2)])[0].successful
+    assert loop.transition(Transition.TRANSITION_CONFIGURE)
+    # Configured: the final descriptors are in force (read-only, ranges).
+    assert not loop.node.set_parameters([Parameter('n_x', value=3)])[0].successful
+    assert not loop.node.set_parameters([Parameter('gain_bound', value=-1.0)])[0].successful
+    assert loop.node.get_parameter('n_x').value == 2
