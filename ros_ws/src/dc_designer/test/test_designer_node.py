@@ -20,11 +20,14 @@ from dc_common.parameters import ParameterError
 from dc_common.runtime import ThreadSpinner
 from dc_designer.core.config import DesignConfig
 from dc_designer.harness.processes import children
-from dc_designer.node.designer_node import DesignerNode
+from dc_designer.node.designer_lifecycle_node import ManagedDesignerNode
+from dc_designer.node.designer_node import DesignerNode, INACTIVE_NOTE
 from dc_designer.node.worker import redesign, RedesignRequest
 from dc_designer.recording.datafiles import load_dataset
 from dc_plant.model.models import make_model
 from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
 import numpy as np
 import pytest
 from rclpy.node import Node
@@ -123,10 +126,10 @@ def make_designer(ros_context, tmp_path):
     """Return a factory of spinning designer nodes; tear everything down afterwards."""
     created = []
 
-    def make(output_dir=None, **overrides):
+    def make(output_dir=None, node_class=DesignerNode, **overrides):
         overrides.setdefault('output_dir', str(output_dir or tmp_path / 'out'))
         parameters = [Parameter(name, value=value) for name, value in overrides.items()]
-        node = DesignerNode(context=ros_context, parameter_overrides=parameters)
+        node = node_class(context=ros_context, parameter_overrides=parameters)
         spinner = ThreadSpinner([node, node.service_node]).start()
         created.append((node, spinner))
         return node
@@ -212,6 +215,43 @@ def test_main_exits_non_zero_naming_the_parameter(tmp_path):
     assert done.returncode == 2, done.stderr
     assert 'invalid parameter gamma: expected a finite number >= 0' in done.stderr
     assert 'Traceback' not in done.stderr
+
+
+def test_managed_designer_checks_at_configure_and_publishes_only_while_active(
+        make_designer, driver):
+    designer = make_designer(node_class=ManagedDesignerNode,
+                             **linear_overrides(step_tolerance=0.5))
+    client = driver.create_client(ChangeState, '/dc_designer/change_state')
+    assert client.wait_for_service(timeout_sec=10.0)
+
+    def transition(transition_id):
+        future = client.call_async(ChangeState.Request(transition=Transition(id=transition_id)))
+        wait_until(future.done, 30.0, 'the transition %d' % transition_id)
+        return future.result().success
+
+    # Out of range, and read-only once configured: until configure any value is taken.
+    assert not transition(Transition.TRANSITION_CONFIGURE)
+    assert designer.set_parameters([Parameter('step_tolerance', value=0.1)])[0].successful
+    assert transition(Transition.TRANSITION_CONFIGURE)
+    assert not designer.set_parameters([Parameter('step_tolerance', value=0.2)])[0].successful
+    X, U = linear_data(40)
+    assert driver.feed(designer, X, U) == 40
+    # Inactive: the design is made, nothing goes out on /dc/gain.
+    response, body = driver.call_redesign()
+    assert body['has_gain'] and not body['published'], body
+    assert body['not_published'] == INACTIVE_NOTE
+    assert transition(Transition.TRANSITION_ACTIVATE)
+    response, body = driver.call_redesign()
+    assert response.success and body['published'], body
+    wait_until(lambda: len(driver.gains) == 1, 10.0, 'the published gain')
+    np.testing.assert_allclose(driver.gains[0].data, np.ravel(body['K']), rtol=1e-12)
+    assert transition(Transition.TRANSITION_DEACTIVATE)
+    response, body = driver.call_redesign()
+    assert body['has_gain'] and not body['published'], body
+    assert designer.approve() == {'approved': False, 'reason': INACTIVE_NOTE}
+    time.sleep(0.5)
+    assert len(driver.gains) == 1
+    assert designer.published_gains == 1
 
 
 def test_records_pairs_and_reports_diagnostics(make_designer, driver):

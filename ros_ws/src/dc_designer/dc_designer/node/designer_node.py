@@ -47,7 +47,8 @@ from dc_common.gain_wire import gain_message
 from dc_common.jsonable import json_ready
 from dc_common.node_parameters import accepted, changes, refused
 from dc_common.parameters import ParameterError
-from dc_common.runtime import declare_parameters, parameter_values, run_node
+from dc_common.runtime import (ActiveNode, check_declared, declare_unchecked, parameter_values,
+                               run_node)
 from dc_designer.core.redesign import publish_statement
 from dc_designer.core.results import failed_design
 from dc_designer.node.settings import DESIGNER_PARAMETERS, designer_settings
@@ -83,22 +84,20 @@ def _existing_iterations(output_dir):
     return max(numbers, default=0)
 
 
-class DesignerNode(Node):
+class DesignerLogic:
     """
-    Record pairs, redesign on ``/dc_designer/redesign``, publish certified or validated gains.
+    The designer's recording, redesign, services and diagnostics, mixed into an rclpy node.
 
-    Parameters
-    ----------
-    **kwargs
-        Passed to :class:`rclpy.node.Node` (e.g. ``context``, ``parameter_overrides``).
+    Shared by the plain :class:`DesignerNode` (:class:`dc_common.runtime.ActiveNode`) and the
+    managed :class:`dc_designer.node.designer_lifecycle_node.ManagedDesignerNode`
+    (``rclpy.lifecycle.LifecycleNode``): construction declares the parameters and creates
+    the helper node, :meth:`_configure` checks the parameters and starts everything else.
+    ``/dc/gain`` is a lifecycle publisher: while it is not activated, redesigns and
+    recording go on but nothing is published (:attr:`active`).
 
-    Raises
-    ------
-    dc_common.parameters.ParameterError
-        A parameter is invalid at start-up, or ``output_dir/dataset.npz`` exists but cannot
-        be read or (``resume: always``) does not fit the model (the node is destroyed before
-        raising).
-
+    Constructed with the keyword arguments of :class:`rclpy.node.Node`; it raises
+    :class:`dc_common.parameters.ParameterError` (the node destroyed first) when rclpy
+    refuses a value at declaration, or on a bad ``executor`` or ``cpu_affinity``.
     """
 
     NODE_NAME = DESIGNER_NODE
@@ -112,20 +111,39 @@ class DesignerNode(Node):
         try:
             # The CPU pinning (cpu_affinity) is applied here, before the solver process
             # starts: it inherits the affinity, and pins itself to the same CPUs as well.
-            self._settings, self.executor_kind, self.cpus = declare_parameters(
-                self, DESIGNER_PARAMETERS, designer_settings)
-            self._values = parameter_values(self, DESIGNER_PARAMETERS)
-            for warning in self._settings.warnings:
-                self.get_logger().warning(warning)
-            self.active = True
-            self._setup()
-        except BaseException:
+            self.executor_kind, self.cpus = declare_unchecked(self, DESIGNER_PARAMETERS)
+        except ParameterError:
             self.destroy_node()
             raise
+        # Global arguments (a launch file's __node:= remap, -p overrides) are for the main
+        # node only: the helper keeps its own name and has no parameters. It exists from
+        # the start, so the process spins it from the start; configure adds its services.
+        self.service_node = Node(DESIGNER_SERVICE_NODE, namespace=self.get_namespace(),
+                                 context=self.context, use_global_arguments=False,
+                                 start_parameter_services=False)
+
+    @property
+    def active(self):
+        """Tell whether gains are published (``/dc/gain`` is activated)."""
+        return self.gain_publisher.is_activated
 
     # -- set-up ---------------------------------------------------------------------------
 
-    def _setup(self):
+    def _configure(self):
+        """
+        Check the parameters as a whole; open the data set, start recording and the solver.
+
+        Raises
+        ------
+        dc_common.parameters.ParameterError
+            A parameter is invalid, or ``output_dir/dataset.npz`` exists but cannot be read
+            or (``resume: always``) does not fit the model.
+
+        """
+        self._settings = check_declared(self, DESIGNER_PARAMETERS, designer_settings)
+        self._values = parameter_values(self, DESIGNER_PARAMETERS)
+        for warning in self._settings.warnings:
+            self.get_logger().warning(warning)
         settings = self._settings
         # Learned vertices know no model: the recorder takes the sizes from the data.
         model = settings.model
@@ -165,7 +183,10 @@ class DesignerNode(Node):
                                                    RECORDER_QOS, event_callbacks=matched)
         self._state_sub = self.create_subscription(JointState, STATE_TOPIC, self._on_state,
                                                    RECORDER_QOS, event_callbacks=matched)
-        self.gain_publisher = self.create_publisher(Float64MultiArray, GAIN_TOPIC, GAIN_QOS)
+        self.gain_publisher = self.create_lifecycle_publisher(Float64MultiArray, GAIN_TOPIC,
+                                                              GAIN_QOS)
+        # A plain publisher: a proposal is only made while active, and a rejection while
+        # inactive must still replace the pending record on the latched topic.
         self.proposal_publisher = self.create_publisher(String, '~' + PROPOSAL_TOPIC_SUFFIX,
                                                         GAIN_QOS)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray,
@@ -179,12 +200,6 @@ class DesignerNode(Node):
         self._persister.start()
         self._start_pool()
 
-        # Global arguments (a launch file's __node:= remap, -p overrides) are for the main
-        # node only: the helper keeps its own name and has no parameters.
-        if self.service_node is None:
-            self.service_node = Node(DESIGNER_SERVICE_NODE, namespace=self.get_namespace(),
-                                     context=self.context, use_global_arguments=False,
-                                     start_parameter_services=False)
         self.redesign_service = self.service_node.create_service(
             Trigger, self.get_name() + REDESIGN_SERVICE_SUFFIX, self._on_redesign)
         self.export_bag_service = self.service_node.create_service(
@@ -687,6 +702,35 @@ class DesignerNode(Node):
             if self.service_node is not None:
                 self.service_node.destroy_node()
         return super().destroy_node()
+
+
+class DesignerNode(DesignerLogic, ActiveNode):
+    """
+    Record pairs, redesign on ``/dc_designer/redesign``, publish certified or validated gains.
+
+    Active from its start (no transitions).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (e.g. ``context``, ``parameter_overrides``).
+
+    Raises
+    ------
+    dc_common.parameters.ParameterError
+        A parameter is invalid at start-up, or ``output_dir/dataset.npz`` exists but cannot
+        be read or (``resume: always``) does not fit the model (the node is destroyed before
+        raising).
+
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        try:
+            self._configure()
+        except BaseException:
+            self.destroy_node()
+            raise
 
 
 def main(args=None):
