@@ -19,8 +19,14 @@ from dc_designer.core.evidence import DEFAULT_MAX_DIVERGENCE, LyapunovCoverage, 
 from dc_designer.core.sdp.spec import SolverStats
 import numpy as np
 
-# The status vocabulary of designs (JSON ``status``, diagnostics ``last_status``).
+# The status vocabulary of designs (JSON ``status``, diagnostics ``last_status``), the SDP
+# backends' too (SdpSolution.status: optimal, inaccurate, infeasible, solver_error).
 STATUSES = ('optimal', 'infeasible', 'inaccurate', 'uncertified', 'bad_input', 'solver_error')
+# The two statuses an experiment's baseline adds for a record that is no design's: a
+# certainty-equivalence gain that is not finite, a redesign the baseline leaves out
+# (iterate's ce_once).
+NUMERICAL_ERROR = 'numerical_error'
+SKIPPED = 'skipped'
 # A strict design with one of these statuses lets a relaxation try.
 RELAXABLE_STATUSES = ('infeasible', 'inaccurate', 'uncertified')
 SCOPE_KINDS = ('none', 'full_hull', 'origin_linearisation')

@@ -54,7 +54,6 @@ import numpy as np
 FORMULATIONS = ('lqr', 'robust', 'dc')
 Z1_BLOCKS = ('paper', 'published')
 ASSEMBLIES = ('reduced', 'literal')
-SOLUTION_STATUSES = ('optimal', 'inaccurate', 'infeasible', 'solver_error')
 # Clarabel's defaults stop at 1e-8; the gain K = L Sigma^-1 sits on a flat (quadratic)
 # optimum, so its error is about the square root of the objective's: 1e-9 keeps K within
 # ~5e-5 of the Riccati gain (test_sdp_backends.py) at one or two extra iterations.
@@ -257,6 +256,9 @@ class Iterate:
 class SdpSolution:
     """
     What a backend returns: status in the project's vocabulary, variables, statistics.
+
+    ``status`` is one of ``'optimal'``, ``'inaccurate'``, ``'infeasible'``,
+    ``'solver_error'`` (of :data:`dc_designer.core.results.STATUSES`).
 
     ``Sigma``, ``L``, ``objective`` and ``slacks`` are set for ``optimal`` and ``inaccurate``
     only; ``iterate`` may hold the solver's last iterate otherwise. ``setup_time_s`` is the
