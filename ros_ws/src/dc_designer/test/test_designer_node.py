@@ -382,7 +382,7 @@ ACCEPT = (16, 300)  # rollouts, horizon
 
 
 def worker_redesign(X, U, accept=ACCEPT, pairs_under_gain=None, seed=1):
-    """Run the solver process's redesign in this process."""
+    """Run the solver process's redesign in this process; return its typed reply."""
     model = make_model('linear', A=A_LINEAR, B=B_LINEAR)
     return redesign(RedesignRequest(X=X, U=U, X_next=None, model=model, config=LINEAR_CONFIG,
                                     accept=accept, pairs_under_gain=pairs_under_gain,
@@ -394,17 +394,17 @@ def test_worker_acceptance_fits_the_gain_in_force_and_gates_the_gain():
     # improves on it in the rollouts of one seed and not in those of another.
     X, U = linear_data(600, seed=5)
     refused, taken = worker_redesign(X, U, seed=1), worker_redesign(X, U, seed=2)
-    for outcome in (refused, taken):
-        body = outcome.to_json_dict()
+    for reply in (refused, taken):
+        body = reply.to_json_dict()
         accept = body['accept']
-        assert body['status'] == 'optimal' and outcome.design.has_gain
+        assert body['status'] == 'optimal' and reply.outcome.design.has_gain
         # The data were recorded under K = 0: the gain in force the test compares with.
         np.testing.assert_allclose(accept['K_incumbent'], [[0.0, 0.0]], atol=0.05)
         assert accept['fitted_pairs'] == 500  # the newest AcceptanceConfig.starts pairs
         np.testing.assert_allclose(accept['fit_residual_std'], [np.sqrt(0.05)], rtol=0.15)
-        assert outcome.has_gain == accept['accepted']
+        assert reply.outcome.has_gain == accept['accepted']
     body = refused.to_json_dict()
-    assert not body['accept']['accepted'] and refused.K is None
+    assert not body['accept']['accepted'] and refused.outcome.K is None and refused.K is None
     assert body['K_published'] is None
     assert body['reason'].startswith('refused by the acceptance test: no step')
     body = taken.to_json_dict()
@@ -413,12 +413,12 @@ def test_worker_acceptance_fits_the_gain_in_force_and_gates_the_gain():
     np.testing.assert_allclose(taken.K, body['accept']['K'])
     # Too few pairs since the last published gain: no estimate, so nothing is published.
     few = worker_redesign(X, U, pairs_under_gain=40)
-    assert not few.has_gain and few.K is None
+    assert not few.outcome.has_gain and few.K is None
     assert 'only 20 pairs under the gain in force' in few.to_json_dict()['accept']['reason']
     # Without an acceptance test the design's gain is returned as it is.
     plain = worker_redesign(X, U, accept=None)
-    assert plain.has_gain and 'accept' not in plain.to_json_dict()
-    np.testing.assert_array_equal(plain.K, plain.design.K)
+    assert plain.outcome.has_gain and 'accept' not in plain.to_json_dict()
+    np.testing.assert_array_equal(plain.K, plain.outcome.design.K)
 
 
 def test_redesign_through_the_acceptance_test_publishes_what_it_accepted(

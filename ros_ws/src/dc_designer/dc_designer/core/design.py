@@ -38,8 +38,9 @@ import numpy as np
 
 __all__ = ['DesignConfig', 'DesignResult', 'RelaxationProblem', 'design_from_data',
            'design_from_vertices', 'design_on_models', 'design_on_points', 'hull_of_models',
-           'hull_selection_of_models', 'judged_on_points', 'model_vertices',
-           'relaxation_report', 'solve_vertices', 'verdict_at_points']
+           'hull_selection_of_models', 'judged_on_points', 'learned_model_for',
+           'learned_model_of_data', 'model_vertices', 'relaxation_report', 'solve_vertices',
+           'verdict_at_points']
 
 
 @dataclass(frozen=True)
@@ -226,6 +227,22 @@ def learned_model_for(X, U, X_next, config):
                        refits=int(config.learn_refits), seed=int(config.seed))
 
 
+def learned_model_of_data(X, U, X_next, config, started=None):
+    """
+    Return ``(model, None)``, the model learned from checked data, or ``(None, failure)``.
+
+    The model is :func:`learned_model_for` of the data once :func:`check_data` passed them;
+    ``failure`` is the ``bad_input`` result saying why there is none (its total time from
+    ``started``, if given), the answer of any design on these data.
+    """
+    try:
+        X, U = check_data(X, U, min_samples=config.min_samples)
+        return learned_model_for(X, U, X_next, config), None
+    except ValueError as error:
+        return None, failed_design(config, 'bad_input', 'learned vertices: %s' % error, started,
+                                   n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
+
+
 def design_from_data(X, U, model, config, X_next=None):
     """
     Design a gain from recorded data.
@@ -255,12 +272,9 @@ def design_from_data(X, U, model, config, X_next=None):
     started = time.perf_counter()
     learned = None
     if config.vertices == 'learned' and not isinstance(model, LearnedModel):
-        try:
-            X, U = check_data(X, U, min_samples=config.min_samples)
-            model = learned_model_for(X, U, X_next, config)
-        except ValueError as error:
-            return failed_design(config, 'bad_input', 'learned vertices: %s' % error, started,
-                                 n_samples=int(np.shape(X)[0]) if np.ndim(X) == 2 else 0)
+        model, failure = learned_model_of_data(X, U, X_next, config, started)
+        if failure is not None:
+            return failure
     if isinstance(model, LearnedModel):
         learned = model.report
     try:

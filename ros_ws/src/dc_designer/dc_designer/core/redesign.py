@@ -1,8 +1,15 @@
 """
-The redesign step: design on the recorded data, then, if asked, the acceptance test.
+The redesign: design on the recorded data, the acceptance test, the publish rule, stage two.
 
-One function, :func:`redesign_step`, is what the designer node runs on a service call, what
-``iterate`` runs after each block of its offline loop, and what each round of the
+:func:`run_redesign` is the designer's whole redesign, what the designer node's solver
+process runs on a service call (:mod:`dc_designer.node.worker`), what ``iterate`` runs after
+each block of its offline loop and what ``reproduce``'s protocol runs for the project's
+designs: one :func:`redesign_step`, the publish rule (:func:`publish_decision`) on its gain
+and, with ``offset='two_stage'``, stage two's ``u_bar`` for the gain to publish
+(:func:`dc_designer.core.affine.offset_for_design`), answered as one
+:class:`RedesignReply` (its :meth:`~RedesignReply.to_json_dict` is the node's reply).
+
+:func:`redesign_step`, the design and the acceptance test, is also what each round of the
 ``fixedpoint`` relaxation runs on the model's closed loops. It is parameterised by
 
 - where the gain in force comes from (:class:`FittedGain`: the least-squares fit of the
@@ -19,11 +26,13 @@ over the pairs recorded since the last publication (less the first
 exploration noise. ``iterate`` fits it the same way, so its figures measure the node's path.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+import time
 from typing import Optional
 
 from dc_designer.core.acceptance import AcceptanceConfig, check_gain, fit_gain_in_force
-from dc_designer.core.design import design_from_data, learned_model_for
+from dc_designer.core.affine import check_offset_mode, offset_for_design, OffsetDesign
+from dc_designer.core.design import design_from_data, learned_model_of_data
 from dc_designer.core.identification import LearnedModel
 import numpy as np
 
@@ -95,6 +104,9 @@ class RedesignOutcome:
         Why the acceptance test gave no gain (``None`` when it did not run or took a step).
     tested : bool
         The acceptance test was asked for (it ran, or the gain in force could not be had).
+    model : PlantModel or None
+        The model the design and the test used (the learned one with learned vertices;
+        ``None`` when none could be learned).
 
     """
 
@@ -105,6 +117,7 @@ class RedesignOutcome:
     fit_residual_std: Optional[np.ndarray] = None
     refusal: Optional[str] = None
     tested: bool = False
+    model: object = None
 
     @property
     def has_gain(self):
@@ -213,8 +226,9 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0, 
         Seed of the acceptance test's draws.
     X_next : ndarray, optional
         Successors of the pairs (NaN rows: none); with ``config.vertices == 'learned'`` the
-        model is learned from them first (:func:`~dc_designer.core.design.learned_model_for`)
-        and both the design and the acceptance test's rollouts use it, not ``model``.
+        model is learned from them first (:func:`~dc_designer.core.design.
+        learned_model_of_data`) and both the design and the acceptance test's rollouts use
+        it, not ``model``.
 
     Returns
     -------
@@ -222,21 +236,19 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0, 
 
     """
     if config.vertices == 'learned' and not isinstance(model, LearnedModel):
-        try:
-            model = learned_model_for(X, U, X_next, config)
-        except ValueError:
-            # The design states the refusal (bad_input, the reason), as any bad data.
-            return RedesignOutcome(design=design_from_data(X, U, None, config, X_next=X_next),
-                                   K=None)
+        # The refusal (bad_input, the reason) is the design's, as for any bad data.
+        model, failure = learned_model_of_data(X, U, X_next, config, time.perf_counter())
+        if failure is not None:
+            return RedesignOutcome(design=failure, K=None)
     design = design_from_data(X, U, model, config)
     K = None if not design.has_gain else np.asarray(design.K, dtype=float)
     if acceptance is None or K is None:
-        return RedesignOutcome(design=design, K=K)
+        return RedesignOutcome(design=design, K=K, model=model)
     try:
         K_in_force, n_fit, residual_std = _gain_in_force(X, U, incumbent,
                                                          acceptance.config.starts)
     except ValueError as error:
-        return RedesignOutcome(design=design, K=None, tested=True,
+        return RedesignOutcome(design=design, K=None, tested=True, model=model,
                                refusal='the gain in force: %s' % error)
     if acceptance.starts is not None:
         starts = acceptance.starts
@@ -246,13 +258,108 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0, 
         check = check_gain(model, K_in_force, K, starts, acceptance.config, seed,
                            rule=acceptance.rule)
     except ValueError as error:  # e.g. actuator limits of another size than the data's n_u
-        return RedesignOutcome(design=design, K=None, tested=True,
+        return RedesignOutcome(design=design, K=None, tested=True, model=model,
                                refusal='the acceptance test: %s' % error)
     return RedesignOutcome(design=design, K=None if not check.accepted else
                            np.asarray(check.K, dtype=float),
                            acceptance=check, fitted_pairs=n_fit,
                            fit_residual_std=residual_std, tested=True,
-                           refusal=None if check.accepted else check.reason)
+                           refusal=None if check.accepted else check.reason, model=model)
+
+
+@dataclass(frozen=True)
+class RedesignReply:
+    """
+    One whole redesign: the step's outcome, the publish rule's verdict and stage two.
+
+    Attributes
+    ----------
+    outcome : RedesignOutcome
+        The design and the acceptance test (:func:`redesign_step`).
+    publish_unproven : bool
+        The publish rule lets a gain with no basis out too (``'user_override'``).
+    offset : OffsetDesign or None
+        Stage two's record, when it ran (``offset='two_stage'`` and a gain to publish).
+
+    """
+
+    outcome: RedesignOutcome
+    publish_unproven: bool = False
+    offset: Optional[OffsetDesign] = None
+
+    @property
+    def publish_basis(self):
+        """Return the basis the gain is published on (:func:`publish_decision`), or ``None``."""
+        return publish_decision(self.outcome, self.publish_unproven)
+
+    @property
+    def K(self):
+        """Return the gain to publish, or ``None``: the publish rule lets none out."""
+        return self.outcome.published_gain(self.publish_unproven)
+
+    @property
+    def u_bar(self):
+        """Return the affine policy's ``u_bar`` stage two kept, or ``None``: a linear policy."""
+        return self.offset.u_bar if self.offset is not None and self.offset.applied else None
+
+    @property
+    def elapsed_s(self):
+        """Return the wall time of the design, the acceptance test and stage two."""
+        outcome = self.outcome
+        return float(outcome.design.total_time_s
+                     + (0.0 if outcome.acceptance is None else outcome.acceptance.elapsed_s)
+                     + (0.0 if self.offset is None else self.offset.elapsed_s))
+
+    def to_json_dict(self):
+        """
+        Return the reply's JSON object: the node's ``/dc_designer/redesign`` reply.
+
+        :meth:`RedesignOutcome.to_json_dict` with the publish rule, and ``offset`` (stage
+        two's record) when stage two ran. The node adds its own keys (``iteration``,
+        ``samples``, ``published``, ...).
+        """
+        body = self.outcome.to_json_dict(self.publish_unproven)
+        if self.offset is not None:
+            body['offset'] = self.offset.to_json_dict()
+        return body
+
+
+def run_redesign(X, U, model, config, incumbent=None, acceptance=None, seed=0, X_next=None,
+                 publish_unproven=False, offset='zero', limits=((), ())):
+    """
+    Run the designer's redesign: the step, the publish rule, stage two if asked.
+
+    Parameters
+    ----------
+    X, U, model, config, incumbent, acceptance, seed, X_next :
+        As :func:`redesign_step` (``seed`` also seeds stage two's guard).
+    publish_unproven : bool
+        Publish a gain with no certificate and no passing validation too.
+    offset : {'zero', 'two_stage'}
+        ``'two_stage'``: after a gain to publish, stage two's ``u_bar``
+        (:func:`dc_designer.core.affine.offset_for_design`) on the model the design used,
+        judged on the acceptance test's rollouts (without a test: the default
+        :class:`~dc_designer.core.acceptance.AcceptanceConfig` with ``limits``).
+    limits : tuple
+        The actuator limits ``(u_min, u_max)`` of stage two's guard without an acceptance
+        test (empty: none; with a test, its own apply).
+
+    Returns
+    -------
+    RedesignReply
+
+    """
+    check_offset_mode(offset)
+    reply = RedesignReply(redesign_step(X, U, model, config, incumbent, acceptance, seed,
+                                        X_next),
+                          publish_unproven=bool(publish_unproven))
+    if offset != 'two_stage' or reply.K is None:
+        return reply
+    guard = acceptance.config if acceptance is not None else \
+        AcceptanceConfig(u_min=tuple(limits[0]), u_max=tuple(limits[1]))
+    outcome = reply.outcome
+    return replace(reply, offset=offset_for_design(outcome.model, reply.K, outcome.design, X,
+                                                   U, config, guard, seed=int(seed)))
 
 
 def publish_decision(outcome, allow_unproven=False):

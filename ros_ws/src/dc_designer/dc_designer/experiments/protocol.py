@@ -66,10 +66,12 @@ import time
 from typing import Optional
 
 from dc_common.validation import psd_factor
-from dc_designer.core.design import (design_from_data, DesignConfig, hull_of_models,
-                                     learned_model_for, model_vertices)
+from dc_designer.core.design import (DesignConfig, hull_of_models, learned_model_for,
+                                     model_vertices)
 from dc_designer.core.identification import certainty_equivalence_gain
 from dc_designer.core.moments import data_statistics
+from dc_designer.core.redesign import run_redesign
+from dc_designer.core.results import NUMERICAL_ERROR
 from dc_designer.core.sdp import solve_spec
 from dc_designer.core.sdp.spec import SdpSpec
 from dc_designer.experiments.parallel import report_progress
@@ -310,7 +312,7 @@ def certainty_equivalence_design(model, X, U, X_next):
     except ValueError:
         return GainDesign(status='bad_input')
     if not np.all(np.isfinite(K)):
-        return GainDesign(status='numerical_error')
+        return GainDesign(status=NUMERICAL_ERROR)
     return GainDesign(status='optimal', K=K, source='solution')
 
 
@@ -384,15 +386,17 @@ def published_design(model, X, U, formulation, gamma, departures, use_hull, path
 
 def project_design(model, X, U, mode, formulation, gamma, seed=0, vertices='jacobians'):
     """
-    Design with the project's rules (:func:`design_from_data`); every returned gain.
+    Design with the project's rules: the designer's redesign; every returned gain.
 
+    The redesign (:func:`dc_designer.core.redesign.run_redesign`) without an acceptance
+    test and with a linear policy: its design's gain, whatever the publish rule says of it.
     Strict: a gain only if certified. A relaxation's gain comes with its ``basis``.
     ``seed`` seeds the model rollouts of the ``fixedpoint`` mode (unused by the others).
     With ``vertices='learned'``, ``model`` is the trial's learned model.
     """
     weights = learned_weights(model) if vertices == 'learned' else None
-    result = design_from_data(X, U, model, project_config(mode, formulation, gamma, seed,
-                                                          vertices, weights))
+    result = run_redesign(X, U, model, project_config(mode, formulation, gamma, seed, vertices,
+                                                      weights)).outcome.design
     if not result.has_gain:
         return GainDesign(status=result.status)
     return GainDesign(status=result.status, K=result.K, certified=bool(result.certified),

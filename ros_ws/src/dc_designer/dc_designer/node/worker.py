@@ -4,11 +4,12 @@ The designer's solver process: the redesign step runs here, away from the record
 One spawned process (:func:`dc_designer.experiments.parallel.spawn_pool`: it ignores
 SIGINT, leaving the stop to the node, and ends with the node) at ``nice`` 10, on the node's
 CPUs. A solve then neither holds the recording's GIL nor competes with the loop at normal
-priority. :func:`redesign_reply` is what the node submits: one
-:func:`dc_designer.core.redesign.redesign_step` with the node's gain-in-force estimate,
-answered as the JSON body and the gain. The JSON is built here, not in the node: the node's
-service thread shares the GIL with the recording, which takes it for every message of a
-full-speed loop, so every bit of Python work left to that thread lengthens the answer.
+priority. :func:`redesign_reply` is what the node submits: the designer's redesign
+(:func:`dc_designer.core.redesign.run_redesign`, the one ``iterate`` runs too) with the
+node's settings and gain-in-force estimate, answered as the JSON body, the gain and the
+offset (:class:`SolverReply`). The JSON is built here, not in the node: the node's service
+thread shares the GIL with the recording, which takes it for every message of a full-speed
+loop, so every bit of Python work left to that thread lengthens the answer.
 """
 
 from dataclasses import dataclass, replace
@@ -16,10 +17,7 @@ import os
 from typing import Optional
 
 from dc_common.affinity import pin_process
-from dc_designer.core.acceptance import AcceptanceConfig
-from dc_designer.core.affine import offset_for_design
-from dc_designer.core.design import learned_model_for
-from dc_designer.core.redesign import designer_acceptance, FittedGain, redesign_step
+from dc_designer.core.redesign import designer_acceptance, FittedGain, run_redesign
 from dc_designer.experiments.parallel import spawn_pool
 import numpy as np
 
@@ -43,6 +41,8 @@ class RedesignRequest:
         The design settings.
     accept : tuple of (rollouts, horizon) or None
         The acceptance test, or none.
+    limits : tuple
+        The actuator limits ``(u_min, u_max)`` of every rollout (empty: none).
     pairs_under_gain : int or None
         Pairs recorded since the last published gain (``None``: none was published).
     seed : int
@@ -70,15 +70,15 @@ class RedesignRequest:
 
 
 @dataclass(frozen=True)
-class RedesignReply:
+class SolverReply:
     """
-    The solver process's answer: ``body`` (the reply's JSON object) and ``K``.
+    The solver process's answer: ``body`` (the reply's JSON object), ``K`` and ``offset``.
 
-    ``K`` is the gain to publish (``None``: none), by the rule of
-    :func:`~dc_designer.core.redesign.publish_decision`; ``body['publish_basis']`` says on
-    what basis (``'certificate'``, ``'validation'``, ``'user_override'``) or ``'none'``.
-    ``offset`` is the affine policy's ``u_bar`` stage two kept (``None``: a linear policy);
-    ``body['offset']`` its record.
+    What travels back to the node of a :class:`~dc_designer.core.redesign.RedesignReply`:
+    ``body`` its :meth:`~dc_designer.core.redesign.RedesignReply.to_json_dict`, ``K`` the
+    gain to publish (``None``: none; ``body['publish_basis']`` says on what basis, or
+    ``'none'``), ``offset`` the affine policy's ``u_bar`` stage two kept (``None``: a linear
+    policy; ``body['offset']`` its record).
     """
 
     body: dict
@@ -106,43 +106,25 @@ def start_solver(cpus=None):
 
 def redesign(request):
     """
-    Run one redesign step for the node; return its outcome.
+    Run the designer's redesign for the node; return its typed reply.
 
-    The outcome is a :class:`~dc_designer.core.redesign.RedesignOutcome`. The gain in force,
-    for the acceptance test, is fitted to the newest pairs recorded under it
-    (:class:`~dc_designer.core.redesign.FittedGain`).
+    The reply is a :class:`~dc_designer.core.redesign.RedesignReply`: the node's settings,
+    the gain in force fitted to the newest pairs recorded under it
+    (:class:`~dc_designer.core.redesign.FittedGain`) for the acceptance test, and the
+    redesign's number (``request.seed``) seeding the design's rollouts, the test and stage
+    two.
     """
-    config = replace(request.config, seed=int(request.seed))
     acceptance = None if request.accept is None else \
         designer_acceptance(*request.accept, limits=request.limits)
-    return redesign_step(request.X, request.U, request.model, config,
-                         incumbent=FittedGain(request.pairs_under_gain),
-                         acceptance=acceptance, seed=request.seed, X_next=request.X_next)
+    return run_redesign(request.X, request.U, request.model,
+                        replace(request.config, seed=int(request.seed)),
+                        incumbent=FittedGain(request.pairs_under_gain), acceptance=acceptance,
+                        seed=request.seed, X_next=request.X_next,
+                        publish_unproven=request.publish_unproven, offset=request.offset,
+                        limits=request.limits)
 
 
 def redesign_reply(request):
-    """Run :func:`redesign` (and stage two, if asked); return its :class:`RedesignReply`."""
-    outcome = redesign(request)
-    body = outcome.to_json_dict(request.publish_unproven)
-    K = outcome.published_gain(request.publish_unproven)
-    offset = None
-    if request.offset == 'two_stage' and K is not None:
-        design = offset_design(request, outcome, K)
-        body['offset'] = design.to_json_dict()
-        if design.applied:
-            offset = design.u_bar
-    return RedesignReply(body=body, K=K, offset=offset)
-
-
-def offset_design(request, outcome, K):
-    """Run stage two for the gain to publish, on the design's model (learned: refitted)."""
-    config = replace(request.config, seed=int(request.seed))
-    model = request.model
-    if config.vertices == 'learned':
-        model = learned_model_for(request.X, request.U, request.X_next, config)
-    acceptance = AcceptanceConfig(u_min=tuple(request.limits[0]),
-                                  u_max=tuple(request.limits[1])) \
-        if request.accept is None else \
-        designer_acceptance(*request.accept, limits=request.limits).config
-    return offset_for_design(model, K, outcome.design, request.X, request.U, config,
-                             acceptance, seed=int(request.seed))
+    """Run :func:`redesign`; return what travels back to the node, a :class:`SolverReply`."""
+    reply = redesign(request)
+    return SolverReply(body=reply.to_json_dict(), K=reply.K, offset=reply.u_bar)
