@@ -75,7 +75,7 @@ import sys
 
 with open(sys.argv[1]) as handle:
     report = json.load(handle)
-omitted = ['designs', 'K_path']
+omitted = ['designs', 'K_path', 'u_bar_path']
 summary = {key: value for key, value in report.items() if key not in omitted}
 summary['omitted'] = omitted
 with open(sys.argv[2], 'w') as handle:

@@ -8,20 +8,22 @@ Usage::
         [--model paper_example | --model linear --A a11,a12,.. --B b11,..]
         [--seed 0] [--workers 1] [--json FILE] [--plot FILE.png]
         [--accept none|simulate] [--accept-rollouts 300] [--accept-horizon 1000]
-        [--max-divergence 0.02] [--publish-unproven]
+        [--max-divergence 0.02] [--publish-unproven] [--offset zero|two_stage]
         [--yardstick-k K] [--yardstick-cost C] [--no-progress]
 
 Each seed runs one closed loop from ``x0 = 0`` under ``K0``: a block of ``steps`` steps of
 the plant (with its ``W`` and ``V`` noise), then a redesign from the recorded ``(x_k, u_k)``
-(the newest ``window`` pairs, 0 = all) with the designer node's own redesign step
-(:func:`dc_designer.core.redesign.redesign_step`), and so on for ``redesigns`` redesigns;
+(the newest ``window`` pairs, 0 = all) with the designer node's own redesign
+(:func:`dc_designer.core.redesign.run_redesign`), and so on for ``redesigns`` redesigns;
 the plant never restarts. A new gain is applied by the designer node's publish rule
 (:func:`dc_designer.core.redesign.publish_decision`): a certified design's gain, or a gain
 whose validation bounds its divergence probability by ``--max-divergence``, or, with
 ``--publish-unproven``, any returned gain; with ``--accept simulate`` only the step towards
 it that passes the node's acceptance test (the gain in force fitted to the pairs recorded
 under it, as the node does; rollouts on the model from the newest of those states, noise
-seeded apart from the plant's) and is validated on fresh rollouts. A refusal keeps the gain
+seeded apart from the plant's) and is validated on fresh rollouts. With ``--offset
+two_stage`` the applied policy is the node's affine one, ``u = K x + u_bar + v``, with stage
+two's ``u_bar`` when its guard kept one (else ``u_bar = 0``). A refusal keeps the policy
 in force and is counted; each redesign's record says the basis it was applied on. A seed whose
 state leaves ``|x|_inf < 100`` (or becomes non-finite) has diverged: it stops there and its
 remaining blocks cost ``inf``.
@@ -37,11 +39,12 @@ import sys
 import time
 
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
+from dc_designer.core.affine import check_offset_mode, OFFSET_MODES
 from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
 from dc_designer.core.identification import certainty_equivalence_gain
-from dc_designer.core.redesign import (designer_acceptance, FittedGain, publish_decision,
-                                       redesign_step)
+from dc_designer.core.redesign import designer_acceptance, FittedGain, run_redesign
 from dc_designer.core.relaxations import relaxation_names
+from dc_designer.core.results import SKIPPED
 from dc_designer.core.sdp import backend_names
 from dc_designer.core.sdp.spec import FORMULATIONS
 from dc_designer.experiments.arguments import (add_model_arguments, integer,
@@ -111,6 +114,9 @@ class IterateSettings:
         gain (one global linear least-squares model of the recorded transitions and its
         Riccati gain; no hull, no regulariser, no acceptance test), re-fitted every time;
         ``'ce_once'``: only the first redesign does, the gain then stays.
+    offset : {'zero', 'two_stage'}
+        The node's ``offset``: ``'two_stage'`` applies stage two's ``u_bar`` with each gain
+        it applies (:func:`dc_designer.core.redesign.run_redesign`).
 
     """
 
@@ -134,6 +140,7 @@ class IterateSettings:
     publish_unproven: bool = False
     vertices: str = 'jacobians'
     baseline: str = 'none'
+    offset: str = 'zero'
 
     def design_config(self):
         """Return the design settings of every redesign."""
@@ -173,13 +180,16 @@ class SeedOutcome:
         Mean ``x'Qx + u'Ru`` of each block (``inf`` from the divergence on).
     K_path : list
         Gain in force in each block (``None`` after the divergence block).
+    u_bar_path : list
+        The policy's ``u_bar`` in force in each block (zeros: linear; ``None`` after the
+        divergence block).
     diverged_block : int or None
         Block in which the state left the bound.
     designs : list of dict
         Per redesign: ``status``, ``has_gain``, ``reason``, ``certified_scope``,
         ``discarded``, ``n_samples``, ``applied``, ``basis`` (what it was applied on, or
-        ``'none'``) and, with an acceptance test, ``accept`` (the test's record, with the
-        fitted gain in force's pairs).
+        ``'none'``), with an acceptance test ``accept`` (the test's record, with the fitted
+        gain in force's pairs) and, where stage two ran, ``offset`` (its record).
     design_times_s : list of float
         Wall time of each redesign (kept apart and not compared: it is the only
         non-reproducible output).
@@ -189,6 +199,7 @@ class SeedOutcome:
     index: int
     cost_path: list
     K_path: list
+    u_bar_path: list
     diverged_block: object
     designs: list
     design_times_s: list = field(compare=False)
@@ -199,29 +210,34 @@ def seed_rng(base_seed, index):
     return np.random.default_rng(np.random.SeedSequence([int(base_seed), int(index)]))
 
 
-def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed, unproven=False,
-              X_next=None):
+def redesign_seed(base_seed, index, block):
+    """Return the seed of seed ``index``'s redesign after ``block``: apart from its noise."""
+    return int(np.random.SeedSequence([int(base_seed), int(index), 1, int(block)])
+               .generate_state(1)[0])
+
+
+def loop_redesign(settings, model, config, acceptance, X, U, X_next, pairs_under_gain, seed):
     """
-    Run one redesign step; a crash of the core is a refusal, never an escaping exception.
+    Return the designer node's reply to one block's recorded data.
+
+    The node's redesign (:func:`dc_designer.core.redesign.run_redesign`) with the run's
+    settings: ``config`` and ``acceptance`` (:meth:`IterateSettings.design_config`,
+    :meth:`IterateSettings.acceptance`), the gain in force fitted to the pairs recorded
+    under it (``pairs_under_gain``, ``None``: all), ``seed`` seeding the test and stage two.
 
     Returns
     -------
-    K : ndarray or None
-        The gain to apply.
-    record : dict
-        See :class:`SeedOutcome`.
-    elapsed : float
-        Seconds of the design and the test.
+    RedesignReply
 
     """
-    try:
-        outcome = redesign_step(X, U, model, config, incumbent=FittedGain(pairs_under_gain),
-                                acceptance=acceptance, seed=seed, X_next=X_next)
-    except Exception as error:  # noqa: B902 - any failure of the solver stack is a refusal
-        return None, {'status': 'solver_error', 'has_gain': False,
-                      'reason': '%s: %s' % (type(error).__name__, error),
-                      'certified_scope': 'none', 'discarded': 0, 'n_samples': len(X),
-                      'applied': False, 'basis': 'none'}, 0.0
+    return run_redesign(X, U, model, config, incumbent=FittedGain(pairs_under_gain),
+                        acceptance=acceptance, seed=seed, X_next=X_next,
+                        publish_unproven=settings.publish_unproven, offset=settings.offset)
+
+
+def design_record(reply):
+    """Return the record of a redesign (:class:`SeedOutcome`) of its reply."""
+    outcome = reply.outcome
     design = outcome.design
     record = {'status': design.status, 'has_gain': bool(design.has_gain),
               'reason': design.reason, 'certified_scope': design.certified_scope,
@@ -229,14 +245,39 @@ def _redesign(X, U, model, config, acceptance, pairs_under_gain, seed, unproven=
     if design.learned_model is not None:
         record['learned_model'] = {key: design.learned_model[key] for key in
                                    ('degree', 'validation_rmse', 'n_transitions')}
-    elapsed = design.total_time_s
     if outcome.tested:
         record['accept'] = outcome.acceptance_record()
-        elapsed += 0.0 if outcome.acceptance is None else outcome.acceptance.elapsed_s
-    decision = publish_decision(outcome, unproven)
+    if reply.offset is not None:
+        record['offset'] = reply.offset.to_json_dict()
+    decision = reply.publish_basis
     record['applied'] = decision is not None
     record['basis'] = decision or 'none'
-    return (outcome.K if decision else None), record, float(elapsed)
+    return record
+
+
+def _redesign(settings, model, config, acceptance, X, U, X_next, pairs_under_gain, seed):
+    """
+    Run :func:`loop_redesign`; a crash of the core is a refusal, never an escaping exception.
+
+    Returns
+    -------
+    reply : RedesignReply or None
+        ``None`` when the core raised.
+    record : dict
+        See :class:`SeedOutcome`.
+    elapsed : float
+        Seconds of the design, the test and stage two.
+
+    """
+    try:
+        reply = loop_redesign(settings, model, config, acceptance, X, U, X_next,
+                              pairs_under_gain, seed)
+    except Exception as error:  # noqa: B902 - any failure of the solver stack is a refusal
+        return None, {'status': 'solver_error', 'has_gain': False,
+                      'reason': '%s: %s' % (type(error).__name__, error),
+                      'certified_scope': 'none', 'discarded': 0, 'n_samples': len(X),
+                      'applied': False, 'basis': 'none'}, 0.0
+    return reply, design_record(reply), reply.elapsed_s
 
 
 def _certainty_equivalence(X, U, X_next, model):
@@ -272,23 +313,28 @@ def run_seed(settings, index):
     model = settings.model()
     config = settings.design_config()
     acceptance = settings.acceptance()
+    check_offset_mode(settings.offset)
     rng = seed_rng(settings.seed, index)
     n_blocks = settings.redesigns + 1
     K = np.array(settings.k0, dtype=float).reshape(model.n_u, model.n_x)
+    linear = np.zeros(model.n_u)
+    u_bar = linear
     x = np.zeros(model.n_x)
     X_parts, U_parts, next_parts = [], [], []
-    costs, gains, designs, times = [], [], [], []
+    costs, gains, offsets, designs, times = [], [], [], [], []
     diverged_block, applied_at = None, None
     for block in range(n_blocks):
         gains.append(K.tolist())
+        offsets.append(u_bar.tolist())
         run = simulate_closed_loop(model, K, settings.steps, rng, x0=x, trials=1,
-                                   bound=DIVERGENCE_BOUND)
+                                   bound=DIVERGENCE_BOUND, offset=u_bar)
         costs.append(float(run.cost[0]))
         if not run.stable[0]:
             diverged_block = block
             remaining = n_blocks - block - 1
             costs.extend([float('inf')] * remaining)
             gains.extend([None] * remaining)
+            offsets.extend([None] * remaining)
             report_progress(remaining + 1)
             break
         x = run.X[0, -1]
@@ -302,11 +348,11 @@ def run_seed(settings, index):
             if settings.window:
                 X_all, U_all = X_all[-settings.window:], U_all[-settings.window:]
                 next_all = next_all[-settings.window:]
-            seed = np.random.SeedSequence([settings.seed, index, 1, block]).generate_state(1)[0]
+            seed = redesign_seed(settings.seed, index, block)
             if settings.baseline != 'none':
                 if settings.baseline == 'ce_once' and block > 0:
                     K_new, record, elapsed = None, {
-                        'status': 'skipped', 'has_gain': False, 'applied': False,
+                        'status': SKIPPED, 'has_gain': False, 'applied': False,
                         'reason': 'ce_once: the first gain stays', 'basis': 'none',
                         'certified_scope': 'none', 'discarded': 0,
                         'n_samples': int(len(X_all))}, 0.0
@@ -316,19 +362,20 @@ def run_seed(settings, index):
                 designs.append(record)
                 times.append(elapsed)
                 if K_new is not None:
-                    K, applied_at = K_new, recorded
+                    K, u_bar, applied_at = K_new, linear, recorded
                 report_progress(1)
                 continue
-            K_new, record, elapsed = _redesign(
-                X_all, U_all, model, config, acceptance,
-                None if applied_at is None else recorded - applied_at, int(seed),
-                settings.publish_unproven, next_all)
+            reply, record, elapsed = _redesign(
+                settings, model, config, acceptance, X_all, U_all, next_all,
+                None if applied_at is None else recorded - applied_at, seed)
             designs.append(record)
             times.append(elapsed)
-            if K_new is not None:
-                K, applied_at = K_new, recorded
+            if reply is not None and reply.K is not None:
+                # The gain and its offset switch together (a linear gain: u_bar = 0).
+                K, applied_at = reply.K, recorded
+                u_bar = linear if reply.u_bar is None else reply.u_bar
         report_progress(1)
-    return SeedOutcome(index=int(index), cost_path=costs, K_path=gains,
+    return SeedOutcome(index=int(index), cost_path=costs, K_path=gains, u_bar_path=offsets,
                        diverged_block=diverged_block, designs=designs, design_times_s=times)
 
 
@@ -424,8 +471,9 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
         'cost_median_survivors_by_redesign': survivors,
         'final_cost_median': final_median,
         'final_cost_median_survivors': survivors[-1] if survivors else None,
-        'final_K': [_last_gain(outcome.K_path) for outcome in outcomes],
+        'final_K': [_last_in_force(outcome.K_path) for outcome in outcomes],
         'K_path': [outcome.K_path for outcome in outcomes],
+        'u_bar_path': [outcome.u_bar_path for outcome in outcomes],
         'cost_path': [[_finite_or_none(c) for c in outcome.cost_path] for outcome in outcomes],
         'designs': [outcome.designs for outcome in outcomes],
         'yardstick': yardstick,
@@ -441,7 +489,7 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
 
 def evaluate_final_gains(settings, outcomes, trials, steps=500, seed=2024, yardstick_K=None):
     """
-    Evaluate each seed's final gain in the yardstick's protocol (docs/numerics.md).
+    Evaluate each seed's final policy in the yardstick's protocol (docs/numerics.md).
 
     ``trials`` closed loops of ``steps`` steps from ``x0 = 0`` with the model's noise, the
     same draws for every gain (``default_rng(seed)``), so the figures compare the gains, not
@@ -452,21 +500,23 @@ def evaluate_final_gains(settings, outcomes, trials, steps=500, seed=2024, yards
     -------
     dict
         ``trials``, ``steps``, ``seed``; ``per_seed``: ``stable_pct`` and ``median_cost``
-        (over the stable trials) of each final gain; ``median_cost_over_seeds``,
-        ``min_stable_pct``; and ``yardstick`` (the same for ``yardstick_K``) if given.
+        (over the stable trials) of each final gain with its ``u_bar``;
+        ``median_cost_over_seeds``, ``min_stable_pct``; and ``yardstick`` (the same for
+        ``yardstick_K``) if given.
 
     """
     model = settings.model()
 
-    def evaluate(K):
+    def evaluate(K, u_bar=None):
         run = simulate_closed_loop(model, np.asarray(K, dtype=float), steps,
                                    np.random.default_rng(seed), trials=trials,
-                                   bound=DIVERGENCE_BOUND)
+                                   bound=DIVERGENCE_BOUND, offset=u_bar)
         stable = run.cost[run.stable]
         return {'stable_pct': float(100.0 * np.mean(run.stable)),
                 'median_cost': float(np.median(stable)) if stable.size else None}
 
-    per_seed = [evaluate(_last_gain(outcome.K_path)) for outcome in outcomes]
+    per_seed = [evaluate(_last_in_force(outcome.K_path), _last_in_force(outcome.u_bar_path))
+                for outcome in outcomes]
     costs = [entry['median_cost'] for entry in per_seed if entry['median_cost'] is not None]
     out = {'trials': int(trials), 'steps': int(steps), 'seed': int(seed), 'per_seed': per_seed,
            'median_cost_over_seeds': float(np.median(costs)) if costs else None,
@@ -476,8 +526,8 @@ def evaluate_final_gains(settings, outcomes, trials, steps=500, seed=2024, yards
     return out
 
 
-def _last_gain(path):
-    """Return the last gain in force on a ``K_path`` (the one a diverged seed died with)."""
+def _last_in_force(path):
+    """Return the last entry in force on a ``K_path`` or ``u_bar_path`` (a diverged seed's)."""
     return [gain for gain in path if gain is not None][-1]
 
 
@@ -541,6 +591,9 @@ def build_parser():
     parser.add_argument('--publish-unproven', action='store_true',
                         help='apply a returned gain with no certificate and no passing '
                         'validation too (the node: publish_unproven)')
+    parser.add_argument('--offset', choices=OFFSET_MODES, default='zero',
+                        help="'two_stage': apply stage two's u_bar with each applied gain "
+                        'when its guard keeps one, as the node does (default zero)')
     parser.add_argument('--evaluate-trials', type=integer(0), default=1000,
                         help='evaluate each final gain (and the yardstick gain) over this '
                         'many trials of the yardstick protocol, common noise (default 1000; '
@@ -576,7 +629,7 @@ def settings_from_args(args, parser):
         backend=args.backend, window=args.window, seed=args.seed, accept=args.accept,
         accept_rollouts=args.accept_rollouts, accept_horizon=args.accept_horizon,
         max_divergence=args.max_divergence, publish_unproven=args.publish_unproven,
-        vertices=args.vertices, baseline=args.baseline)
+        vertices=args.vertices, baseline=args.baseline, offset=args.offset)
     try:
         settings.design_config()
         settings.acceptance()
