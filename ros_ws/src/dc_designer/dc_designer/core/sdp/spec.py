@@ -54,7 +54,6 @@ import numpy as np
 FORMULATIONS = ('lqr', 'robust', 'dc')
 Z1_BLOCKS = ('paper', 'published')
 ASSEMBLIES = ('reduced', 'literal')
-SOLUTION_STATUSES = ('optimal', 'inaccurate', 'infeasible', 'solver_error')
 # Two accuracies (docs/numerics.md section 5). Clarabel aims for TARGET_ACCURACY on the gap
 # and the feasibility (tol_*): the gain K = L Sigma^-1 sits on a flat optimum, so its error is
 # about the square root of the objective's, and 1e-9 keeps K within ~5e-5 of the Riccati gain
@@ -267,6 +266,9 @@ class Iterate:
 class SdpSolution:
     """
     What a backend returns: status in the project's vocabulary, variables, statistics.
+
+    ``status`` is one of ``'optimal'``, ``'inaccurate'``, ``'infeasible'``,
+    ``'solver_error'`` (of :data:`dc_designer.core.results.STATUSES`).
 
     ``Sigma``, ``L``, ``objective`` and ``slacks`` are set for ``optimal`` and ``inaccurate``
     only; ``iterate`` may hold the solver's last iterate otherwise. ``setup_time_s`` is the
