@@ -148,6 +148,11 @@ def bad_input_run(start_loop):
     run['accepted'] = [(node, name, value, probe.set_parameter(node, name, value),
                         probe.get_parameter(node, name))
                        for node, name, value in GOOD_RUNTIME_PARAMETERS]
+    # The loop steps on after all of it: at 100 Hz, 50 more steps, however loaded the machine
+    # (a bounded wait, not a rate: the run itself may have taken less than half a second).
+    stepped = counter(base['dc_plant'], 'step') + 50
+    loop.wait_for(lambda: int((loop.observer.diagnostics(PLANT_NODE) or {}).get('step', 0))
+                  > stepped, 60.0, 'the plant to step on after the bad input')
     run['final'] = {name: loop.diagnostics(name) for name in wanted}
     return run
 

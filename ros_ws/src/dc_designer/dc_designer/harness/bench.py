@@ -119,6 +119,10 @@ STALL_TIMEOUT_S = 10.0
 DISCOVERY_SETTLE_S = 1.0
 BENCH_QUEUE_DEPTH = 100_000
 REDESIGN_TIMEOUT_S = 60.0
+# With the designer the plant may step past ``steps`` (up to this many times) until a redesign
+# has finished: a loaded machine can take longer over one redesign than over the loop's
+# second half, and the figures during redesign need steps inside a redesign.
+DESIGNER_STEP_BUDGET = 10
 PLANT_DT_NS = 100_000_000  # the plant's default dt (0.1 s): x_k is stamped k * dt
 
 TARGETS = {
@@ -748,10 +752,15 @@ class _LoopRun:
                     what, timeout_s, self.processes['plant'].log_text(2000)))
             time.sleep(0.01)
 
+    def _finished(self):
+        """Return whether the plant reached ``steps`` and (with the designer) a redesign ended."""
+        return self.last_key in self.states['source'] and (
+            self.redesigner is None or self.redesigner.last_end_ns is not None)
+
     def run_to_end(self):
         """Wait until the plant published its last state (redesigning from half-way)."""
         last_count, last_change = 0, time.monotonic()
-        while self.last_key not in self.states['source']:
+        while not self._finished():
             time.sleep(0.05)
             count = len(self.states['source'])
             if self.redesigner is not None and self.newest >= self.redesign_key:
@@ -797,7 +806,8 @@ def _loop_parameters(steps, with_designer, log_dir, node_executor, designer_exec
         'controller': {'K': list(STABLE_GAIN), 'seed': 1, 'executor': node_executor,
                        **loop_cpus},
         'plant': {**LOOP_PLANT, 'mode': 'lockstep', 'wait_for_designer': False,
-                  'max_steps': int(steps), 'seed': 0, 'executor': node_executor, **loop_cpus},
+                  'max_steps': int(steps) * (DESIGNER_STEP_BUDGET if with_designer else 1),
+                  'seed': 0, 'executor': node_executor, **loop_cpus},
     }
     if with_designer:
         params['designer'] = {
@@ -814,8 +824,11 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
     Run plant and controller (and the designer) as processes; time the loop from here.
 
     The plant runs in lockstep with ``max_steps = steps`` and ``wait_for_designer`` false,
-    the controller with :data:`STABLE_GAIN`. A node of this process (private rclpy context,
-    fresh domain id, a SingleThreadedExecutor looped in a thread) subscribes
+    the controller with :data:`STABLE_GAIN`; with the designer the plant steps on past
+    ``steps`` (at most :data:`DESIGNER_STEP_BUDGET` times as many) until a redesign has
+    finished, so the figures during redesign always have a redesign's steps. A node of this
+    process (private rclpy context, fresh domain id, a SingleThreadedExecutor looped in a
+    thread) subscribes
     ``/dc/state`` and ``/dc/input`` raw and keeps three times per message (module
     docstring). With ``with_designer``, the designer (paper example, DC,
     strict) runs too, idle over the first half of the steady part; from then on this
@@ -833,8 +846,8 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
         (module docstring); with the designer, ``designer_idle`` (before the first redesign)
         and ``during_redesign`` (from the start of the first to the end of the last
         redesign), each with both twins, and ``redesigns`` (count, statuses,
-        :func:`summary` of the round trips); ``states_seen``, ``inputs_seen`` (of
-        ``steps + 1``), ``bench_lag_ms``.
+        :func:`summary` of the round trips); ``states_seen``, ``inputs_seen`` (``steps + 1``,
+        or more with the designer), ``bench_lag_ms``.
 
     Raises
     ------
