@@ -11,7 +11,8 @@ import os
 import re
 import time
 
-from dc_common.contract import GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC, LOOP_QOS, STATE_TOPIC
+from dc_common.contract import GAIN_TOPIC, INPUT_TOPIC, STATE_TOPIC
+from dc_common.qos import GAIN_QOS, LOOP_QOS
 from dc_designer.harness.observer import LoopObserver
 import numpy as np
 import pytest

@@ -1,24 +1,13 @@
 """
-The loop's interface contract in code: names, QoS profiles and diagnostics keys.
+The loop's interface contract in code: names and diagnostics keys (plain data, no rclpy).
 
 Every node, tool and test takes these from here; ``docs/interfaces.md`` is the same contract
 for people. The loop's topics carry common_interfaces types only (no custom interface
 package): ``sensor_msgs/JointState`` for states and inputs, ``std_msgs/Float64MultiArray``
 for gains (its layout: :mod:`dc_common.gain_wire`), ``diagnostic_msgs/DiagnosticArray``.
-
-QoS:
-
-- :data:`LOOP_QOS`: ``/dc/state`` and ``/dc/input``, reliable, volatile, keep-last 1000;
-- :data:`RECORDER_QOS`: the designer's readers of the same topics, keep-last 20,000. The
-  designer is not in the lockstep loop and its callbacks pause now and then (writing results,
-  a collection), so the loop can run ahead of it; the deeper reader history (about 10 s of a
-  2 kHz loop) keeps those samples. History depth does not enter QoS matching, so it matches
-  the :data:`LOOP_QOS` writers;
-- :data:`GAIN_QOS`: ``/dc/gain``, reliable, transient local, depth 1, so a controller that
-  starts late (or restarts) gets the latest gain.
+Their QoS profiles are rclpy objects, so they live in :mod:`dc_common.qos`: the pure parts
+(the bag export, the experiments) read the names here without importing rclpy.
 """
-
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 STATE_TOPIC = '/dc/state'
 INPUT_TOPIC = '/dc/input'
@@ -48,15 +37,6 @@ SUPERVISOR_TOPIC = '/' + CONTROLLER_NODE + SUPERVISOR_TOPIC_SUFFIX
 PROPOSAL_TOPIC = '/' + DESIGNER_NODE + PROPOSAL_TOPIC_SUFFIX
 PLANT_RESET_SERVICE = '~/reset'
 
-LOOP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
-GAIN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DIAGNOSTICS_DEPTH = 10
 DIAGNOSTICS_PERIOD_S = 1.0
 

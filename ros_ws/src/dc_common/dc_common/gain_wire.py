@@ -1,6 +1,13 @@
 """
 The wire format of a gain on ``/dc/gain``: one ``std_msgs/Float64MultiArray``, written once.
 
+This module is the format as plain data (no rclpy, no message types): the fields of the
+message, ``(data, dims, data_offset)`` with ``dims`` the ``(label, size, stride)`` of each
+``layout.dim``. Every writer builds its message from :func:`gain_to_fields` (the designer's
+publisher through :func:`dc_common.gain_message.gain_message`, the bag export of
+``dc_designer.recording.bags`` through its own type store) and every reader checks the
+fields with :func:`policy_from_fields`.
+
 ``K`` has shape ``(n_u, n_x)`` and travels row-major with the layout::
 
     layout.dim = [('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]   # (label, size, stride)
@@ -12,14 +19,12 @@ column, so gain and offset switch together in one message::
 
     layout.dim = [('rows', n_u, n_u*(n_x+1)), ('cols_offset', n_x+1, n_x+1)]
 
-:func:`gain_message` writes exactly that (the designer publishes it) and
-:func:`gain_from_fields` reads it back, refusing any other layout with a message that says
-which check failed. Whether the gain's entries are acceptable (finite, bounded) is the
-controller's rule (:func:`dc_controller.gain.validate_gain`), not the format's.
+:func:`gain_to_fields` writes exactly that and :func:`policy_from_fields` reads it back,
+refusing any other layout with a message that says which check failed. Whether the gain's
+entries are acceptable (finite, bounded) is the controller's rule (:func:`dc_controller.gain.validate_gain`), not the format's.
 """
 
 import numpy as np
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 LAYOUT_LABELS = ('rows', 'cols')
 AFFINE_LABELS = ('rows', 'cols_offset')
@@ -43,9 +48,10 @@ def gain_to_fields(K, offset=None):
     Returns
     -------
     data : list of float
-        Row-major entries.
+        Row-major entries (of ``[K | u_bar]`` with an offset).
     dims : list of (str, int, int)
-        ``[('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]``.
+        ``[('rows', n_u, n_u*n_x), ('cols', n_x, n_x)]``; with an offset
+        ``[('rows', n_u, n_u*(n_x+1)), ('cols_offset', n_x+1, n_x+1)]``.
     data_offset : int
         Always 0.
 
@@ -65,36 +71,6 @@ def gain_to_fields(K, offset=None):
     n_u, n_x = array.shape
     dims = [(labels[0], int(n_u), int(n_u * n_x)), (labels[1], int(n_x), int(n_x))]
     return [float(value) for value in array.reshape(-1)], dims, 0
-
-
-def gain_message(K, offset=None):
-    """Return ``K (n_u, n_x)`` (and an affine policy's ``offset``) as the ``/dc/gain`` message."""
-    data, dims, data_offset = gain_to_fields(K, offset)
-    message = Float64MultiArray()
-    message.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride)
-                          for label, size, stride in dims]
-    message.layout.data_offset = data_offset
-    message.data = data
-    return message
-
-
-def message_fields(message):
-    """Return ``(data, dims, data_offset)`` of a received ``Float64MultiArray``."""
-    dims = [(dim.label, dim.size, dim.stride) for dim in message.layout.dim]
-    return list(message.data), dims, message.layout.data_offset
-
-
-def gain_from_fields(data, dims, data_offset, n_x, n_u):
-    """
-    Read a linear gain ``(n_u, n_x)`` from a ``Float64MultiArray``'s fields, or refuse it.
-
-    As :func:`policy_from_fields`; an affine layout is refused (this reader has no offset).
-    """
-    K, offset = policy_from_fields(data, dims, data_offset, n_x, n_u)
-    if offset is not None:
-        raise GainError("gain layout: expected labels ('rows', 'cols') but found an affine "
-                        "policy ('rows', 'cols_offset')")
-    return K
 
 
 def policy_from_fields(data, dims, data_offset, n_x, n_u):

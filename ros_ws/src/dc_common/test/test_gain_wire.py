@@ -1,7 +1,10 @@
 """The gain's wire format on ``/dc/gain`` (:mod:`dc_common.gain_wire`)."""
 
-from dc_common.gain_wire import (gain_from_fields, gain_message, gain_to_fields, GainError,
-                                 message_fields)
+import subprocess
+import sys
+
+from dc_common.gain_message import gain_message, message_fields
+from dc_common.gain_wire import gain_to_fields, GainError, policy_from_fields
 import numpy as np
 import pytest
 
@@ -11,8 +14,9 @@ def test_a_gain_survives_the_message_round_trip_bit_for_bit():
     message = gain_message(K)
     data, dims, offset = message_fields(message)
     assert dims == [('rows', 2, 6), ('cols', 3, 3)] and offset == 0
-    np.testing.assert_array_equal(gain_from_fields(data, dims, offset, 3, 2), K)
-    assert gain_to_fields(K) == (list(K.reshape(-1)), dims, 0)
+    K_read, u_bar = policy_from_fields(data, dims, offset, 3, 2)
+    np.testing.assert_array_equal(K_read, K)
+    assert u_bar is None and gain_to_fields(K) == (list(K.reshape(-1)), dims, 0)
 
 
 @pytest.mark.parametrize('data, dims, offset, words', [
@@ -26,7 +30,7 @@ def test_a_gain_survives_the_message_round_trip_bit_for_bit():
 ])
 def test_any_other_layout_is_refused_saying_which_check_failed(data, dims, offset, words):
     with pytest.raises(GainError) as raised:
-        gain_from_fields(data, dims, offset, 2, 1)
+        policy_from_fields(data, dims, offset, 2, 1)
     assert words in str(raised.value)
 
 
@@ -35,8 +39,7 @@ def test_a_gain_must_be_a_matrix():
         gain_to_fields([1.0, 2.0])
 
 
-def test_affine_policy_round_trip_and_linear_reader_refuses_it():
-    from dc_common.gain_wire import policy_from_fields
+def test_affine_policy_round_trip():
     K = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
     data, dims, offset = gain_to_fields(K, [0.5, -0.5])
     assert dims == [('rows', 2, 8), ('cols_offset', 4, 4)]
@@ -45,9 +48,18 @@ def test_affine_policy_round_trip_and_linear_reader_refuses_it():
     np.testing.assert_array_equal(K_read, K)
     np.testing.assert_array_equal(u_bar, [0.5, -0.5])
     assert policy_from_fields(*gain_to_fields(K), 3, 2)[1] is None
-    with pytest.raises(GainError, match='affine policy'):
-        gain_from_fields(data, dims, offset, 3, 2)
+    message = gain_message(K, [0.5, -0.5])  # the rclpy message carries the same fields
+    assert message_fields(message) == (data, dims, offset)
     with pytest.raises(GainError, match=r'\(n_u, n_x \+ 1\) = \(2, 4\)'):
         policy_from_fields(data[:6], [('rows', 2, 6), ('cols_offset', 3, 3)], 0, 3, 2)
     with pytest.raises(GainError, match='offset: expected 2 values'):
         gain_to_fields(K, [1.0])
+
+
+def test_the_format_and_the_contract_load_without_rclpy():
+    # The pure parts (the bag export, the controller's gain logic) read them without ROS.
+    code = ('import sys, dc_common.contract, dc_common.gain_wire; '
+            "print(sorted({'rclpy', 'std_msgs'} & set(sys.modules)))")
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60, check=True)
+    assert done.stdout.split() == ['[]']

@@ -22,9 +22,10 @@ a sentence naming the parameter or the joint (:mod:`dc_controller.bridge`).
 import threading
 
 from dc_common.contract import (BRIDGE_DIAGNOSTICS, BRIDGE_NODE, DIAGNOSTICS_DEPTH,
-                                DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC, INPUT_TOPIC, LOOP_QOS,
-                                stamp_ns, STATE_TOPIC)
+                                DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC, INPUT_TOPIC, stamp_ns,
+                                STATE_TOPIC)
 from dc_common.parameters import ParameterError
+from dc_common.qos import LOOP_QOS
 from dc_common.runtime import declare_parameters, run_node
 from dc_controller.bridge import (bridge_config, BRIDGE_PARAMETERS, BridgeError,
                                   command_from_input, state_from_joints, state_names)

@@ -30,12 +30,12 @@ import json
 import threading
 
 from dc_common.contract import (CONTROLLER_NODE, DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S,
-                                DIAGNOSTICS_TOPIC, entry_names, GAIN_QOS, GAIN_TOPIC,
-                                INPUT_NAME_PREFIX, INPUT_TOPIC, LOOP_QOS, stamp_ns,
-                                STATE_TOPIC, SUPERVISOR_TOPIC_SUFFIX)
-from dc_common.gain_wire import message_fields
+                                DIAGNOSTICS_TOPIC, entry_names, GAIN_TOPIC, INPUT_NAME_PREFIX,
+                                INPUT_TOPIC, stamp_ns, STATE_TOPIC, SUPERVISOR_TOPIC_SUFFIX)
+from dc_common.gain_message import message_fields
 from dc_common.node_parameters import accepted, changes as parameter_changes, refused
 from dc_common.parameters import ParameterError
+from dc_common.qos import GAIN_QOS, LOOP_QOS
 from dc_common.runtime import declare_parameters, run_node
 from dc_common.validation import has_limits
 from dc_controller.config import (check_runtime, controller_config, CONTROLLER_PARAMETERS,

@@ -6,7 +6,7 @@ plain Python / numpy values once and calls these functions, so every rule below 
 unit-tested without spinning.
 
 ``K`` has shape ``(n_u, n_x)``; flat forms are row-major. Its message layout on
-``/dc/gain`` is :mod:`dc_common.gain_wire`; :func:`gain_from_multiarray` reads a message's
+``/dc/gain`` is :mod:`dc_common.gain_wire`; :func:`policy_from_multiarray` reads a message's
 fields with it and then applies the controller's own rules (finite, within ``gain_bound``).
 A policy is the gain and its offset ``u_bar`` (zero for a linear policy: the two-stage
 extension's affine policies carry one, ``dc_designer.core.affine``).
@@ -137,11 +137,6 @@ def policy_from_multiarray(data, dims, data_offset, n_x, n_u, gain_bound=math.in
     K, offset = policy_from_fields(data, dims, data_offset, n_x, n_u)
     return (validate_gain(K, n_x, n_u, gain_bound),
             validate_offset(offset, n_u, gain_bound))
-
-
-def gain_from_multiarray(data, dims, data_offset, n_x, n_u, gain_bound=math.inf):
-    """Return the gain of :func:`policy_from_multiarray` (the offset checked, then dropped)."""
-    return policy_from_multiarray(data, dims, data_offset, n_x, n_u, gain_bound)[0]
 
 
 GainRecord = namedtuple('GainRecord', ['gain', 'version', 'source', 'offset'])

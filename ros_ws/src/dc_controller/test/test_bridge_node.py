@@ -7,8 +7,9 @@ loop side listens on ``/dc/state`` and answers on ``/dc/input``, as the controll
 
 import time
 
-from dc_common.contract import INPUT_TOPIC, LOOP_QOS, stamp_ns, STATE_TOPIC
+from dc_common.contract import INPUT_TOPIC, stamp_ns, STATE_TOPIC
 from dc_common.parameters import ParameterError
+from dc_common.qos import LOOP_QOS
 from dc_controller.bridge_node import BridgeNode, ROBOT_QOS
 import pytest
 from rclpy.executors import SingleThreadedExecutor

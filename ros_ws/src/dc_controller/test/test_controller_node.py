@@ -11,10 +11,10 @@ import subprocess
 import sys
 import time
 
-from dc_common.contract import (CONTROLLER_DIAGNOSTICS, GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC,
-                                LOOP_QOS, STATE_TOPIC)
+from dc_common.contract import CONTROLLER_DIAGNOSTICS, GAIN_TOPIC, INPUT_TOPIC, STATE_TOPIC
 from dc_common.gain_wire import gain_to_fields
 from dc_common.parameters import ParameterError
+from dc_common.qos import GAIN_QOS, LOOP_QOS
 from dc_controller.controller_node import ControllerNode
 from dc_controller.gain import ExplorationNoise
 from diagnostic_msgs.msg import DiagnosticArray

@@ -4,8 +4,8 @@ import math
 import threading
 
 from dc_common.gain_wire import gain_to_fields
-from dc_controller.gain import (check_state, control_input, ExplorationNoise,
-                                gain_from_multiarray, GainError, GainState, parse_covariance,
+from dc_controller.gain import (check_state, control_input, ExplorationNoise, GainError,
+                                GainState, parse_covariance, policy_from_multiarray,
                                 StateError, validate_gain)
 import numpy as np
 import pytest
@@ -57,7 +57,9 @@ def test_multiarray_round_trip_and_layout():
     assert dims == [('rows', 2, 6), ('cols', 3, 3)]
     assert offset == 0
     assert data == [1.0, -2.0, 3.0, 0.5, 0.25, -0.125]
-    np.testing.assert_array_equal(gain_from_multiarray(data, dims, offset, 3, 2), gain)
+    K, u_bar = policy_from_multiarray(data, dims, offset, 3, 2)
+    np.testing.assert_array_equal(K, gain)
+    np.testing.assert_array_equal(u_bar, np.zeros(2))
 
 
 @pytest.mark.parametrize('data, dims, offset, message', [
@@ -85,7 +87,7 @@ def test_multiarray_round_trip_and_layout():
 ])
 def test_multiarray_refusals(data, dims, offset, message):
     with pytest.raises(GainError) as info:
-        gain_from_multiarray(data, dims, offset, N_X, N_U, 1e3)
+        policy_from_multiarray(data, dims, offset, N_X, N_U, 1e3)
     assert message in str(info.value)
 
 

@@ -3,6 +3,9 @@
 import json
 import os
 
+from dc_common.contract import GAIN_TOPIC
+from dc_common.gain_message import gain_message
+from dc_common.gain_wire import policy_from_fields
 from dc_designer.experiments import design_cli
 from dc_designer.recording import bags
 from dc_designer.recording.bags import (BagError, dataset_from_bag, export_messages,
@@ -12,8 +15,10 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 import pytest
+from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
+from std_msgs.msg import Float64MultiArray
 from test_pairing import simulated_streams, STEP, streamed
 import yaml
 
@@ -110,6 +115,46 @@ def test_the_export_reads_back_message_for_message_with_the_mcap_reader(exported
             if connection.topic == '/dc/state':
                 msg = TYPESTORE.deserialize_cdr(raw, connection.msgtype)
                 assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == log_time
+
+
+def test_an_affine_policy_reads_back_from_the_export_with_its_u_bar(tmp_path):
+    X, U, X_next, stamps = recorded_dataset(steps=300)
+    gains = [{'published': 1, 'K': [[-0.25, -0.75]], 'u_bar': [0.125], 'basis': 'validation',
+              'stamp': int(stamps[100])},
+             {'published': 2, 'K': [[-0.5, -1.25]], 'u_bar': None, 'basis': 'certificate',
+              'stamp': int(stamps[200])}]
+    path = str(tmp_path / 'affine')
+    assert write_bag(path, X, U, X_next, stamps, STEP, gains)['gains'] == 2
+    read = []
+    with open(mcap_file(path), 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            if channel.topic == GAIN_TOPIC:
+                dims = [(d.label, d.size, d.stride) for d in decoded.layout.dim]
+                read.append((dims, policy_from_fields(list(decoded.data), dims,
+                                                      decoded.layout.data_offset, 2, 1)))
+    (affine_dims, (K, u_bar)), (linear_dims, (K_linear, no_offset)) = read
+    assert affine_dims == [('rows', 1, 3), ('cols_offset', 3, 3)]
+    np.testing.assert_array_equal(K, [[-0.25, -0.75]])
+    np.testing.assert_array_equal(u_bar, [0.125])
+    assert linear_dims == [('rows', 1, 2), ('cols', 2, 2)] and no_offset is None
+    np.testing.assert_array_equal(K_linear, [[-0.5, -1.25]])
+
+
+def test_the_export_writes_the_gain_message_the_designer_publishes(tmp_path):
+    # One encoder: rclpy reads from the bag the message the designer's publisher sends (the
+    # serialised bytes themselves differ in CDR's unspecified padding).
+    X, U, X_next, stamps = recorded_dataset(steps=200)
+    policies = [([[-0.25, -0.75]], [0.125]), ([[1.0 / 3.0, -2.0]], None)]
+    gains = [{'K': K, 'u_bar': u_bar, 'stamp': int(stamps[50 * (i + 1)])}
+             for i, (K, u_bar) in enumerate(policies)]
+    path = str(tmp_path / 'bytes')
+    write_bag(path, X, U, X_next, stamps, STEP, gains)
+    with Reader(path) as reader:
+        written = [raw for connection, _, raw in reader.messages()
+                   if connection.topic == GAIN_TOPIC]
+    assert [deserialize_message(raw, Float64MultiArray) for raw in written] == \
+        [gain_message(K, u_bar) for K, u_bar in policies]
 
 
 def test_the_export_pairs_back_into_the_data_set_it_came_from(exported):

@@ -14,9 +14,10 @@ import threading
 import time
 
 from datasets import paper_protocol_data
-from dc_common.contract import (DESIGNER_DIAGNOSTICS, GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC,
-                                LOOP_QOS, REDESIGN_SERVICE, STATE_TOPIC)
+from dc_common.contract import (DESIGNER_DIAGNOSTICS, GAIN_TOPIC, INPUT_TOPIC, REDESIGN_SERVICE,
+                                STATE_TOPIC)
 from dc_common.parameters import ParameterError
+from dc_common.qos import GAIN_QOS, LOOP_QOS
 from dc_common.runtime import ThreadSpinner
 from dc_designer.core.config import DesignConfig
 from dc_designer.harness.processes import children

@@ -16,7 +16,7 @@ import pytest
 # waits; the worker runs a task that would take a minute.
 PARENT = textwrap.dedent("""
     import time
-    from dc_designer.experiments.parallel import spawn_pool
+    from dc_designer.worker_pool import spawn_pool
 
     def task():
         time.sleep(60)

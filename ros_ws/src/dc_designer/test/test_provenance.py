@@ -50,9 +50,13 @@ def test_runs_gains_and_the_runs_a_design_used():
     record.note_pairs(5000, 5900, 10)
     assert record.runs_of_newest(10) == [2]
     assert record.runs_of_newest(11) == [1, 2]
-    assert record.gains == [{'published': 1, 'K': [[-0.1, -0.2]], 'basis': 'certificate',
-                             'run': 1, 'at_pair': 40, 'stamp': 4000,
-                             'published_utc': '2026-12-20T17:00:00+00:00'}]
+    record.note_gain([[-0.3, -0.4]], 'validation', at_pair=50, stamp=5900, u_bar=[0.25])
+    assert record.gains == [{'published': 1, 'K': [[-0.1, -0.2]], 'u_bar': None,
+                             'basis': 'certificate', 'run': 1, 'at_pair': 40, 'stamp': 4000,
+                             'published_utc': '2026-12-20T17:00:00+00:00'},
+                            {'published': 2, 'K': [[-0.3, -0.4]], 'u_bar': [0.25],
+                             'basis': 'validation', 'run': 2, 'at_pair': 50, 'stamp': 5900,
+                             'published_utc': None}]
     assert record.configuration == {'gamma': 2.0}
 
 

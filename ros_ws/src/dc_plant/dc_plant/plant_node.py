@@ -44,12 +44,11 @@ import array
 import time
 
 from dc_common.contract import (CONTROLLER_NODE, DESIGNER_NODE, DIAGNOSTICS_DEPTH,
-                                DIAGNOSTICS_PERIOD_S,
-                                DIAGNOSTICS_TOPIC, entry_names, INPUT_TOPIC, LOOP_QOS,
-                                PLANT_NODE, PLANT_RESET_SERVICE, STATE_NAME_PREFIX,
-                                STATE_TOPIC)
+                                DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC, entry_names, INPUT_TOPIC,
+                                PLANT_NODE, PLANT_RESET_SERVICE, STATE_NAME_PREFIX, STATE_TOPIC)
 from dc_common.node_parameters import accepted, changes, refused
 from dc_common.parameters import ParameterError
+from dc_common.qos import LOOP_QOS
 from dc_common.runtime import declare_parameters, run_node
 from dc_plant.config import (check_runtime_parameter, plant_config, PLANT_PARAMETERS,
                              RUNTIME_PARAMETERS)

@@ -12,8 +12,9 @@ import subprocess
 import sys
 import time
 
-from dc_common.contract import INPUT_TOPIC, LOOP_QOS, PLANT_DIAGNOSTICS, STATE_TOPIC
+from dc_common.contract import INPUT_TOPIC, PLANT_DIAGNOSTICS, STATE_TOPIC
 from dc_common.parameters import ParameterError
+from dc_common.qos import LOOP_QOS
 from dc_common.ros_env import isolated_ros_env
 from dc_plant.model.models import make_model
 from dc_plant.plant_node import PlantNode

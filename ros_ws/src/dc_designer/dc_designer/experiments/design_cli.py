@@ -28,6 +28,7 @@ import argparse
 import json
 import sys
 
+from dc_common.contract import INPUT_TOPIC, STATE_TOPIC
 from dc_designer.core.acceptance import AcceptanceConfig
 from dc_designer.core.config import VARIANTS, VERTICES
 from dc_designer.core.design import design_from_data, DesignConfig
@@ -37,8 +38,7 @@ from dc_designer.core.sdp.spec import FORMULATIONS
 from dc_designer.experiments.arguments import (add_model_arguments, integer,
                                                join_negative_lists, model_from_arguments,
                                                MODEL_LIST_OPTIONS, number, parse_numbers)
-from dc_designer.recording.bags import (dataset_from_bag, INPUT_TOPIC, is_bag, report_json,
-                                        skipped_sentence, STATE_TOPIC)
+from dc_designer.recording.bags import dataset_from_bag, is_bag, report_json, skipped_sentence
 from dc_designer.recording.datafiles import DataFileError, load_dataset
 from dc_designer.recording.provenance import Provenance
 import numpy as np

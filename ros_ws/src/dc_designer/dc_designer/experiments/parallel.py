@@ -11,30 +11,21 @@ the number of workers. Dask reschedules the tasks of a worker that died; the loc
 them again in new processes (at most :data:`MAX_POOL_RESTARTS` times, then it stops naming
 them).
 
-Every worker process (:func:`spawn_pool`, also the designer node's solver process):
-
-- ends within a second of its parent's death (:func:`watch_parent`): a worker of a parent
-  killed by SIGKILL, or by the default SIGTERM handler, would otherwise go on computing for
-  nobody;
-- ignores SIGINT: a terminal's Ctrl-C reaches the whole foreground process group, and the
-  parent decides how to stop (otherwise every worker would print a ``KeyboardInterrupt``
-  traceback from ``multiprocessing``). SIGINT is ignored before the spawn, so the new
-  interpreter starts with it ignored and there is no window before its initializer runs.
+Every worker process is one of :func:`dc_designer.worker_pool.spawn_pool` (ended with its
+parent, SIGINT ignored); this module adds the progress queue to it.
 """
 
 import concurrent.futures
 from concurrent.futures.process import BrokenProcessPool
-import contextlib
 import importlib
 import multiprocessing
 import os
 import queue
-import signal
 import sys
-import threading
 import time
 
-POLL_S = 1.0
+from dc_designer.worker_pool import sigint_ignored, spawn_pool
+
 # New pools a run may start for the tasks of workers that died before it stops.
 MAX_POOL_RESTARTS = 2
 SCHEDULER_ENV = 'DC_DASK_SCHEDULER'
@@ -46,68 +37,10 @@ _reporter = None
 _task_index = None
 
 
-def _watch(parent_pid, poll_s):
-    while True:
-        time.sleep(poll_s)
-        if os.getppid() != parent_pid:
-            os._exit(0)
-
-
-def watch_parent(parent_pid, poll_s=POLL_S):
-    """
-    Exit this process (``os._exit(0)``) once ``parent_pid`` is no longer its parent.
-
-    Parameters
-    ----------
-    parent_pid : int
-        The pid of the process that started this one (``os.getpid()`` there).
-    poll_s : float
-        How often the parent is checked.
-
-    """
-    threading.Thread(target=_watch, args=(int(parent_pid), float(poll_s)), daemon=True,
-                     name='watch_parent').start()
-
-
-def _init_worker(parent_pid, report_queue, initializer, initargs):
-    """Set up a worker: SIGINT ignored, tied to its parent, its progress queue."""
+def _init_reporter(report_queue):
+    """Send a pool worker's progress to ``report_queue``."""
     global _reporter
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    watch_parent(parent_pid)
-    _reporter = None if report_queue is None else report_queue.put
-    if initializer is not None:
-        initializer(*initargs)
-
-
-@contextlib.contextmanager
-def _sigint_ignored():
-    """Ignore SIGINT in this (main) thread for the block; a no-op in other threads."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-def spawn_pool(workers, initializer=None, initargs=(), report_queue=None, warm_up=None):
-    """
-    Return a ``ProcessPoolExecutor`` of ``workers`` spawned processes set up as above.
-
-    ``warm_up``, if given, is submitted at once, so the processes start (with SIGINT
-    ignored) before this returns.
-    """
-    context = multiprocessing.get_context('spawn')
-    pool = concurrent.futures.ProcessPoolExecutor(
-        max_workers=workers, mp_context=context, initializer=_init_worker,
-        initargs=(os.getpid(), report_queue, initializer, initargs))
-    with _sigint_ignored():
-        # ProcessPoolExecutor spawns its processes on submission, in this thread.
-        for _ in range(workers if warm_up is not None else 0):
-            pool.submit(warm_up)
-    return pool
+    _reporter = report_queue.put
 
 
 def report_progress(count=1):
@@ -284,10 +217,11 @@ def run_tasks(function, tasks, workers=1, progress=None, scheduler=None, units=N
 
 def _run_in_pool(function, tasks, indices, workers, report_queue, tally, results, on_result):
     """Run ``tasks[i]`` for ``i`` in ``indices`` in a new pool; return the indices lost."""
-    pool = spawn_pool(min(workers, len(indices)), report_queue=report_queue)
+    pool = spawn_pool(min(workers, len(indices)), initializer=_init_reporter,
+                      initargs=(report_queue,))
     lost = []
     try:
-        with _sigint_ignored():
+        with sigint_ignored():
             futures = {pool.submit(_run_indexed, index, function, tasks[index]): index
                        for index in indices}
         pending = set(futures)

@@ -11,10 +11,10 @@ import threading
 import time
 
 from dc_common.contract import (CONTROLLER_NODE, DESIGNER_NODE, DIAGNOSTICS_DEPTH,
-                                DIAGNOSTICS_TOPIC, GAIN_QOS, GAIN_TOPIC, INPUT_TOPIC, LOOP_QOS,
-                                PROPOSAL_TOPIC, REDESIGN_SERVICE, stamp_ns, STATE_TOPIC,
-                                SUPERVISOR_TOPIC)
-from dc_common.gain_wire import gain_message
+                                DIAGNOSTICS_TOPIC, GAIN_TOPIC, INPUT_TOPIC, PROPOSAL_TOPIC,
+                                REDESIGN_SERVICE, stamp_ns, STATE_TOPIC, SUPERVISOR_TOPIC)
+from dc_common.gain_message import gain_message
+from dc_common.qos import GAIN_QOS, LOOP_QOS
 from dc_common.runtime import BackgroundNode
 from dc_designer.harness.processes import loop_environment
 from diagnostic_msgs.msg import DiagnosticArray

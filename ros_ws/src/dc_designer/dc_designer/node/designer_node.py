@@ -39,14 +39,14 @@ import time
 
 from dc_common.contract import (APPROVE_SERVICE_SUFFIX, DESIGNER_DIAGNOSTICS, DESIGNER_NODE,
                                 DESIGNER_SERVICE_NODE, DIAGNOSTICS_DEPTH, DIAGNOSTICS_PERIOD_S,
-                                DIAGNOSTICS_TOPIC, EXPORT_BAG_SERVICE_SUFFIX, GAIN_QOS,
-                                GAIN_TOPIC, INPUT_TOPIC, PROPOSAL_TOPIC_SUFFIX, RECORDER_QOS,
-                                REDESIGN_SERVICE_SUFFIX, REJECT_SERVICE_SUFFIX, stamp_ns,
-                                STATE_TOPIC)
-from dc_common.gain_wire import gain_message
+                                DIAGNOSTICS_TOPIC, EXPORT_BAG_SERVICE_SUFFIX, GAIN_TOPIC,
+                                INPUT_TOPIC, PROPOSAL_TOPIC_SUFFIX, REDESIGN_SERVICE_SUFFIX,
+                                REJECT_SERVICE_SUFFIX, stamp_ns, STATE_TOPIC)
+from dc_common.gain_message import gain_message
 from dc_common.jsonable import json_ready
 from dc_common.node_parameters import accepted, changes, refused
 from dc_common.parameters import ParameterError
+from dc_common.qos import GAIN_QOS, RECORDER_QOS
 from dc_common.runtime import declare_parameters, parameter_values, run_node
 from dc_designer.core.redesign import publish_statement
 from dc_designer.core.results import failed_design
@@ -481,7 +481,7 @@ class DesignerNode(Node):
             # The n pairs of the snapshot, counted from the newest pair recorded now.
             runs = self.provenance.runs_of_newest(n + self.recorder.samples - samples)
             if publish:
-                self._note_gain(K, result.get('publish_basis', 'none'), samples)
+                self._note_gain(K, offset, result.get('publish_basis', 'none'), samples)
         body = json_ready(dict(result, iteration=iteration, samples=samples, data_runs=runs,
                                published=publish, trigger=trigger))
         if propose:
@@ -516,11 +516,12 @@ class DesignerNode(Node):
                if accept is not None and accept['accepted'] else ''))
         return body
 
-    def _note_gain(self, K, basis, samples):
-        """Record a gain about to be published in the provenance (under the persist lock)."""
+    def _note_gain(self, K, offset, basis, samples):
+        """Record a policy about to be published in the provenance (under the persist lock)."""
         self.provenance.note_gain(
             K, basis, samples, stamp=self.recorder.recorded_range()[1],
-            published_utc=datetime.datetime.now(datetime.timezone.utc).isoformat())
+            published_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(),
+            u_bar=offset)
 
     # -- operator approval ----------------------------------------------------------------
 
@@ -567,7 +568,7 @@ class DesignerNode(Node):
             K = np.asarray(record['K'], dtype=float)
             samples = self.recorder.samples
             with self._persist_lock:
-                self._note_gain(K, record['publish_basis'], samples)
+                self._note_gain(K, record['u_bar'], record['publish_basis'], samples)
             self.gain_publisher.publish(gain_message(K, record['u_bar']))
             self.published_gains += 1
             self._published_at = self.recorder.samples

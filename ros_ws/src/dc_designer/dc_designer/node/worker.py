@@ -1,7 +1,7 @@
 """
 The designer's solver process: the redesign step runs here, away from the recording.
 
-One spawned process (:func:`dc_designer.experiments.parallel.spawn_pool`: it ignores
+One spawned process (:func:`dc_designer.worker_pool.spawn_pool`: it ignores
 SIGINT, leaving the stop to the node, and ends with the node) at ``nice`` 10, on the node's
 CPUs. A solve then neither holds the recording's GIL nor competes with the loop at normal
 priority. :func:`redesign_reply` is what the node submits: one
@@ -20,7 +20,7 @@ from dc_designer.core.acceptance import AcceptanceConfig
 from dc_designer.core.affine import offset_for_design
 from dc_designer.core.design import learned_model_for
 from dc_designer.core.redesign import designer_acceptance, FittedGain, redesign_step
-from dc_designer.experiments.parallel import spawn_pool
+from dc_designer.worker_pool import spawn_pool
 import numpy as np
 
 NICE = 10

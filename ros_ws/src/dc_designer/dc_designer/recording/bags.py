@@ -10,7 +10,8 @@ own rules (:func:`~dc_designer.recording.pairing.pair_streams`) and returns the 
 
 Writing: :func:`write_bag` exports a data set as a rosbag2 directory in MCAP storage
 (metadata version 9, Jazzy type definitions): every kept pair as ``/dc/state`` and
-``/dc/input`` with its original header stamp, and each published gain on ``/dc/gain``. The
+``/dc/input`` with its original header stamp, and each published gain on ``/dc/gain`` (in
+the layout of :mod:`dc_common.gain_wire`, ``[K | u_bar]`` for an affine policy). The
 bag's log time of a message is its header stamp (an input 1 ns after its state, so the bag's
 order is the loop's); a gain's is the stamp of the newest pair recorded when it was
 published, the gains' versions and wall-clock times are in the bag's ``custom_data``
@@ -24,17 +25,17 @@ from collections import namedtuple
 import json
 import os
 
-from dc_designer.experiments.parallel import spawn_pool
+from dc_common.contract import (entry_names, GAIN_TOPIC, INPUT_NAME_PREFIX, INPUT_TOPIC,
+                                stamp_ns, STATE_NAME_PREFIX, STATE_TOPIC)
+from dc_common.gain_wire import gain_to_fields
 from dc_designer.recording.datafiles import DataFileError
 from dc_designer.recording.pairing import concatenate, pair_streams, ragged, Streams
+from dc_designer.worker_pool import spawn_pool
 import numpy as np
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys import get_typestore, Stores
 
-STATE_TOPIC = '/dc/state'
-INPUT_TOPIC = '/dc/input'
-GAIN_TOPIC = '/dc/gain'
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 GAIN_TYPE = 'std_msgs/msg/Float64MultiArray'
 BAG_SUFFIXES = ('.mcap', '.db3')
@@ -70,10 +71,6 @@ def is_bag(path):
 
 def _typestore():
     return get_typestore(Stores.ROS2_JAZZY)
-
-
-def _stamp(header):
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
 def read_bag(path, state_topic=STATE_TOPIC, input_topic=INPUT_TOPIC, state_effort='applied',
@@ -172,12 +169,12 @@ def read_part(path, state_topic, input_topic, effort_is_applied, start, stop):
                 reader.messages(connections=chosen, start=start, stop=stop)):
             message = deserialize(raw, JOINT_STATE)
             if connection.id in state_ids:
-                state_stamps.append(_stamp(message.header))
+                state_stamps.append(stamp_ns(message.header))
                 states.append(message.position)
                 applied.append(message.effort if effort_is_applied else empty)
                 state_order.append(order)
             else:
-                input_stamps.append(_stamp(message.header))
+                input_stamps.append(stamp_ns(message.header))
                 inputs.append(message.effort)
                 input_order.append(order)
     return Streams(np.array(state_stamps, dtype=np.int64), ragged(states), ragged(applied),
@@ -252,16 +249,15 @@ def _joint_state(typestore, stamp, names, position=(), effort=()):
                               velocity=np.empty(0), effort=np.asarray(effort, dtype=float))
 
 
-def _gain_message(typestore, K):
+def _gain_message(typestore, K, offset=None):
+    """Return the policy as the ``/dc/gain`` message: :mod:`dc_common.gain_wire`'s fields."""
     types = typestore.types
-    K = np.asarray(K, dtype=float)
-    n_u, n_x = K.shape
+    data, dims, data_offset = gain_to_fields(K, offset)
     dim = types['std_msgs/msg/MultiArrayDimension']
     layout = types['std_msgs/msg/MultiArrayLayout'](
-        dim=[dim(label='rows', size=n_u, stride=n_u * n_x),
-             dim(label='cols', size=n_x, stride=n_x)],
-        data_offset=0)
-    return types[GAIN_TYPE](layout=layout, data=K.reshape(-1))
+        dim=[dim(label=label, size=size, stride=stride) for label, size, stride in dims],
+        data_offset=data_offset)
+    return types[GAIN_TYPE](layout=layout, data=np.asarray(data, dtype=float))
 
 
 def export_messages(X, U, X_next, stamps, step_ns):
@@ -317,9 +313,10 @@ def write_bag(path, X, U, X_next, stamps, step_ns, gains=(), metadata=None):
     step_ns : int
         The loop's step, for successor states.
     gains : sequence of dict
-        Published gains: ``K`` and ``stamp`` (log time, ns) at least; all their fields go
-        to ``custom_data`` (``dc_designer_gains``). Gains without a ``stamp`` are left out
-        and counted.
+        Published gains: ``K`` and ``stamp`` (log time, ns) at least, and the affine
+        policy's ``u_bar`` (absent or ``None``: a linear policy), written in the layout of
+        :mod:`dc_common.gain_wire`; all their fields go to ``custom_data``
+        (``dc_designer_gains``). Gains without a ``stamp`` are left out and counted.
     metadata : dict, optional
         More ``custom_data`` entries (strings).
 
@@ -341,8 +338,8 @@ def write_bag(path, X, U, X_next, stamps, step_ns, gains=(), metadata=None):
     states, inputs, lost = export_messages(X, U, X_next, stamps, int(step_ns))
     typestore = _typestore()
     serialize = typestore.serialize_cdr
-    state_names = ['x%d' % (i + 1) for i in range(n_x)]
-    input_names = ['u%d' % (i + 1) for i in range(n_u)]
+    state_names = entry_names(STATE_NAME_PREFIX, n_x)
+    input_names = entry_names(INPUT_NAME_PREFIX, n_u)
     written = [gain for gain in gains if gain.get('stamp') is not None]
     try:
         with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
@@ -366,7 +363,8 @@ def write_bag(path, X, U, X_next, stamps, step_ns, gains=(), metadata=None):
                     message = _joint_state(typestore, stamp, input_names, effort=u)
                     writer.write(input_connection, log_time, serialize(message, JOINT_STATE))
                 else:
-                    message = _gain_message(typestore, written[index]['K'])
+                    gain = written[index]
+                    message = _gain_message(typestore, gain['K'], gain.get('u_bar'))
                     writer.write(gain_connection, log_time, serialize(message, GAIN_TYPE))
             writer.set_custom_data(GAINS_KEY, json.dumps(list(written), allow_nan=False))
             for key, value in (metadata or {}).items():

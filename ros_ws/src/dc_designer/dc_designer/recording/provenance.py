@@ -98,7 +98,8 @@ class Provenance:
     runs : list of dict
         ``run``, ``started``, ``first_stamp``, ``last_stamp``, ``pairs``.
     gains : list of dict
-        ``published`` (count), ``K``, ``basis``, ``run``, ``at_pair``, ``stamp`` (of the
+        ``published`` (count), ``K``, ``u_bar`` (an affine policy's offset, ``None`` for a
+        linear one), ``basis``, ``run``, ``at_pair``, ``stamp`` (of the
         newest pair recorded at publication; the gain's time in an exported bag) and
         ``published_utc``.
 
@@ -137,10 +138,13 @@ class Provenance:
                    last_stamp=None if last_stamp is None else int(last_stamp),
                    pairs=int(pairs))
 
-    def note_gain(self, K, basis, at_pair, stamp=None, published_utc=None):
-        """Record a published gain."""
+    def note_gain(self, K, basis, at_pair, stamp=None, published_utc=None, u_bar=None):
+        """Record a published gain (``u_bar``: an affine policy's offset, ``None``: linear)."""
         self.gains.append({'published': len(self.gains) + 1,
-                           'K': np.asarray(K, dtype=float).tolist(), 'basis': basis,
+                           'K': np.asarray(K, dtype=float).tolist(),
+                           'u_bar': None if u_bar is None else
+                           np.asarray(u_bar, dtype=float).reshape(-1).tolist(),
+                           'basis': basis,
                            'run': self.runs[-1]['run'] if self.runs else None,
                            'at_pair': int(at_pair),
                            'stamp': None if stamp is None else int(stamp),
