@@ -26,6 +26,7 @@ import subprocess
 import sys
 import time
 
+from dc_designer.experiments.protocol import MODES
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -60,7 +61,8 @@ DESIGN_CASES = {
     'linear_robust_weights': ('linear.npz', LINEAR + ['--formulation', 'robust', '--Q',
                                                       '2,0,0,1', '--R', '0.5']),
 }
-REPRODUCE_MODES = ('strict', 'published', 'soft', 'scenario', 'trim', 'fixedpoint')
+# Every mode of reproduce: the strict and published modes and one per relaxation (registry).
+REPRODUCE_MODES = MODES
 REPRODUCE_ARGS = ['--trials', '50', '--seed', '0', '--workers', '2', '--no-progress']
 
 

@@ -16,7 +16,7 @@ import argparse
 import dataclasses
 import time
 
-from dc_designer.core.design import design_from_data
+from dc_designer.core.full_design import design_from_data
 from dc_designer.experiments import protocol
 from dc_designer.experiments.parallel import run_tasks
 from dc_plant.model.models import make_model

@@ -15,7 +15,7 @@ import argparse
 import time
 
 from dc_designer.core.config import DesignConfig
-from dc_designer.core.design import design_from_data
+from dc_designer.core.full_design import design_from_data
 from dc_designer.core.relaxations import relaxation_names
 from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop

@@ -18,8 +18,8 @@ import json
 import sys
 
 from dc_designer.core.identification import riccati_gain
-from dc_designer.experiments.parallel import scheduler_address, SCHEDULER_ENV, SchedulerError
 from dc_designer.experiments.progress import Progress
+from dc_designer.experiments.scheduler import scheduler_address, SCHEDULER_ENV, SchedulerError
 from dc_designer.experiments.yardstick import (find_yardstick, find_yardstick_multistart,
                                                gain_stability)
 from dc_plant.model.models import make_model, MODELS

@@ -21,7 +21,8 @@ column, so gain and offset switch together in one message::
 
 :func:`gain_to_fields` writes exactly that and :func:`policy_from_fields` reads it back,
 refusing any other layout with a message that says which check failed. Whether the gain's
-entries are acceptable (finite, bounded) is the controller's rule (:func:`dc_controller.gain.validate_gain`), not the format's.
+entries are acceptable (finite, bounded) is the controller's rule
+(:func:`dc_controller.gain.validate_gain`), not the format's.
 """
 
 import numpy as np

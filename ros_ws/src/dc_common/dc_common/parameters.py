@@ -9,7 +9,10 @@ naming nothing but the expectation, why not) and, where ROS can express it, the 
 whole set of values the same way at start-up, at run time and in tests.
 
 Every invalid value is one :class:`ParameterError`: ``str(error)`` is ``'NAME: expected ...
-but found ...'``, and ``error.name`` is the parameter.
+but found ...'``, and ``error.name`` (``error.parameter``) is the parameter. A check below
+the schema (:mod:`dc_common.validation`, the design settings) raises a
+:class:`~dc_common.validation.NamedValueError`, whose ``parameter`` becomes the
+:class:`ParameterError`'s name (:meth:`ParameterError.of`): no name is read from a message.
 """
 
 from dataclasses import dataclass
@@ -18,7 +21,7 @@ import numbers
 from typing import Callable, Optional
 
 from dc_common.affinity import PARAMETER as AFFINITY_PARAMETER, parse_cpu_set
-from dc_common.validation import input_limits
+from dc_common.validation import input_limits, NamedValueError
 import numpy as np
 
 KINDS = ('bool', 'integer', 'double', 'string', 'double_array', 'integer_array',
@@ -27,13 +30,23 @@ INT64_MAX = 2 ** 63 - 1
 DOUBLE_MAX = float(np.finfo(float).max)
 
 
-class ParameterError(ValueError):
+class ParameterError(NamedValueError):
     """A parameter value is invalid; ``name`` is the parameter, the message the expectation."""
 
     def __init__(self, name, message):
-        super().__init__('%s: %s' % (name, message))
+        super().__init__(name, message)
         self.name = name
         self.message = message
+
+    @classmethod
+    def of(cls, error, name=None):
+        """
+        Return the :class:`ParameterError` of a :class:`NamedValueError`.
+
+        It names the parameter the error names, or ``name`` where the node's parameter is
+        called otherwise (``linear.A`` for a model's ``A``).
+        """
+        return cls(error.parameter if name is None else name, error.expectation)
 
     @classmethod
     def wrap(cls, name, error):
@@ -126,9 +139,8 @@ def limits_parameters(u_min, u_max, n_u):
     """
     try:
         return input_limits(u_min, u_max, n_u)
-    except ValueError as error:
-        name = 'u_min' if str(error).startswith('u_min') else 'u_max'
-        raise ParameterError.wrap(name, error) from None
+    except NamedValueError as error:
+        raise ParameterError.of(error) from None
 
 
 OPERATING_POINT_TEXT = ('operating point: the loop regulates x to x_eq with u = u_eq + K (x - '
@@ -257,11 +269,11 @@ def floats(name, description, default=(), read_only=False, finite=True):
     return ParameterSpec(name, tuple(default), description, 'double_array', check, read_only)
 
 
-def strings(name, description, default=(), check_values_=None, read_only=False):
+def strings(name, description, default=(), check_list=None, read_only=False):
     """
-    Return the spec of a string array (a list of str), checked by ``check_values_``.
+    Return the spec of a string array (a list of str), checked by ``check_list``.
 
-    ``check_values_(list of str)`` returns the value to keep (default: the list).
+    ``check_list(list of str)`` returns the value to keep (default: the list).
     """
     def check(value):
         if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
@@ -269,15 +281,15 @@ def strings(name, description, default=(), check_values_=None, read_only=False):
         values = list(value)
         if not all(isinstance(item, str) for item in values):
             raise ValueError('expected an array of strings but found %r' % (values,))
-        return values if check_values_ is None else check_values_(values)
+        return values if check_list is None else check_list(values)
     return ParameterSpec(name, tuple(default), description, 'string_array', check, read_only)
 
 
-def integers(name, description, check_values_=None, read_only=False):
+def integers(name, description, check_list=None, read_only=False):
     """
-    Return the spec of an integer array (default empty), checked by ``check_values_``.
+    Return the spec of an integer array (default empty), checked by ``check_list``.
 
-    ``check_values_(list of int)`` returns the value to keep (default: the list).
+    ``check_list(list of int)`` returns the value to keep (default: the list).
     """
     def check(value):
         if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
@@ -287,7 +299,7 @@ def integers(name, description, check_values_=None, read_only=False):
                for item in values):
             raise ValueError('expected an array of integers but found %r' % (values,))
         values = [int(item) for item in values]
-        return values if check_values_ is None else check_values_(values)
+        return values if check_list is None else check_list(values)
     return ParameterSpec(name, (), description, 'integer_array', check, read_only)
 
 
@@ -301,6 +313,6 @@ COMMON_PARAMETERS = (
            'cheaper per message)', EXECUTORS, read_only=True),
     integers(AFFINITY_PARAMETER,
              'CPUs to pin every thread of this process (and the processes it starts) to, '
-             'e.g. [1]; empty: leave the affinity alone', check_values_=parse_cpu_set,
+             'e.g. [1]; empty: leave the affinity alone', check_list=parse_cpu_set,
              read_only=True),
 )

@@ -1,9 +1,9 @@
 """
 Argument checking and small matrix helpers shared by the dc-control packages (numpy only).
 
-One place converts user input to float arrays and says, naming the argument, what was
-expected and what was found (in the style of python-control's ``_check_shape``), and one
-place factors covariance matrices.
+One place converts user input to float arrays and says, naming the argument (a
+:class:`NamedValueError`), what was expected and what was found (in the style of
+python-control's ``_check_shape``), and one place factors covariance matrices.
 """
 
 import numbers
@@ -11,7 +11,21 @@ import numbers
 import numpy as np
 
 
-class DimensionError(ValueError):
+class NamedValueError(ValueError):
+    """
+    A value is refused: ``parameter`` names it, ``expectation`` says what was expected.
+
+    The message is ``'parameter: expectation'``; a caller that maps the name (a node's
+    parameter for a model's argument, say) reads ``parameter`` instead of the text.
+    """
+
+    def __init__(self, parameter, expectation):
+        super().__init__('%s: %s' % (parameter, expectation))
+        self.parameter = parameter
+        self.expectation = expectation
+
+
+class DimensionError(NamedValueError):
     """An argument has the wrong shape."""
 
 
@@ -33,29 +47,28 @@ def as_matrix(name, value, rows=None, cols=None):
     ------
     DimensionError
         Wrong shape.
-    ValueError
-        Non-finite entries.
+    NamedValueError
+        Not numeric, or non-finite entries.
 
     """
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError) as error:
-        raise ValueError('%s: expected a numeric matrix (%s)' % (name, error)) from None
+        raise NamedValueError(name, 'expected a numeric matrix (%s)' % error) from None
     if array.ndim == 0:
         array = array.reshape(1, 1)
     elif array.ndim == 1:
         array = array.reshape(-1, 1) if rows is not None and array.size == rows and \
             (cols is None or cols == 1) else array.reshape(1, -1)
     if array.ndim != 2:
-        raise DimensionError('%s: expected a 2-D matrix but found %d dimensions'
-                             % (name, array.ndim))
+        raise DimensionError(name, 'expected a 2-D matrix but found %d dimensions'
+                             % array.ndim)
     expected = (rows if rows is not None else array.shape[0],
                 cols if cols is not None else array.shape[1])
     if array.shape != expected:
-        raise DimensionError('%s: expected shape %s but found %s'
-                             % (name, expected, array.shape))
+        raise DimensionError(name, 'expected shape %s but found %s' % (expected, array.shape))
     if not np.all(np.isfinite(array)):
-        raise ValueError('%s: expected finite values but found NaN or Inf' % name)
+        raise NamedValueError(name, 'expected finite values but found NaN or Inf')
     return array
 
 
@@ -64,11 +77,11 @@ def as_vector(name, value, size=None):
     try:
         array = np.array(value, dtype=float).reshape(-1)
     except (TypeError, ValueError) as error:
-        raise ValueError('%s: expected a numeric vector (%s)' % (name, error)) from None
+        raise NamedValueError(name, 'expected a numeric vector (%s)' % error) from None
     if size is not None and array.size != size:
-        raise DimensionError('%s: expected %d values but found %d' % (name, size, array.size))
+        raise DimensionError(name, 'expected %d values but found %d' % (size, array.size))
     if not np.all(np.isfinite(array)):
-        raise ValueError('%s: expected finite values but found NaN or Inf' % name)
+        raise NamedValueError(name, 'expected finite values but found NaN or Inf')
     return array
 
 
@@ -101,15 +114,15 @@ def check_psd(name, value, size, strict=False, sym_tol=1e-9):
     matrix = as_matrix(name, array, size, size)
     scale = max(1.0, float(np.max(np.abs(matrix))))
     if np.max(np.abs(matrix - matrix.T)) > sym_tol * scale:
-        raise ValueError('%s: expected a symmetric matrix' % name)
+        raise NamedValueError(name, 'expected a symmetric matrix')
     matrix = 0.5 * (matrix + matrix.T)
     smallest = float(np.min(np.linalg.eigvalsh(matrix)))
     if strict and smallest <= 1e-12 * scale:
-        raise ValueError('%s: expected a positive definite matrix but the smallest '
-                         'eigenvalue is %.3g' % (name, smallest))
+        raise NamedValueError(name, 'expected a positive definite matrix but the smallest '
+                              'eigenvalue is %.3g' % smallest)
     if not strict and smallest < -1e-12 * scale:
-        raise ValueError('%s: expected a positive semidefinite matrix but the smallest '
-                         'eigenvalue is %.3g' % (name, smallest))
+        raise NamedValueError(name, 'expected a positive semidefinite matrix but the '
+                              'smallest eigenvalue is %.3g' % smallest)
     return matrix
 
 
@@ -120,9 +133,9 @@ def check_bound(name, value):
     Booleans and strings are refused (a YAML ``true`` or ``'5'`` is a mistake, not a bound).
     """
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError('%s: expected a positive finite number but found %r' % (name, value))
+        raise NamedValueError(name, 'expected a positive finite number but found %r' % (value,))
     if not (np.isfinite(value) and value > 0):
-        raise ValueError('%s: expected a positive finite number but found %r' % (name, value))
+        raise NamedValueError(name, 'expected a positive finite number but found %r' % (value,))
     return float(value)
 
 
@@ -164,7 +177,7 @@ def input_limits(u_min, u_max, n_u):
 
     Raises
     ------
-    ValueError
+    NamedValueError
         Naming ``u_min`` or ``u_max``: a wrong size, NaN, or ``u_min >= u_max`` somewhere.
 
     """
@@ -174,15 +187,15 @@ def input_limits(u_min, u_max, n_u):
         if array.size == 0:
             array = np.full(n_u, default)
         elif array.size != n_u:
-            raise DimensionError('%s: expected %d values (n_u) or none but found %d'
-                                 % (name, n_u, array.size))
+            raise DimensionError(name, 'expected %d values (n_u) or none but found %d'
+                                 % (n_u, array.size))
         elif np.any(np.isnan(array)):
-            raise ValueError('%s: expected numbers but found NaN' % name)
+            raise NamedValueError(name, 'expected numbers but found NaN')
         limits.append(array)
     low, high = limits
     if np.any(low >= high):
-        raise ValueError('u_max: expected every entry above u_min but found u_min %s, u_max %s'
-                         % (low.tolist(), high.tolist()))
+        raise NamedValueError('u_max', 'expected every entry above u_min but found u_min %s, '
+                              'u_max %s' % (low.tolist(), high.tolist()))
     return low, high
 
 

@@ -82,15 +82,15 @@ def controller_config(values):
         The first invalid parameter, with what was expected and what was found.
 
     """
-    p = check_values(CONTROLLER_PARAMETERS, values)
-    n_x, n_u = p['n_x'], p['n_u']
-    x_eq, u_eq = operating_point(p['x_eq'], p['u_eq'], n_x, n_u)
+    checked = check_values(CONTROLLER_PARAMETERS, values)
+    n_x, n_u = checked['n_x'], checked['n_u']
+    x_eq, u_eq = operating_point(checked['x_eq'], checked['u_eq'], n_x, n_u)
     return ControllerConfig(x_eq=x_eq, u_eq=u_eq, n_x=n_x, n_u=n_u,
-                            K=_gain(p['K'], n_x, n_u, p['gain_bound']),
-                            V=_covariance(p['V'], n_u), seed=p['seed'],
-                            gain_bound=p['gain_bound'], state_bound=p['state_bound'],
-                            supervisor=supervisor_config(p, n_x, n_u),
-                            limits=limits_parameters(p['u_min'], p['u_max'], n_u))
+                            K=_gain(checked['K'], n_x, n_u, checked['gain_bound']),
+                            V=_covariance(checked['V'], n_u), seed=checked['seed'],
+                            gain_bound=checked['gain_bound'], state_bound=checked['state_bound'],
+                            supervisor=supervisor_config(checked, n_x, n_u),
+                            limits=limits_parameters(checked['u_min'], checked['u_max'], n_u))
 
 
 def check_runtime(name, value, n_u):

@@ -37,7 +37,8 @@ def _change(node, transition_id):
                                        transition_id=transition_id))
 
 
-def _after(node, start_state, goal_state, action):
+def _when_transitioned(node, start_state, goal_state, action):
+    """Return the handler that starts ``action`` once ``node`` goes from start to goal."""
     return RegisterEventHandler(OnStateTransition(target_lifecycle_node=node,
                                                   start_state=start_state,
                                                   goal_state=goal_state, entities=[action]))
@@ -66,11 +67,11 @@ def generate_launch_description():
         controller,
         designer,
         # Only the start-up's transitions chain: a later deactivate starts nothing.
-        _after(controller, 'configuring', 'inactive',
-               _change(designer, Transition.TRANSITION_CONFIGURE)),
-        _after(designer, 'configuring', 'inactive',
-               _change(controller, Transition.TRANSITION_ACTIVATE)),
-        _after(controller, 'activating', 'active',
-               _change(designer, Transition.TRANSITION_ACTIVATE)),
+        _when_transitioned(controller, 'configuring', 'inactive',
+                           _change(designer, Transition.TRANSITION_CONFIGURE)),
+        _when_transitioned(designer, 'configuring', 'inactive',
+                           _change(controller, Transition.TRANSITION_ACTIVATE)),
+        _when_transitioned(controller, 'activating', 'active',
+                           _change(designer, Transition.TRANSITION_ACTIVATE)),
         _change(controller, Transition.TRANSITION_CONFIGURE),
     ])

@@ -7,7 +7,11 @@ one line ``path:line: message``, so that a test can assert the list is empty and
 
 A module is named by its dotted name (``dc_designer.core.design``); an import's target is
 the module it names: ``from a.b import c`` targets ``a.b.c`` when that is a module of the
-workspace, else ``a.b``.
+workspace, else ``a.b``. A module loaded at run time by ``importlib.import_module`` is an
+import too (``dynamic``): a literal name targets that module, and a registry's
+``import_module('%s.%s' % (__name__, ...))`` targets every module of its package, so the
+rules and the cycle check see what a registry loads. Names computed from data (a user's
+model class, a task function's module) are not the workspace's structure and are not read.
 """
 
 import ast
@@ -34,24 +38,45 @@ CORE_LAYERS = (
      'dc_designer.core.relaxations'),
     ('dc_designer.core.scope',),
     ('dc_designer.core.acceptance', 'dc_designer.core.judgement'),
-    ('dc_designer.core.redesign', 'dc_designer.core.affine'),
     ('dc_designer.core.relaxations.',),  # the relaxation modules (not the registry)
+    ('dc_designer.core.full_design',),  # loads the relaxations
+    ('dc_designer.core.redesign', 'dc_designer.core.affine'),
 )
 SDP_BACKEND = re.compile(r'^dc_designer\.core\.sdp\.\w+_backend$')
+SDP_REGISTRY = 'dc_designer.core.sdp'
 PURE = ('dc_plant.model', 'dc_plant.stepper', 'dc_plant.config', 'dc_controller.gain',
         'dc_controller.config', 'dc_designer.core', 'dc_designer.recording',
-        'dc_designer.experiments')
+        'dc_designer.experiments', 'dc_designer.worker_pool', 'dc_designer.node.settings',
+        'dc_designer.node.worker', 'dc_common.contract', 'dc_common.gain_wire',
+        'dc_common.parameters', 'dc_common.validation', 'dc_common.jsonable')
+# The parts of the designer package, lowest first: a part imports its own part or a lower
+# layer, never a part beside it (the node and the experiments are independent ways to run
+# the core) nor above it.
+DESIGNER_PARTS = (
+    ('dc_designer.core', 'dc_designer.worker_pool'),
+    ('dc_designer.recording',),
+    ('dc_designer.experiments', 'dc_designer.node'),
+    ('dc_designer.harness',),
+)
+# What the designer takes from the plant package: the models, never the plant node's parts.
+PLANT_FOR_DESIGNER = ('dc_plant.model',)
 PLOTTING = ('dc_designer.experiments.plots',)
 
 
 @dataclass(frozen=True)
 class Import:
-    """One import statement's target in a module: ``target``, ``names`` and ``line``."""
+    """
+    One import's target in a module: ``target``, ``names`` and ``line``.
+
+    ``top_level``: a module-level statement; ``dynamic``: a module loaded by
+    ``importlib.import_module`` (see the module docstring).
+    """
 
     target: str
     names: tuple
     line: int
     top_level: bool
+    dynamic: bool = False
 
 
 @dataclass
@@ -83,6 +108,7 @@ def module_name(package_dir, path):
 def _imports(tree, own_name, known):
     """Return the :class:`Import` list of a module (``known``: name -> is a package)."""
     package = own_name if known.get(own_name) else own_name.rpartition('.')[0]
+    aliases = _module_aliases(tree, known)
     found = []
     body = {id(stmt) for stmt in tree.body}
     for node in ast.walk(tree):
@@ -98,7 +124,54 @@ def _imports(tree, own_name, known):
             submodules = [base + '.' + n for n in names if base + '.' + n in known]
             for target in submodules or [base]:
                 found.append(Import(target, names, node.lineno, id(node) in body))
+        elif _is_import_module(node):
+            found += [Import(target, (), node.lineno, False, True)
+                      for target in _loaded(node.args[0], own_name, known, aliases)]
     return found
+
+
+def _module_aliases(tree, known):
+    """Return ``{name bound in the module: workspace module}`` of its module-level imports."""
+    aliases = {}
+    for node in tree.body:
+        if isinstance(node, ast.Import):
+            aliases.update((alias.asname or alias.name, alias.name) for alias in node.names
+                           if alias.name in known)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            aliases.update((alias.asname or alias.name, node.module + '.' + alias.name)
+                           for alias in node.names if node.module + '.' + alias.name in known)
+    return aliases
+
+
+def _is_import_module(node):
+    """Tell whether ``node`` is a call ``importlib.import_module(name)``."""
+    return (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+            and node.func.attr == 'import_module' and isinstance(node.func.value, ast.Name)
+            and node.func.value.id == 'importlib' and len(node.args) == 1)
+
+
+def _loaded(argument, own_name, known, aliases):
+    """Return the workspace modules an ``import_module(argument)`` of ``own_name`` may load."""
+    if isinstance(argument, ast.Constant) and isinstance(argument.value, str):
+        return [argument.value] if argument.value in known else []
+    # '%s....' % (package.__name__, ...): a loader of the modules of a package (its own
+    # __name__ in the package's __init__, or an imported package's).
+    if not (isinstance(argument, ast.BinOp) and isinstance(argument.op, ast.Mod)
+            and isinstance(argument.left, ast.Constant)
+            and str(argument.left.value).startswith('%s.')
+            and isinstance(argument.right, ast.Tuple) and argument.right.elts):
+        return []
+    first = argument.right.elts[0]
+    if isinstance(first, ast.Name) and first.id == '__name__':
+        package = own_name
+    elif isinstance(first, ast.Attribute) and first.attr == '__name__' and \
+            isinstance(first.value, ast.Name):
+        package = aliases.get(first.value.id)
+    else:
+        return []
+    if not known.get(package):
+        return []
+    return sorted(name for name in known if name.rpartition('.')[0] == package)
 
 
 def collect(src_root, packages=None):
@@ -127,6 +200,20 @@ def collect(src_root, packages=None):
             tree = ast.parse(handle.read(), path)
         modules[name] = Module(name, path, tree, _imports(tree, name, known))
     return modules
+
+
+def part_layer(name):
+    """Return the layer index of a designer part's module (:data:`DESIGNER_PARTS`), or ``None``."""
+    for index, parts in enumerate(DESIGNER_PARTS):
+        if under(name, parts):
+            return index
+    return None
+
+
+def part_of(name):
+    """Return the designer part (:data:`DESIGNER_PARTS`) module ``name`` is in, or ``None``."""
+    return next((part for parts in DESIGNER_PARTS for part in parts if under(name, (part,))),
+                None)
 
 
 def core_layer(name):
@@ -188,8 +275,8 @@ def rule_core_layers(module, target):
 
 def rule_backends_alone(module, target):
     """Check that a backend imports the spec (and conic form) only, and none imports it."""
-    if SDP_BACKEND.match(target) and target != module:
-        return 'SDP backends are loaded by the registry only (dc_designer.core.sdp)'
+    if SDP_BACKEND.match(target) and target != module and module != SDP_REGISTRY:
+        return 'SDP backends are loaded by the registry only (%s)' % SDP_REGISTRY
     if SDP_BACKEND.match(module) and under(target, ('dc_designer',)) and target not in (
             'dc_designer.core.sdp.spec', 'dc_designer.core.sdp.conic'):
         return 'an SDP backend imports only dc_designer.core.sdp.spec and .conic'
@@ -208,6 +295,26 @@ def rule_plotting(module, target):
         return 'matplotlib is imported only in %s' % ', '.join(PLOTTING)
 
 
+def rule_designer_parts(module, target):
+    """Check that the designer's parts import one way (:data:`DESIGNER_PARTS`, lowest first)."""
+    own, other = part_layer(module), part_layer(target)
+    if own is None or other is None:
+        return None
+    if other > own:
+        return 'designer part %s (layer %d) imports %s (layer %d): parts import downwards' % (
+            part_of(module), own, part_of(target), other)
+    if other == own and part_of(module) != part_of(target):
+        return 'designer part %s imports %s beside it (parts of one layer are independent)' % (
+            part_of(module), part_of(target))
+
+
+def rule_designer_takes_plant_models(module, target):
+    """Check that the designer takes only the models of dc_plant (not its node's parts)."""
+    if under(module, ('dc_designer',)) and top(target) == 'dc_plant' and \
+            not under(target, PLANT_FOR_DESIGNER):
+        return 'dc_designer imports only %s of dc_plant' % ', '.join(PLANT_FOR_DESIGNER)
+
+
 def rule_harness_outside(module, target):
     """Check that the harness (DDS and JSON to the nodes) never imports the node part."""
     if under(module, ('dc_designer.harness',)) and under(target, ('dc_designer.node',)):
@@ -216,14 +323,15 @@ def rule_harness_outside(module, target):
 
 RULES = (rule_common_stands_alone, rule_packages_one_way, rule_pure_parts_without_ros,
          rule_core_stays_below, rule_core_layers, rule_backends_alone, rule_optional_solvers,
-         rule_plotting, rule_harness_outside)
+         rule_plotting, rule_designer_parts, rule_designer_takes_plant_models,
+         rule_harness_outside)
 
 
 # -- checks over whole modules -----------------------------------------------------------------
 
 def function_local_imports(module):
-    """Return the lines of imports that are not module-level statements."""
-    return sorted(imp.line for imp in module.imports if not imp.top_level)
+    """Return the lines of import statements that are not at module level."""
+    return sorted(imp.line for imp in module.imports if not imp.top_level and not imp.dynamic)
 
 
 def private_names_used(module, modules):
@@ -250,9 +358,15 @@ def private_names_used(module, modules):
 
 
 def import_cycles(modules):
-    """Return the cycles of module-level imports between workspace modules (Tarjan)."""
+    """
+    Return the cycles of imports between workspace modules (Tarjan).
+
+    Module-level imports and the modules a registry loads (``dynamic``): a relaxation the
+    design loads that imports the design back is a cycle of calls all the same.
+    """
     graph = {name: sorted({imp.target for imp in module.imports
-                           if imp.top_level and imp.target in modules and imp.target != name})
+                           if (imp.top_level or imp.dynamic) and imp.target in modules
+                           and imp.target != name})
              for name, module in modules.items()}
     index, low, stack, on_stack, cycles = {}, {}, [], set(), []
 

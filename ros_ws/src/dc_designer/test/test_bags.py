@@ -219,10 +219,10 @@ def test_design_from_a_bag_is_the_design_from_the_same_data_file(tmp_path, capsy
 
 def test_truncated_corrupt_and_foreign_bags_are_refused_clearly(exported, tmp_path, capsys):
     path = exported[0]
-    whole = open(mcap_file(path), 'rb').read()
+    content = open(mcap_file(path), 'rb').read()
     truncated = tmp_path / 'truncated.mcap'
-    truncated.write_bytes(whole[:len(whole) // 2])
-    corrupt = bytearray(whole)
+    truncated.write_bytes(content[:len(content) // 2])
+    corrupt = bytearray(content)
     for i in range(2000, len(corrupt) - 2000, 499):
         corrupt[i] ^= 0xA5
     broken = tmp_path / 'corrupt.mcap'

@@ -1,9 +1,9 @@
 """Design core against closed forms and independent algorithms (no rclpy)."""
 
 from dc_designer.core.certificate import certify, spectral_radii
-from dc_designer.core.design import (design_from_data, design_from_vertices, design_on_models,
-                                     DesignConfig, hull_of_models, hull_selection_of_models,
-                                     model_vertices)
+from dc_designer.core.design import (design_from_vertices, design_on_models, hull_of_models,
+                                     hull_selection_of_models, model_vertices)
+from dc_designer.core.full_design import design_from_data, DesignConfig
 from dc_designer.core.moments import data_statistics, jeffreys_divergence
 from dc_designer.core.sdp.spec import dc_regulariser_value
 from dc_plant.model.models import make_model

@@ -1,7 +1,7 @@
 """The ``fixedpoint`` relaxation: design and data region iterated on the model."""
 
 from datasets import paper_protocol_data, small_region_data
-from dc_designer.core.design import design_from_data, DesignConfig
+from dc_designer.core.full_design import design_from_data, DesignConfig
 from dc_designer.experiments import protocol as experiment
 from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop

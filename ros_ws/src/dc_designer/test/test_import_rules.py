@@ -7,6 +7,7 @@ green run means the rules hold, not that the checker reads nothing.
 """
 
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -45,6 +46,22 @@ def test_workspace_core_layers_are_all_assigned(workspace):
         [name for name in core if import_rules.core_layer(name) is None]
 
 
+def test_workspace_designer_parts_are_all_assigned(workspace):
+    parts = [name for name in workspace if name.startswith('dc_designer.')]
+    assert parts and all(import_rules.part_layer(name) is not None for name in parts), \
+        [name for name in parts if import_rules.part_layer(name) is None]
+
+
+def test_workspace_registries_are_read_with_what_they_load(workspace):
+    # The loads through importlib are imports of the rules and of the cycle check.
+    loaded = {imp.target for imp in workspace['dc_designer.core.full_design'].imports
+              if imp.dynamic}
+    assert {'dc_designer.core.relaxations.fixedpoint', 'dc_designer.core.relaxations.trim',
+            'dc_designer.core.relaxations.soft'} <= loaded
+    assert 'dc_designer.core.sdp.clarabel_backend' in {
+        imp.target for imp in workspace['dc_designer.core.sdp'].imports if imp.dynamic}
+
+
 @pytest.mark.parametrize('package', PACKAGES)
 def test_manifest_lists_what_the_code_imports(package):
     problems = import_rules.manifest_problems(os.path.join(SRC, package),
@@ -58,7 +75,7 @@ def test_a_clarabel_design_never_imports_cvxpy():
         import sys
         import numpy as np
         from dc_designer.core.config import DesignConfig
-        from dc_designer.core.design import design_from_data
+        from dc_designer.core.full_design import design_from_data
         from dc_plant.model.models import make_model
         rng = np.random.default_rng(0)
         X, U = rng.normal(size=(200, 2)) * 0.1, rng.normal(size=(200, 1)) * 0.1
@@ -149,6 +166,55 @@ VIOLATIONS = {
         {'dc_designer/dc_designer/core/hull.py': 'from dc_designer.core import moments\n',
          'dc_designer/dc_designer/core/moments.py': 'from dc_designer.core import hull\n'},
         'import cycle: dc_designer.core.hull <-> dc_designer.core.moments'),
+    'recording imports the experiments': (
+        {'dc_designer/dc_designer/recording/bags.py':
+            'from dc_designer.experiments.parallel import spawn_pool\n',
+         'dc_designer/dc_designer/experiments/parallel.py': 'import os\n'},
+        'designer part dc_designer.recording (layer 1) imports dc_designer.experiments '
+        '(layer 2)'),
+    'node imports the experiments': (
+        {'dc_designer/dc_designer/node/worker.py':
+            'from dc_designer.experiments.parallel import spawn_pool\n',
+         'dc_designer/dc_designer/experiments/parallel.py': 'import os\n'},
+        'designer part dc_designer.node imports dc_designer.experiments beside it'),
+    'experiments import the node': (
+        {'dc_designer/dc_designer/experiments/sweep.py':
+            'from dc_designer.node.settings import x\n',
+         'dc_designer/dc_designer/node/settings.py': 'x = 1\n'},
+        'designer part dc_designer.experiments imports dc_designer.node beside it'),
+    'experiments import the harness': (
+        {'dc_designer/dc_designer/experiments/sweep.py': 'from dc_designer.harness import x\n',
+         'dc_designer/dc_designer/harness/x.py': 'x = 1\n'},
+        'designer part dc_designer.experiments (layer 2) imports dc_designer.harness '
+        '(layer 3)'),
+    'node imports the plant node configuration': (
+        {'dc_designer/dc_designer/node/settings.py':
+            'from dc_plant.config import model_parameters\n',
+         'dc_plant/dc_plant/config.py': 'model_parameters = 1\n'},
+        'dc_designer imports only dc_plant.model of dc_plant'),
+    'importlib load of a part beside': (
+        {'dc_designer/dc_designer/node/worker.py':
+            "import importlib\nimportlib.import_module('dc_designer.experiments.sweep')\n",
+         'dc_designer/dc_designer/experiments/sweep.py': 'import os\n'},
+        'designer part dc_designer.node imports dc_designer.experiments beside it'),
+    'relaxation loaded through importlib imports the redesign': (
+        {'dc_designer/dc_designer/core/full_design.py':
+            'import importlib\nfrom dc_designer.core import relaxations\n\n\n'
+            'def load(name):\n'
+            "    return importlib.import_module('%s.%s' % (relaxations.__name__, name))\n",
+         'dc_designer/dc_designer/core/relaxations/__init__.py': 'NONE = 1\n',
+         'dc_designer/dc_designer/core/relaxations/trim.py':
+            'from dc_designer.core import redesign\n',
+         'dc_designer/dc_designer/core/redesign.py':
+            'from dc_designer.core import full_design\n'},
+        'import cycle: dc_designer.core.full_design <-> dc_designer.core.redesign <-> '
+        'dc_designer.core.relaxations.trim'),
+    'registry below the relaxations it loads': (
+        {'dc_designer/dc_designer/core/relaxations/__init__.py':
+            'import importlib\n\n\ndef load(name):\n'
+            "    return importlib.import_module('%s.%s' % (__name__, name))\n",
+         'dc_designer/dc_designer/core/relaxations/trim.py': 'import numpy\n'},
+        'core layer 2 imports layer 5'),
 }
 
 
@@ -161,6 +227,58 @@ def test_checker_reports_a_deliberate_violation(tmp_path, case):
     files, expected = VIOLATIONS[case]
     broken = import_rules.check(write_workspace(tmp_path, dict(CLEAN, **files)))
     assert len(broken) >= 1 and any(expected in line for line in broken), broken
+
+
+# One import appended to a real module of a copy of the workspace, for each part: the
+# checker reads the real tree and fails on the one planted line.
+PLANTED = {
+    'recording': ('dc_designer/dc_designer/recording/bags.py',
+                  'from dc_designer.experiments.parallel import run_tasks',
+                  'dc_designer.recording (layer 1) imports dc_designer.experiments (layer 2)'),
+    'node': ('dc_designer/dc_designer/node/worker.py',
+             'from dc_designer.experiments.parallel import run_tasks',
+             'dc_designer.node imports dc_designer.experiments beside it'),
+    'node settings': ('dc_designer/dc_designer/node/settings.py',
+                      'from dc_plant.config import plant_config',
+                      'dc_designer imports only dc_plant.model of dc_plant'),
+    'experiments': ('dc_designer/dc_designer/experiments/sweep.py',
+                    'from dc_designer.node.settings import designer_settings',
+                    'dc_designer.experiments imports dc_designer.node beside it'),
+    'harness': ('dc_designer/dc_designer/harness/bench.py',
+                'from dc_designer.node import worker',
+                'the harness never imports dc_designer.node'),
+    'relaxation': ('dc_designer/dc_designer/core/relaxations/trim.py',
+                   'from dc_designer.core.redesign import redesign_step',
+                   'import cycle: '),
+    'core': ('dc_designer/dc_designer/core/design.py',
+             'from dc_designer.recording.bags import write_bag',
+             'the design core imports only itself'),
+}
+
+
+@pytest.fixture(scope='module')
+def workspace_copy(tmp_path_factory):
+    root = tmp_path_factory.mktemp('workspace')
+    for package in PACKAGES:
+        shutil.copytree(os.path.join(SRC, package, package), root / package / package,
+                        ignore=shutil.ignore_patterns('__pycache__'))
+    assert import_rules.check(import_rules.collect(str(root))) == []  # the copy is clean
+    return root
+
+
+@pytest.mark.parametrize('part', sorted(PLANTED))
+def test_checker_fails_on_a_violation_planted_in_a_copy_of_the_workspace(workspace_copy, part):
+    relative, line, expected = PLANTED[part]
+    path = workspace_copy / relative
+    original = path.read_text()
+    try:
+        path.write_text(original + '\n' + line + '\n')
+        broken = import_rules.check(import_rules.collect(str(workspace_copy)))
+    finally:
+        path.write_text(original)
+    assert broken and all(relative.split('/')[-1] in line or line.startswith('import cycle')
+                          for line in broken), broken
+    assert any(expected in line for line in broken), broken
 
 
 MANIFEST = """<?xml version="1.0"?>

@@ -284,7 +284,7 @@ def test_lifecycle_launch_brings_the_managed_nodes_up_in_order():
     # The chain: configure controller; on its configure configure the designer; on the
     # designer's activate the controller; on the controller's activate the designer.
     chain = [tuple(ast.unparse(arg) for arg in call.args[:3]) + (ast.unparse(call.args[3]),)
-             for call in calls if call_name(call) == '_after']
+             for call in calls if call_name(call) == '_when_transitioned']
     assert chain == [
         ('controller', "'configuring'", "'inactive'",
          '_change(designer, Transition.TRANSITION_CONFIGURE)'),

@@ -4,7 +4,7 @@ from dataclasses import replace
 import json
 
 from dc_common.validation import psd_factor
-from dc_designer.core.design import design_from_data, DesignConfig
+from dc_designer.core.full_design import design_from_data, DesignConfig
 from dc_designer.core.identification import LEARNED_W_STATEMENT
 from dc_designer.experiments import design_cli
 from dc_plant.model.models import make_model, PlantModel
@@ -169,7 +169,7 @@ def test_a_relaxed_learned_certificate_names_the_learned_inclusion(relax):
     from dc_designer.core.design import (_checked, hull_candidates, hull_of_models,
                                          learned_model_for, model_vertices,
                                          RelaxationProblem)
-    from dc_designer.core.relaxations import load_relaxation
+    from dc_designer.core.full_design import load_relaxation
     model = make_model('linear', A=A_TRUE.tolist(), B=B_TRUE.tolist())
     X, U, X_next = transitions(model, 1000, seed=9)
     config = learned_config(model, formulation='robust', gamma=0.0, relax=relax)

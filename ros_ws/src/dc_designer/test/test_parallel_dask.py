@@ -10,8 +10,9 @@ import dataclasses
 
 from dc_designer.experiments import protocol as paper_protocol
 from dc_designer.experiments import sweep
-from dc_designer.experiments.parallel import run_tasks, scheduler_address, SchedulerError
+from dc_designer.experiments.parallel import run_tasks
 from dc_designer.experiments.reproduce import run_trials
+from dc_designer.experiments.scheduler import scheduler_address, SchedulerError
 import distributed
 import numpy as np
 import psutil

@@ -2,7 +2,7 @@
 
 from datasets import paper_protocol_data, small_region_data
 from dc_designer.core.certificate import certify
-from dc_designer.core.design import design_from_data, DesignConfig
+from dc_designer.core.full_design import design_from_data, DesignConfig
 from dc_designer.core.relaxations.scenario import campi_garatti_epsilon, decision_variable_count
 from dc_plant.model.models import make_model
 import numpy as np

@@ -12,65 +12,16 @@ from dataclasses import dataclass, field, replace
 import math
 
 from dc_common.parameters import (check_values, choice, flag, floats, integer,
-                                  limits_parameters, number, operating_point, ParameterError,
-                                  ParameterSpec)
+                                  limits_parameters, number, operating_point, ParameterError)
 from dc_common.validation import check_psd
-from dc_plant.model.models import (check_model_name, is_user_model, make_model,
-                                   MODEL_NAMES_TEXT, parse_model_params)
+from dc_plant.model.models import make_model, parse_model_params
+from dc_plant.model.selection import model_parameters, user_model
 import numpy as np
 
 NS_PER_S = 1_000_000_000
 MODES = ('lockstep', 'realtime')
 DIVERGENCE_POLICIES = ('halt', 'reset')
 MAX_RATE_HZ = 100_000.0
-
-
-PARAMS_DESCRIPTION = ('constructor arguments of a user model class, a YAML mapping as a '
-                      "string (e.g. '{mass: 2.0}')")
-
-
-def model_parameters(description):
-    """
-    Return the specs of ``model`` and ``model_params`` (plant node and designer).
-
-    ``model`` is a built-in name or a user class ``'package.module:ClassName'``;
-    ``model_params`` the keyword arguments of the user class's constructor, a YAML mapping
-    as a string (``docs/plant_models.md``).
-    """
-    def check_params(value):
-        if not isinstance(value, str):
-            raise ValueError('expected a YAML mapping as a string but found %r' % (value,))
-        parse_model_params(value)
-        return value
-    return (ParameterSpec('model', 'paper_example', '%s: %s' % (description, MODEL_NAMES_TEXT),
-                          'string', check_model_name, True),
-            ParameterSpec('model_params', '', PARAMS_DESCRIPTION, 'string', check_params, True))
-
-
-def user_model(name, params_text, linear_A, linear_B):
-    """
-    Return the model of ``model`` and ``model_params``, or ``None`` for a built-in name.
-
-    Raises
-    ------
-    ParameterError
-        ``model_params`` with a built-in model, ``linear.*`` with a user model, or a user
-        class that does not load, construct or keep the contract.
-
-    """
-    if not is_user_model(name):
-        if str(params_text).strip():
-            raise ParameterError('model_params', 'only used with a user model class; '
-                                 'expected it empty with model %r' % name)
-        return None
-    for parameter, array in (('linear.A', linear_A), ('linear.B', linear_B)):
-        if np.asarray(array).size:
-            raise ParameterError(parameter, "only used with model 'linear'; expected it "
-                                 'empty with model %r' % name)
-    try:
-        return make_model(name, **parse_model_params(params_text))
-    except ValueError as error:
-        raise ParameterError('model', str(error)) from None
 
 
 PLANT_PARAMETERS = model_parameters('plant model') + (
@@ -197,25 +148,25 @@ def plant_config(values):
         The first invalid parameter, with what was expected and what was found.
 
     """
-    p = check_values(PLANT_PARAMETERS, values)
-    A, B = p['linear.A'], p['linear.B']
-    model = user_model(p['model'], p['model_params'], A, B)
-    if model is None and p['model'] == 'linear':
+    checked = check_values(PLANT_PARAMETERS, values)
+    A, B = checked['linear.A'], checked['linear.B']
+    model = user_model(checked['model'], checked['model_params'], A, B)
+    if model is None and checked['model'] == 'linear':
         model = _linear_model(A, B)
         A, B = model.A, model.B
     elif model is None:
         for name, array in (('linear.A', A), ('linear.B', B)):
             if array.size:
                 raise ParameterError(name, "only used with model 'linear'; expected it empty "
-                                           'with model %r' % p['model'])
-        model = make_model(p['model'])
+                                           'with model %r' % checked['model'])
+        model = make_model(checked['model'])
     n_x = model.n_x
-    x0 = p['x0']
+    x0 = checked['x0']
     if x0.size == 0:
         x0 = np.zeros(n_x)
     elif x0.size != n_x:
         raise ParameterError('x0', 'expected %d values (n_x) but found %d' % (n_x, x0.size))
-    W = p['W']
+    W = checked['W']
     if W.size == 0:
         W = model.W.copy()
     elif W.size not in (n_x, n_x * n_x):
@@ -225,20 +176,20 @@ def plant_config(values):
         W = check_psd('W', W, n_x)
     except ValueError as error:
         raise ParameterError.wrap('W', error) from None
-    limits_parameters(p['u_min'], p['u_max'], model.n_u)
-    x_eq, u_eq = operating_point(p['x_eq'], p['u_eq'], n_x, model.n_u)
-    if round(p['dt'] * NS_PER_S) < 1:
-        raise ParameterError('dt', 'expected at least 1e-9 s but found %r' % p['dt'])
-    if np.max(np.abs(x0)) >= p['divergence_bound']:
+    limits_parameters(checked['u_min'], checked['u_max'], model.n_u)
+    x_eq, u_eq = operating_point(checked['x_eq'], checked['u_eq'], n_x, model.n_u)
+    if round(checked['dt'] * NS_PER_S) < 1:
+        raise ParameterError('dt', 'expected at least 1e-9 s but found %r' % checked['dt'])
+    if np.max(np.abs(x0)) >= checked['divergence_bound']:
         raise ParameterError('x0', 'expected |x0|_inf below divergence_bound=%g but found %g'
-                             % (p['divergence_bound'], np.max(np.abs(x0))))
-    return PlantConfig(model=p['model'], model_params=p['model_params'], linear_A=A,
-                       linear_B=B, x0=x0, W=W, seed=p['seed'],
-                       dt=p['dt'], mode=p['mode'], rate_hz=p['rate_hz'],
-                       input_timeout_s=p['input_timeout_s'],
-                       divergence_bound=p['divergence_bound'],
-                       on_divergence=p['on_divergence'],
-                       wait_for_designer=p['wait_for_designer'],
-                       input_bound=p['input_bound'], max_steps=p['max_steps'],
-                       u_min=p['u_min'], u_max=p['u_max'], x_eq=x_eq, u_eq=u_eq,
-                       start_settle_s=p['start_settle_s'])
+                             % (checked['divergence_bound'], np.max(np.abs(x0))))
+    return PlantConfig(model=checked['model'], model_params=checked['model_params'], linear_A=A,
+                       linear_B=B, x0=x0, W=W, seed=checked['seed'],
+                       dt=checked['dt'], mode=checked['mode'], rate_hz=checked['rate_hz'],
+                       input_timeout_s=checked['input_timeout_s'],
+                       divergence_bound=checked['divergence_bound'],
+                       on_divergence=checked['on_divergence'],
+                       wait_for_designer=checked['wait_for_designer'],
+                       input_bound=checked['input_bound'], max_steps=checked['max_steps'],
+                       u_min=checked['u_min'], u_max=checked['u_max'], x_eq=x_eq, u_eq=u_eq,
+                       start_settle_s=checked['start_settle_s'])

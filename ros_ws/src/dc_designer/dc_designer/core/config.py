@@ -9,7 +9,7 @@ never changes the settings it was given (``dataclasses.replace`` makes a variant
 from dataclasses import dataclass, field
 from typing import Optional
 
-from dc_common.validation import check_psd
+from dc_common.validation import check_psd, NamedValueError
 from dc_designer.core.certificate import DEFAULT_DECREASE_MARGIN, DEFAULT_REL_TOL
 from dc_designer.core.evidence import DEFAULT_MAX_DIVERGENCE
 from dc_designer.core.relaxations import check_relaxation
@@ -113,84 +113,85 @@ class DesignConfig:
     def __post_init__(self):
         """Check the fields that do not need the model."""
         if self.formulation not in FORMULATIONS:
-            raise ValueError('formulation: expected one of %s but found %r'
-                             % (FORMULATIONS, self.formulation))
+            raise NamedValueError('formulation', 'expected one of %s but found %r'
+                                                 % (FORMULATIONS, self.formulation))
         if self.variant not in VARIANTS:
-            raise ValueError('variant: expected one of %s but found %r'
-                             % (VARIANTS, self.variant))
+            raise NamedValueError('variant', 'expected one of %s but found %r'
+                                             % (VARIANTS, self.variant))
         check_relaxation(self.relax)
         try:
             gamma = float(self.gamma)
         except (TypeError, ValueError):
-            raise ValueError('gamma: expected a number >= 0 but found %r' % (self.gamma,)) \
-                from None
+            raise NamedValueError('gamma', 'expected a number >= 0 but found %r'
+                                  % (self.gamma,)) from None
         if not np.isfinite(gamma) or gamma < 0:
-            raise ValueError('gamma: expected a finite number >= 0 but found %r' % self.gamma)
+            raise NamedValueError('gamma', 'expected a finite number >= 0 but found %r'
+                                  % self.gamma)
         object.__setattr__(self, 'gamma', gamma)
         if self.z1_block not in (None, 'paper', 'published'):
-            raise ValueError("z1_block: expected 'paper' or 'published' but found %r"
-                             % (self.z1_block,))
+            raise NamedValueError('z1_block', "expected 'paper' or 'published' but found %r"
+                                              % (self.z1_block,))
         if self.w_zero not in (None, True, False):
-            raise ValueError('w_zero: expected a boolean but found %r' % (self.w_zero,))
+            raise NamedValueError('w_zero', 'expected a boolean but found %r' % (self.w_zero,))
         check_backend(self.backend)
         if self.normalisation not in (None, 'n_plus_1', 'n'):
-            raise ValueError("normalisation: expected 'n_plus_1' or 'n' but found %r"
-                             % (self.normalisation,))
+            raise NamedValueError('normalisation', "expected 'n_plus_1' or 'n' but found %r"
+                                                   % (self.normalisation,))
         if int(self.min_samples) != self.min_samples or self.min_samples < 1:
-            raise ValueError('min_samples: expected an integer >= 1 but found %r'
-                             % (self.min_samples,))
+            raise NamedValueError('min_samples', 'expected an integer >= 1 but found %r'
+                                                 % (self.min_samples,))
         if not (np.isfinite(self.cert_tol) and self.cert_tol >= 0):
-            raise ValueError('cert_tol: expected a finite number >= 0')
+            raise NamedValueError('cert_tol', 'expected a finite number >= 0')
         if not (np.isfinite(self.cert_margin) and self.cert_margin > 0):
-            raise ValueError('cert_margin: expected a finite number > 0 but found %r'
-                             % (self.cert_margin,))
+            raise NamedValueError('cert_margin', 'expected a finite number > 0 but found %r'
+                                                 % (self.cert_margin,))
         if not (np.isfinite(self.coverage_min) and 0.0 <= self.coverage_min <= 1.0):
-            raise ValueError('coverage_min: expected a number in [0, 1] but found %r'
-                             % (self.coverage_min,))
+            raise NamedValueError('coverage_min', 'expected a number in [0, 1] but found %r'
+                                                  % (self.coverage_min,))
         if not (np.isfinite(self.max_divergence) and 0.0 < self.max_divergence < 1.0):
-            raise ValueError('max_divergence: expected a number in (0, 1) but found %r'
-                             % (self.max_divergence,))
+            raise NamedValueError('max_divergence', 'expected a number in (0, 1) but found %r'
+                                                    % (self.max_divergence,))
         if self.soft_penalty is not None and not (
                 isinstance(self.soft_penalty, (int, float)) and not isinstance(
                     self.soft_penalty, bool) and np.isfinite(self.soft_penalty)
                 and self.soft_penalty > 0):
-            raise ValueError('soft_penalty: expected a finite number > 0 or None but found %r'
-                             % (self.soft_penalty,))
+            raise NamedValueError('soft_penalty', 'expected a finite number > 0 or None but '
+                                  'found %r' % (self.soft_penalty,))
         if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
-            raise ValueError('seed: expected an integer >= 0 but found %r' % (self.seed,))
+            raise NamedValueError('seed', 'expected an integer >= 0 but found %r' % (self.seed,))
         if (isinstance(self.fixedpoint_rounds, bool)
                 or int(self.fixedpoint_rounds) != self.fixedpoint_rounds
                 or self.fixedpoint_rounds < 1):
-            raise ValueError('fixedpoint_rounds: expected an integer >= 1 but found %r'
-                             % (self.fixedpoint_rounds,))
+            raise NamedValueError('fixedpoint_rounds', 'expected an integer >= 1 but found %r'
+                                                       % (self.fixedpoint_rounds,))
         self.check_learned()
 
     def check_learned(self):
-        """Raise ``ValueError`` unless the settings suit ``vertices``."""
+        """Raise :class:`~dc_common.validation.NamedValueError` unless the settings suit it."""
         if self.vertices not in VERTICES:
-            raise ValueError('vertices: expected one of %s but found %r'
-                             % (VERTICES, self.vertices))
+            raise NamedValueError('vertices', 'expected one of %s but found %r'
+                                              % (VERTICES, self.vertices))
         if (isinstance(self.learn_refits, bool) or int(self.learn_refits) != self.learn_refits
                 or self.learn_refits < 0):
-            raise ValueError('learn_refits: expected an integer >= 0 but found %r'
-                             % (self.learn_refits,))
+            raise NamedValueError('learn_refits', 'expected an integer >= 0 but found %r'
+                                                  % (self.learn_refits,))
         if self.vertices != 'learned':
             return
         missing = [name for name in ('Q', 'R', 'V') if getattr(self, name) is None]
         if missing:
             # Named by the first one unset (a parameter error names one parameter).
-            raise ValueError('%s: learned vertices take the weights from the settings (the '
-                             'data carry no cost); expected Q, R and V set but %s %s unset'
-                             % (missing[0], ', '.join(missing),
-                                'is' if len(missing) == 1 else 'are'))
+            raise NamedValueError(missing[0], 'learned vertices take the weights from the '
+                                  'settings (the data carry no cost); expected Q, R and V '
+                                  'set but %s %s unset' % (', '.join(missing), 'is' if
+                                                           len(missing) == 1 else 'are'))
         if self.W is not None:
-            raise ValueError('W: with learned vertices W is the residual covariance of the '
-                             'fit; expected it unset')
+            raise NamedValueError('W', 'with learned vertices W is the residual covariance of '
+                                  'the fit; expected it unset')
         if self.relax == 'scenario':
-            raise ValueError('relax: the scenario bound needs i.i.d. samples, and learned '
-                             'vertices are %d models per recorded point (the fit and its '
-                             "refits); expected another relaxation than 'scenario'"
-                             % (int(self.learn_refits) + 1))
+            raise NamedValueError('relax', 'the scenario bound needs i.i.d. samples, and '
+                                  'learned vertices are %d models per recorded point (the fit '
+                                  'and its refits); expected another relaxation than '
+                                  "'scenario'" % (int(self.learn_refits) + 1))
 
     def weights(self, model):
         """

@@ -4,7 +4,7 @@ The design: data -> statistics -> vertices -> hull -> SDP -> certificate -> gain
 Sign convention: the gain ``K`` is applied as ``u = K x + v`` (no minus sign), so the LQR
 gain of a linear model is ``K = -(R + B'PB)^-1 B'PA``.
 
-:func:`design_from_data` is the design core's entry: it checks the data, takes the model's
+:func:`design_with_relaxation` is the design: it checks the data, takes the model's
 Jacobians at the recorded points as candidate models (the gain-scheduling case, paper eq.
 "samples2vertex"), their hull, and solves the strict SDP on the hull's vertices
 (:func:`design_from_vertices`); where the hull is not enumerated (more than
@@ -12,9 +12,11 @@ Jacobians at the recorded points as candidate models (the gain-scheduling case, 
 (:func:`design_on_models`), certified at every model all the same. A gain is returned
 only when the solver reports ``optimal`` and the independent certificate
 (:mod:`dc_designer.core.certificate`) holds on every vertex; otherwise ``K`` is ``None``
-and ``reason`` says why. When the strict design has no gain and ``config.relax`` names a
-relaxation, that relaxation (:mod:`dc_designer.core.relaxations`) is given the problem and
-the strict attempt.
+and ``reason`` says why. When the strict design has no gain, the relaxation it is given
+(a module of :mod:`dc_designer.core.relaxations`) is given the problem and the strict
+attempt. This module is below the relaxations (they build on it) and never loads one:
+:func:`dc_designer.core.full_design.design_from_data`, the design core's entry, loads the
+relaxation ``config.relax`` names and passes it in.
 """
 
 from dataclasses import dataclass, replace
@@ -28,7 +30,6 @@ from dc_designer.core.hull import hull_selection, support_point_indices
 from dc_designer.core.identification import learn_model, LearnedModel
 from dc_designer.core.moments import (check_data, data_statistics, design_covariance,
                                       jeffreys_divergence)
-from dc_designer.core.relaxations import load_relaxation, NONE
 from dc_designer.core.results import (DesignResult, failed_design, full_hull_scope, NO_SCOPE,
                                       ORIGIN_SCOPE, RELAXABLE_STATUSES, RelaxationReport,
                                       Timings)
@@ -36,8 +37,8 @@ from dc_designer.core.sdp import solve_spec
 from dc_designer.core.sdp.spec import ConstraintGeneration, dc_regulariser_value, SdpSpec
 import numpy as np
 
-__all__ = ['DesignConfig', 'DesignResult', 'RelaxationProblem', 'design_from_data',
-           'design_from_vertices', 'design_on_models', 'design_on_points', 'hull_of_models',
+__all__ = ['DesignConfig', 'DesignResult', 'RelaxationProblem', 'design_from_vertices',
+           'design_with_relaxation', 'design_on_models', 'design_on_points', 'hull_of_models',
            'hull_selection_of_models', 'judged_on_points', 'model_vertices',
            'relaxation_report', 'solve_vertices', 'verdict_at_points']
 
@@ -226,9 +227,9 @@ def learned_model_for(X, U, X_next, config):
                        refits=int(config.learn_refits), seed=int(config.seed))
 
 
-def design_from_data(X, U, model, config, X_next=None):
+def design_with_relaxation(X, U, model, config, relaxation=None, X_next=None):
     """
-    Design a gain from recorded data.
+    Design a gain from recorded data, relaxed by ``relaxation`` if the strict design has none.
 
     Parameters
     ----------
@@ -241,6 +242,9 @@ def design_from_data(X, U, model, config, X_next=None):
         ``None``) with ``config.vertices == 'learned'``, unless it is the learned model.
     config : DesignConfig
         Formulation, weights, variant, relaxation and solver settings.
+    relaxation : module, optional
+        The relaxation (its ``design(problem, strict)``), the module ``config.relax`` names;
+        ``None``: the strict design alone (``config.relax == 'none'``).
     X_next : array_like, optional
         Successor states (NaN rows: not known). Learned vertices fit their model to the
         transitions (:func:`learned_model_for`); the Jacobian vertices do not use them.
@@ -287,7 +291,7 @@ def design_from_data(X, U, model, config, X_next=None):
     else:
         scope = NO_SCOPE
     strict = replace(strict, n_points=n_points, scope=scope, learned_model=learned)
-    if config.relax == NONE or config.formulation == 'lqr':
+    if relaxation is None or config.formulation == 'lqr':
         return replace(strict, timings=replace(strict.timings, statistics_s=t_stats - started,
                                                vertices_hull_s=t_hull - t_stats))
     if strict.has_gain or strict.status not in RELAXABLE_STATUSES:
@@ -303,7 +307,7 @@ def design_from_data(X, U, model, config, X_next=None):
     problem = RelaxationProblem(X=X, U=U, model=model, config=config, stats=stats,
                                 weights=weights, A_all=A_all, B_all=B_all,
                                 hull_indices=hull_indices, started=started)
-    result = load_relaxation(config.relax).design(problem, strict)
+    result = relaxation.design(problem, strict)
     return replace(result, n_points=problem.n_points, learned_model=learned).finished(
         started, statistics_s=t_stats - started)
 
@@ -574,17 +578,17 @@ def judged_on_points(result, K, Sigma, A, B, weights, config, data='recorded',
         models per point); default: one model per point.
 
     """
-    certificate, whole, coverage = verdict_at_points(K, Sigma, A, B, weights, config, data)
+    certificate, certified, coverage = verdict_at_points(K, Sigma, A, B, weights, config, data)
     points = len(A) if n_recorded is None else int(n_recorded)
-    if whole and len(A) > GENERATION_MIN_MODELS:
+    if certified and len(A) > GENERATION_MIN_MODELS:
         scope = full_hull_scope(None, points, inclusion)  # every model checked: no count
-    elif whole:
+    elif certified:
         vertices, exact = hull_selection_of_models(A, B)
         scope = full_hull_scope(len(vertices) if exact else None, points, inclusion)
     else:
         scope = NO_SCOPE
     return replace(
-        result, status='optimal', K=K, Sigma=Sigma, certified=whole, scope=scope,
+        result, status='optimal', K=K, Sigma=Sigma, certified=certified, scope=scope,
         lyapunov_scope=coverage, max_spectral_radius=certificate.max_spectral_radius,
         worst_lmi_margin=certificate.worst_lmi_margin, reason=None)
 
@@ -602,8 +606,8 @@ def verdict_at_points(K, Sigma, A, B, weights, config, data='recorded'):
     V, W = weights[2], weights[3]
     certificate = certify(K, Sigma, A, B, V, W, rel_tol=config.cert_tol,
                           margin=config.cert_margin)
-    whole = certificate.certified and data == 'recorded'
+    certified = certificate.certified and data == 'recorded'
     # A certificate refused before any model was checked (K or Sigma unusable) passes none.
     passed = certificate.passed if certificate.lmi_margin.size else np.zeros(len(A), bool)
-    coverage = None if whole else coverage_if_reported(passed, data, config.coverage_min)
-    return certificate, whole, coverage
+    coverage = None if certified else coverage_if_reported(passed, data, config.coverage_min)
+    return certificate, certified, coverage

@@ -61,11 +61,11 @@ def check_data(X, U, min_samples=1):
     X = np.asarray(X, dtype=float)
     U = np.asarray(U, dtype=float)
     if X.ndim != 2:
-        raise DimensionError('X: expected shape (N, n_x) but found %s' % (X.shape,))
+        raise DimensionError('X', 'expected shape (N, n_x) but found %s' % (X.shape,))
     if U.ndim != 2:
-        raise DimensionError('U: expected shape (N, n_u) but found %s' % (U.shape,))
+        raise DimensionError('U', 'expected shape (N, n_u) but found %s' % (U.shape,))
     if X.shape[0] != U.shape[0]:
-        raise DimensionError('X and U: expected the same number of rows but found %d and %d'
+        raise DimensionError('X and U', 'expected the same number of rows but found %d and %d'
                              % (X.shape[0], U.shape[0]))
     for name, array in (('X', X), ('U', U)):
         bad = ~np.all(np.isfinite(array), axis=1)

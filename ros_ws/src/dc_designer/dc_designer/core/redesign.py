@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from typing import Optional
 
 from dc_designer.core.acceptance import AcceptanceConfig, check_gain, fit_gain_in_force
-from dc_designer.core.design import design_from_data, learned_model_for
+from dc_designer.core.design import learned_model_for
+from dc_designer.core.full_design import design_from_data
 from dc_designer.core.identification import LearnedModel
 import numpy as np
 

@@ -32,7 +32,7 @@ import time
 
 from dc_designer.core.acceptance import AcceptanceConfig
 from dc_designer.core.affine import design_offset, origin_covariance
-from dc_designer.core.design import design_from_data
+from dc_designer.core.full_design import design_from_data
 from dc_designer.experiments.arguments import integer, join_negative_lists, number_list
 from dc_designer.experiments.plots import plot_affine
 from dc_designer.experiments.progress import Progress

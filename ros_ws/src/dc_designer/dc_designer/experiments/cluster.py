@@ -9,8 +9,7 @@ import functools
 import importlib
 import sys
 
-from dc_designer.experiments.parallel import (CONNECT_TIMEOUT_S, SCHEDULER_ENV,
-                                              SchedulerError)
+from dc_designer.experiments.scheduler import CONNECT_TIMEOUT_S, SCHEDULER_ENV, SchedulerError
 import distributed
 
 

@@ -31,7 +31,7 @@ import sys
 from dc_common.contract import INPUT_TOPIC, STATE_TOPIC
 from dc_designer.core.acceptance import AcceptanceConfig
 from dc_designer.core.config import VARIANTS, VERTICES
-from dc_designer.core.design import design_from_data, DesignConfig
+from dc_designer.core.full_design import design_from_data, DesignConfig
 from dc_designer.core.judgement import judge_gain
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.sdp.spec import FORMULATIONS

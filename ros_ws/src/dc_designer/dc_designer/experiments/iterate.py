@@ -47,10 +47,10 @@ from dc_designer.core.sdp.spec import FORMULATIONS
 from dc_designer.experiments.arguments import (add_model_arguments, integer,
                                                join_negative_lists, model_from_arguments,
                                                MODEL_LIST_OPTIONS, number, number_list)
-from dc_designer.experiments.parallel import (report_progress, run_tasks, scheduler_address,
-                                              SCHEDULER_ENV, SchedulerError)
+from dc_designer.experiments.parallel import report_progress, run_tasks
 from dc_designer.experiments.plots import plot_iterate
 from dc_designer.experiments.progress import Progress
+from dc_designer.experiments.scheduler import scheduler_address, SCHEDULER_ENV, SchedulerError
 from dc_designer.recording.datafiles import save_json
 from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop

@@ -3,13 +3,13 @@ Independent tasks in worker processes, with progress: the one way the project ru
 
 :func:`run_tasks` runs ``function(*task)`` for every task, in this process (``workers=1``),
 in spawned worker processes, or on a Dask cluster (``scheduler='tcp://HOST:PORT'``, or the
-environment variable ``DC_DASK_SCHEDULER``), and returns the results in task order; a task
-reports its progress with :func:`report_progress`, which reaches the caller's ``progress``
-from this process and the local pool; on Dask the progress counts finished tasks (their
-``units``). Results depend only on the tasks (each seeds itself), never on the back end or
-the number of workers. Dask reschedules the tasks of a worker that died; the local pool runs
-them again in new processes (at most :data:`MAX_POOL_RESTARTS` times, then it stops naming
-them).
+environment variable ``DC_DASK_SCHEDULER``: :mod:`dc_designer.experiments.scheduler`), and
+returns the results in task order; a task reports its progress with :func:`report_progress`,
+which reaches the caller's ``progress`` from this process and the local pool; on Dask the
+progress counts finished tasks (their ``units``). Results depend only on the tasks (each
+seeds itself), never on the back end or the number of workers. Dask reschedules the tasks of
+a worker that died; the local pool runs them again in new processes (at most
+:data:`MAX_POOL_RESTARTS` times, then it stops naming them).
 
 Every worker process is one of :func:`dc_designer.worker_pool.spawn_pool` (ended with its
 parent, SIGINT ignored); this module adds the progress queue to it.
@@ -19,18 +19,14 @@ import concurrent.futures
 from concurrent.futures.process import BrokenProcessPool
 import importlib
 import multiprocessing
-import os
 import queue
 import sys
-import time
 
+from dc_designer.experiments.scheduler import CONNECT_TIMEOUT_S
 from dc_designer.worker_pool import sigint_ignored, spawn_pool
 
 # New pools a run may start for the tasks of workers that died before it stops.
 MAX_POOL_RESTARTS = 2
-SCHEDULER_ENV = 'DC_DASK_SCHEDULER'
-# How long a client waits for the scheduler before it says it cannot reach it.
-CONNECT_TIMEOUT_S = 10.0
 _DRAIN_S = 0.5
 _reporter = None
 # The index of the task a pool worker runs, sent with its progress counts.
@@ -103,15 +99,6 @@ def _drain(report_queue, tally):
 
 class WorkerLostError(RuntimeError):
     """Worker processes died again and again; the message names the tasks not completed."""
-
-
-class SchedulerError(RuntimeError):
-    """The Dask scheduler could not be reached; the message says where and what to check."""
-
-
-def scheduler_address(option=None):
-    """Return the Dask scheduler to use: ``option``, else ``$DC_DASK_SCHEDULER``, else None."""
-    return option or os.environ.get(SCHEDULER_ENV) or None
 
 
 def _cluster():

@@ -309,26 +309,26 @@ def plot_supervisor_trace(path, trace):
 
     """
     figure = Figure(figsize=(10, 7.5))
-    whole, zoom, gains = figure.subplots(3, 1, height_ratios=[2, 2, 1])
+    run_axis, zoom, gains = figure.subplots(3, 1, height_ratios=[2, 2, 1])
     steps = np.asarray(trace['steps'])
     size = np.asarray(trace['max_abs_x_per_step'])
     switch, revert = trace['switch_step'], trace['revert_step']
     near = (steps >= switch - 15) & (steps <= revert + 25)
-    whole.semilogy(steps, np.maximum(size, 1e-4), lw=0.8, label='max |x_i|')
+    run_axis.semilogy(steps, np.maximum(size, 1e-4), lw=0.8, label='max |x_i|')
     zoom.plot(steps[near], size[near], marker='.', lw=0.8, label='max |x_i|, one dot per step')
-    for axis in (whole, zoom):
+    for axis in (run_axis, zoom):
         axis.axhline(trace['trigger'], color='tab:orange', ls='--', lw=1,
                      label='trigger %g (margin x bound)' % trace['trigger'])
         axis.axhline(trace['state_bound'], color='tab:red', lw=1,
                      label='stated bound %g' % trace['state_bound'])
-    for axis in (whole, zoom, gains):
+    for axis in (run_axis, zoom, gains):
         axis.axvline(switch, color='k', ls=':', lw=1)
         axis.axvline(revert, color='tab:green', ls='-.', lw=1)
-    whole.set_ylabel('max |x_i| (log)')
-    whole.set_title('a diverging gain pushed at step %d (dotted), reverted at step %d '
-                    '(dash-dot): %d steps later, largest |x_i| %.3g'
-                    % (switch, revert, revert - switch, trace['max_abs_x']))
-    whole.legend(fontsize=8, loc='lower right')
+    run_axis.set_ylabel('max |x_i| (log)')
+    run_axis.set_title('a diverging gain pushed at step %d (dotted), reverted at step %d '
+                       '(dash-dot): %d steps later, largest |x_i| %.3g'
+                       % (switch, revert, revert - switch, trace['max_abs_x']))
+    run_axis.legend(fontsize=8, loc='lower right')
     zoom.set_ylabel('max |x_i|')
     zoom.legend(fontsize=8, loc='upper right')
     bad = np.array([gain == 'K_bad' for gain in trace['gain_in_force']], dtype=float)

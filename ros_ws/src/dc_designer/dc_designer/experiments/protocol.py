@@ -66,10 +66,11 @@ import time
 from typing import Optional
 
 from dc_common.validation import psd_factor
-from dc_designer.core.design import (design_from_data, DesignConfig, hull_of_models,
-                                     learned_model_for, model_vertices)
+from dc_designer.core.design import hull_of_models, learned_model_for, model_vertices
+from dc_designer.core.full_design import design_from_data, DesignConfig
 from dc_designer.core.identification import certainty_equivalence_gain
 from dc_designer.core.moments import data_statistics
+from dc_designer.core.relaxations import available_relaxations
 from dc_designer.core.sdp import solve_spec
 from dc_designer.core.sdp.spec import SdpSpec
 from dc_designer.experiments.parallel import report_progress
@@ -77,7 +78,8 @@ from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 
-MODES = ('strict', 'published', 'soft', 'scenario', 'trim', 'fixedpoint')
+# The strict design, the authors' statement, then one mode per relaxation (the registry's).
+MODES = ('strict', 'published') + available_relaxations()
 CONTROLLERS = ('lqr', 'robust', 'dc')
 DEPARTURES = ('w_zero', 'z1_published', 'first_hull_dc', 'normalise_n', 'read_iterate',
               'nan_stable')

@@ -28,12 +28,12 @@ import time
 from dc_designer.experiments import protocol as paper_protocol
 from dc_designer.experiments.arguments import (add_model_arguments, integer,
                                                model_from_arguments, number)
-from dc_designer.experiments.parallel import (parallelism, run_tasks, scheduler_address,
-                                              SCHEDULER_ENV, SchedulerError)
+from dc_designer.experiments.parallel import parallelism, run_tasks
 from dc_designer.experiments.plots import plot_figure1, plot_sweep
 from dc_designer.experiments.progress import Progress
 from dc_designer.experiments.protocol import (CONTROLLERS, DEPARTURES, MODES, PAPER_TABLE1,
                                               SWEEP_GAMMAS)
+from dc_designer.experiments.scheduler import scheduler_address, SCHEDULER_ENV, SchedulerError
 from dc_designer.recording.datafiles import save_json as write_json
 import numpy as np
 

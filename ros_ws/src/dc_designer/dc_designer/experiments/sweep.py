@@ -47,19 +47,20 @@ import re
 import sys
 import time
 
+from dc_designer.core.relaxations import relaxation_names
 from dc_designer.experiments import protocol as paper_protocol
 from dc_designer.experiments.arguments import integer, number_list
-from dc_designer.experiments.parallel import (report_progress, run_tasks, scheduler_address,
-                                              SCHEDULER_ENV, SchedulerError)
+from dc_designer.experiments.parallel import report_progress, run_tasks
 from dc_designer.experiments.plots import plot_grid_sweep
 from dc_designer.experiments.progress import Progress
+from dc_designer.experiments.scheduler import scheduler_address, SCHEDULER_ENV, SchedulerError
 from dc_designer.recording.datafiles import save_json, save_text
 from dc_plant.model.models import check_model_name
 import numpy as np
 
 FORMAT = 'dc-control sweep 1'
 # The relaxation 'none' is the protocol's strict mode.
-RELAXATIONS = ('none', 'soft', 'scenario', 'trim', 'fixedpoint')
+RELAXATIONS = relaxation_names()
 FORMULATIONS = ('lqr', 'robust', 'dc', 'ce')
 COLUMNS = ('model', 'relaxation', 'vertices', 'seed', 'trial', 'formulation', 'gamma',
            'status', 'designed', 'basis', 'certified', 'stable', 'cost', 'K', 'design_s',

@@ -9,8 +9,8 @@ Usage::
 Measures, and prints as a table (progress goes to stderr):
 
 - the redesign (statistics + vertices + hull + SDP + certificate, i.e.
-  :func:`dc_designer.core.design.design_from_data`) of the DC design (``gamma = 10``) on a feasible
-  500-sample data set of the paper example, with the default backend (Clarabel called
+  :func:`dc_designer.core.full_design.design_from_data`) of the DC design (``gamma = 10``)
+  on a feasible 500-sample data set of the paper example, with the default backend (Clarabel called
   directly) and with a fresh cvxpy problem each time (``backend='cvxpy'``, the baseline),
   their median, p90 and ratio ``speedup_vs_cvxpy``;
 - the lockstep loop with plant and controller in separate processes (the installed
@@ -59,7 +59,8 @@ from dc_common.contract import INPUT_TOPIC, REDESIGN_SERVICE, STATE_TOPIC
 from dc_common.parameters import EXECUTORS
 from dc_common.ros_env import confine_to_localhost, isolated_ros_env
 from dc_designer.core.certificate import lyapunov_margins
-from dc_designer.core.design import design_from_data, design_from_vertices, DesignConfig
+from dc_designer.core.design import design_from_vertices
+from dc_designer.core.full_design import design_from_data, DesignConfig
 from dc_designer.core.moments import data_statistics
 from dc_designer.harness.acceptance_timing import measure_acceptance
 from dc_designer.harness.processes import (find_install_root, LoopStartError, start_loop,
@@ -254,24 +255,6 @@ def check_feasible_dataset(X, U, model, vertex_range=VERTEX_RANGE):
         raise BenchError('the benchmark data set is not strictly feasible: the vertex LMI '
                          'margin at %.2g Sigma is %.3g' % (SLATER_SCALE, margin))
     return info
-
-
-def redesign_times(X, U, model, backend, repeats):
-    """
-    Time ``repeats`` complete redesigns of ``X, U`` with ``backend``; one warm-up first.
-
-    Returns
-    -------
-    times_ms : list of float
-    result : DesignResult
-        The last one.
-
-    """
-    def run():
-        return design_from_data(X, U, model, dc_config(backend))
-
-    run()  # imports, caches and the allocator warm up outside the measurement
-    return time_calls(run, repeats)
 
 
 def measure_redesign(repeats, cvxpy_repeats, model=None):

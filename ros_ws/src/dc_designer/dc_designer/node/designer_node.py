@@ -271,13 +271,14 @@ class DesignerNode(Node):
         outcome = self.recorder.add_state(
             stamp_ns(message.header), message.position,
             applied=message.effort if self._effort_is_applied else None)
-        self._after(outcome)
+        self._note_outcome(outcome)
 
     def _on_input(self, message):
         outcome = self.recorder.add_input(stamp_ns(message.header), message.effort)
-        self._after(outcome)
+        self._note_outcome(outcome)
 
-    def _after(self, outcome):
+    def _note_outcome(self, outcome):
+        """Act on what the recorder did with a message: persist when due, log a refusal."""
         if outcome.kind in ('paired', 'pending'):
             # A state may record the pair before it (once the plant's verdict is in), so
             # check the count on both kinds.

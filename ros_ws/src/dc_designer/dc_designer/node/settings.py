@@ -16,7 +16,7 @@ from typing import Optional
 from dc_common.parameters import (check_values, choice, flag, floats, integer,
                                   limits_parameters, number, operating_point,
                                   operating_point_parameters, ParameterError, text)
-from dc_common.validation import check_psd
+from dc_common.validation import check_psd, NamedValueError
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
 from dc_designer.core.affine import OFFSET_MODES
 from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
@@ -24,8 +24,8 @@ from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.sdp.spec import FORMULATIONS
 from dc_designer.recording.provenance import identity, learned_identity, RESUME_MODES
 from dc_designer.recording.recorder import DEFAULT_BOUND, DEFAULT_STEP_TOLERANCE
-from dc_plant.config import model_parameters, user_model
 from dc_plant.model.models import make_model, parse_model_params
+from dc_plant.model.selection import model_parameters, user_model
 import numpy as np
 
 STATE_EFFORT_MODES = ('applied', 'ignore')
@@ -180,41 +180,39 @@ def default_output_dir(env=None):
     return os.path.join(ros_home, 'dc_designer')
 
 
-def _model(p):
+def _model(checked):
     """Return ``(model, warnings)`` of the model parameters."""
-    A, B = p['linear.A'], p['linear.B']
-    model = user_model(p['model'], p['model_params'], A, B)
+    A, B = checked['linear.A'], checked['linear.B']
+    model = user_model(checked['model'], checked['model_params'], A, B)
     if model is not None:
         return model, ()
-    if p['model'] != 'linear':
-        warnings = (('linear.A and linear.B are ignored for model %r' % p['model'],)
+    if checked['model'] != 'linear':
+        warnings = (('linear.A and linear.B are ignored for model %r' % checked['model'],)
                     if A.size or B.size else ())
-        return make_model(p['model']), warnings
+        return make_model(checked['model']), warnings
     for name, array in (('linear.A', A), ('linear.B', B)):
         if array.size == 0:
             raise ParameterError(name, 'model linear needs it (flat row-major)')
     try:
         return make_model('linear', A=A, B=B), ()
-    except ValueError as error:
-        message = str(error)
-        name = 'linear.B' if message.startswith(('B', 'linear.B')) else 'linear.A'
-        raise ParameterError.wrap(name, error) from None
+    except NamedValueError as error:
+        # The linear model's arguments A and B are the parameters linear.A and linear.B.
+        raise ParameterError.of(error, 'linear.' + error.parameter) from None
 
 
-def _weights(p, model):
+def _weights(checked, model):
     """Return ``{name: checked matrix or None}`` of ``Q``, ``R``, ``V``, ``W``."""
     weights = {}
     for name, strict in WEIGHTS:
         size = model.n_x if name in ('Q', 'W') else model.n_u
-        if p[name].size == 0:
+        if checked[name].size == 0:
             weights[name] = None
             continue
         try:
-            weights[name] = check_psd(name, p[name], size, strict=strict)
-        except ValueError as error:
+            weights[name] = check_psd(name, checked[name], size, strict=strict)
+        except NamedValueError as error:
             raise ParameterError(name, '%s (flat row-major %d*%d values, or %d diagonal '
-                                 'values)' % (str(error).split(': ', 1)[-1], size, size,
-                                              size)) from None
+                                 'values)' % (error.expectation, size, size, size)) from None
     return weights
 
 
@@ -232,9 +230,9 @@ def _output_dir(value):
     return output_dir
 
 
-def _limits(p, model):
+def _limits(checked, model):
     """Return ``(u_min, u_max)`` as tuples, checked against the model's ``n_u`` if known."""
-    u_min, u_max = tuple(p['u_min'].tolist()), tuple(p['u_max'].tolist())
+    u_min, u_max = tuple(checked['u_min'].tolist()), tuple(checked['u_max'].tolist())
     n_u = model.n_u if model is not None else max(len(u_min), len(u_max), 1)
     limits_parameters(u_min, u_max, n_u)
     return u_min, u_max
@@ -256,39 +254,40 @@ def designer_settings(values):
         Naming the first invalid parameter and what was expected.
 
     """
-    p = check_values(DESIGNER_PARAMETERS, values)
-    learned = p['vertices'] == 'learned'
+    checked = check_values(DESIGNER_PARAMETERS, values)
+    learned = checked['vertices'] == 'learned'
     # Learned vertices use no model: the weights stay flat until the data fix the sizes.
-    model, warnings = (None, ()) if learned else _model(p)
+    model, warnings = (None, ()) if learned else _model(checked)
     if learned:
-        weights = {name: (p[name] if p[name].size else None) for name, _ in WEIGHTS}
+        weights = {name: (checked[name] if checked[name].size else None)
+                   for name, _ in WEIGHTS}
     else:
-        weights = _weights(p, model)
+        weights = _weights(checked, model)
     try:
-        config = DesignConfig(formulation=p['formulation'], gamma=p['gamma'],
-                              variant=p['variant'], relax=p['relax'],
-                              min_samples=p['min_samples'],
-                              max_divergence=p['max_divergence'], vertices=p['vertices'],
-                              **weights)
+        config = DesignConfig(formulation=checked['formulation'], gamma=checked['gamma'],
+                              variant=checked['variant'], relax=checked['relax'],
+                              min_samples=checked['min_samples'],
+                              max_divergence=checked['max_divergence'],
+                              vertices=checked['vertices'], **weights)
         if not learned:
             config.weights(model)
-    except ValueError as error:
-        message = str(error)
-        raise ParameterError.wrap(message.split(':')[0].strip(), error) from None
+    except NamedValueError as error:  # the settings' own checks name their parameter
+        raise ParameterError.of(error) from None
     accept = None
-    if p['accept'] == 'simulate':
-        accept = (p['accept_rollouts'], p['accept_horizon'])
+    if checked['accept'] == 'simulate':
+        accept = (checked['accept_rollouts'], checked['accept_horizon'])
         AcceptanceConfig(rollouts=accept[0], horizon=accept[1])
     if model is not None:
-        operating_point(p['x_eq'], p['u_eq'], model.n_x, model.n_u)
+        operating_point(checked['x_eq'], checked['u_eq'], model.n_x, model.n_u)
     return DesignerSettings(
-        offset=p['offset'], x_eq=p['x_eq'], u_eq=p['u_eq'],
-        model_name=p['model'], model=model, model_params=p['model_params'], config=config,
-        window=p['window'],
-        min_samples=p['min_samples'], output_dir=_output_dir(p['output_dir']),
-        persist_every=p['persist_every'], auto_redesign_period_s=p['auto_redesign_period_s'],
-        export_bag_on_persist=p['export_bag_on_persist'],
-        state_bound=p['state_bound'], input_bound=p['input_bound'], accept=accept,
-        publish_unproven=p['publish_unproven'], publish=p['publish'],
-        limits=_limits(p, model), resume=p['resume'],
-        state_effort=p['state_effort'], step_tolerance=p['step_tolerance'], warnings=warnings)
+        offset=checked['offset'], x_eq=checked['x_eq'], u_eq=checked['u_eq'],
+        model_name=checked['model'], model=model, model_params=checked['model_params'],
+        config=config, window=checked['window'], min_samples=checked['min_samples'],
+        output_dir=_output_dir(checked['output_dir']), persist_every=checked['persist_every'],
+        auto_redesign_period_s=checked['auto_redesign_period_s'],
+        export_bag_on_persist=checked['export_bag_on_persist'],
+        state_bound=checked['state_bound'], input_bound=checked['input_bound'], accept=accept,
+        publish_unproven=checked['publish_unproven'], publish=checked['publish'],
+        limits=_limits(checked, model), resume=checked['resume'],
+        state_effort=checked['state_effort'], step_tolerance=checked['step_tolerance'],
+        warnings=warnings)

@@ -19,7 +19,7 @@ rclpy.
 
 import importlib
 
-from dc_common.validation import as_matrix, check_psd
+from dc_common.validation import as_matrix, check_psd, NamedValueError
 import numpy as np
 import yaml
 
@@ -227,7 +227,8 @@ class LinearModel(PlantModel):
         self.A = as_matrix('A', A)
         self.n_x = self.A.shape[0]
         if self.A.shape != (self.n_x, self.n_x):
-            raise ValueError('A: expected a square matrix but found shape %s' % (self.A.shape,))
+            raise NamedValueError('A', 'expected a square matrix but found shape %s'
+                                  % (self.A.shape,))
         self.B = as_matrix('B', B, rows=self.n_x)
         self.n_u = self.B.shape[1]
         self.W = check_psd('W', 0.01 * np.eye(self.n_x) if W is None else W, self.n_x)

@@ -10,36 +10,42 @@ A relaxation is a module of this package (its name is the ``relax`` value) that 
   full hull, which had no gain, return the relaxed design, stating in its certificate
   scope what its gain is certified for.
 
-``design_from_data`` (:mod:`dc_designer.core.design`) tries the strict problem first and
-calls a relaxation only when it finds no gain, so a relaxation never changes a design that
-did not need one. Adding a relaxation is adding such a module; it is imported when a design
-asks for it. A relaxation may use everything of the design core below it (the scope
-certificate, the acceptance test, the redesign step).
+The design (:func:`dc_designer.core.full_design.design_from_data`) tries the strict problem
+first and calls a relaxation only when it finds no gain, so a relaxation never changes a
+design that did not need one. Adding a relaxation is adding such a module: every list of
+relaxations (the settings' check, the experiments' and the goldens' tables) reads
+:func:`relaxation_names`, and the module is imported when a design asks for it
+(:func:`dc_designer.core.full_design.load_relaxation`). A relaxation may use the design
+core below the full design (:mod:`dc_designer.core.design`, the scope certificate, the
+acceptance test) and another relaxation, never the full design or the redesign step that
+loads it back.
+
+This module only lists the package (it imports none of its modules), so the settings
+(:mod:`dc_designer.core.config`) check a name without loading a relaxation.
 """
 
-import importlib
 import pkgutil
+
+from dc_common.validation import NamedValueError
 
 NONE = 'none'
 
 
 def relaxation_names():
     """Return ``'none'`` and the names of the available relaxations."""
-    return (NONE,) + tuple(sorted(info.name for info in pkgutil.iter_modules(__path__)
-                                  if not info.name.startswith('_')))
+    return (NONE,) + available_relaxations()
+
+
+def available_relaxations():
+    """Return the names of the available relaxations (the modules of this package)."""
+    return tuple(sorted(info.name for info in pkgutil.iter_modules(__path__)
+                        if not info.name.startswith('_')))
 
 
 def check_relaxation(name):
-    """Return ``name`` if it is ``'none'`` or a relaxation, else raise ``ValueError``."""
+    """Return ``name`` if it is ``'none'`` or a relaxation, else raise a ``NamedValueError``."""
     names = relaxation_names()
     if name not in names:
-        raise ValueError('relax: expected one of %s but found %r'
-                         % (', '.join(repr(n) for n in names), name))
+        raise NamedValueError('relax', 'expected one of %s but found %r'
+                              % (', '.join(repr(n) for n in names), name))
     return name
-
-
-def load_relaxation(name):
-    """Return the module of relaxation ``name`` (imported on first use)."""
-    if check_relaxation(name) == NONE:
-        raise ValueError("relax: 'none' is the strict design, not a relaxation")
-    return importlib.import_module('%s.%s' % (__name__, name))

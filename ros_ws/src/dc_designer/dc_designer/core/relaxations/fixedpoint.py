@@ -10,7 +10,7 @@ gain is quadratically stabilising over those data. This mode runs the redesign l
 gain-scheduling case: ``f`` is known, its Jacobians are the candidate models):
 
 1. The strict design on the given data; if it has a gain, that gain is returned untouched.
-2. Round ``r`` is one redesign step (:func:`dc_designer.core.redesign.redesign_step`): the
+2. Round ``r`` is one redesign step, as the node's with the gain in force known exactly: the
    ``soft`` relaxation on the current data, with the slack penalty
    ``FIXEDPOINT_SOFT_PENALTY = 1e4`` (in units of ``tr Q + tr R``) instead of soft's 100,
    gives ``K_r``; the trust-region acceptance test, with the gain in force known exactly
@@ -55,12 +55,13 @@ model-based design, valid as far as the model is, and its statement is statistic
 from dataclasses import dataclass, replace
 from typing import Optional
 
-from dc_designer.core.acceptance import AcceptanceConfig, fit_gain_in_force, validate_gain
+from dc_designer.core.acceptance import (AcceptanceConfig, check_gain, fit_gain_in_force,
+                                         validate_gain)
 from dc_designer.core.certificate import lyapunov_margins
-from dc_designer.core.design import (hull_candidates, hull_selection_of_models,
-                                     judged_on_points, model_vertices)
+from dc_designer.core.design import (design_with_relaxation, hull_candidates,
+                                     hull_selection_of_models, judged_on_points, model_vertices)
 from dc_designer.core.moments import data_statistics, design_covariance, jeffreys_divergence
-from dc_designer.core.redesign import Acceptance, KnownGain, redesign_step
+from dc_designer.core.relaxations import soft
 from dc_designer.core.results import without_gain
 from dc_designer.core.scope import certify_gain_scope
 from dc_plant.model.simulation import simulate_closed_loop
@@ -76,6 +77,10 @@ FIXEDPOINT_STEPS = 500
 FIXEDPOINT_ACCEPT_ROLLOUTS = 64
 FIXEDPOINT_K_TOLERANCE = 1e-3
 FIXEDPOINT_BOUND = 100.0
+# Each round's trust-region test of the soft gain's step from the gain in force.
+FIXEDPOINT_ACCEPTANCE = AcceptanceConfig(rollouts=FIXEDPOINT_ACCEPT_ROLLOUTS,
+                                         horizon=FIXEDPOINT_STEPS, bound=FIXEDPOINT_BOUND,
+                                         starts=1)
 # The final gain's fresh validation: the acceptance test's defaults, from x0 = 0.
 FIXEDPOINT_VALIDATION = AcceptanceConfig(bound=FIXEDPOINT_BOUND, starts=1)
 _STREAM = 0xF1
@@ -185,25 +190,20 @@ def _closed_loop_data(model, K, config, index, stream):
 
 
 def _round(model, soft_config, data, K, config, index):
-    """Run round ``index``: the redesign step from ``K`` on ``data``, then new data."""
-    acceptance = Acceptance(
-        config=AcceptanceConfig(rollouts=FIXEDPOINT_ACCEPT_ROLLOUTS, horizon=FIXEDPOINT_STEPS,
-                                bound=FIXEDPOINT_BOUND, starts=1),
-        # From x0 = 0, where every data rollout starts: the test compares the gains on the
-        # closed loops they will produce, not from the open-loop grid's states.
-        rule='fewer_divergences', starts=np.zeros((1, model.n_x)))
-    step = redesign_step(data[0], data[1], model, soft_config, incumbent=KnownGain(K),
-                         acceptance=acceptance, seed=_seed(config, index, _ACCEPT_STREAM))
-    result = step.design
+    """Run round ``index``: the soft design on ``data``, its step from ``K`` tested, new data."""
+    result = design_with_relaxation(data[0], data[1], model, soft_config, soft)
     name = soft_config.formulation
     record = {'round': index, 'formulation': name, 'status': result.status,
               'n_samples': int(len(data[0])),
               'designed_K': None if result.K is None else np.asarray(result.K).tolist(),
               'accepted': False, 'alpha': None, 'K': np.asarray(K).tolist()}
-    if step.acceptance is None:
+    if not result.has_gain:
         return RoundOutcome(result, record, stopped='no soft %s gain in round %d (%s)'
                             % (name, index, result.status))
-    check = step.acceptance
+    # From x0 = 0, where every data rollout starts: the test compares the gains on the
+    # closed loops they will produce, not from the open-loop grid's states.
+    check = check_gain(model, K, result.K, np.zeros((1, model.n_x)), FIXEDPOINT_ACCEPTANCE,
+                       _seed(config, index, _ACCEPT_STREAM), rule='fewer_divergences')
     record['accept'] = check.to_json_dict()
     if check.K is None:
         return RoundOutcome(result, record, stopped='the %s step was refused in round %d'

@@ -17,6 +17,8 @@ imports cvxpy; ``'cvxpy'`` is the readable reference the tests hold the default 
 import importlib
 import pkgutil
 
+from dc_common.validation import NamedValueError
+
 DEFAULT_BACKEND = 'clarabel'
 _SUFFIX = '_backend'
 
@@ -28,11 +30,11 @@ def backend_names():
 
 
 def check_backend(name):
-    """Return ``name`` if it is a backend, else raise ``ValueError`` naming ``backend``."""
+    """Return ``name`` if it is a backend, else raise a ``NamedValueError`` naming ``backend``."""
     names = backend_names()
     if name not in names:
-        raise ValueError('backend: expected one of %s but found %r'
-                         % (', '.join(repr(n) for n in names), name))
+        raise NamedValueError('backend', 'expected one of %s but found %r'
+                              % (', '.join(repr(n) for n in names), name))
     return name
 
 
