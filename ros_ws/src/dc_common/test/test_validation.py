@@ -1,7 +1,9 @@
 """Tests of dc_common.validation: argument checks and the covariance factors."""
 
+from dc_common.parameters import limits_parameters, ParameterError
 from dc_common.validation import (as_matrix, as_vector, check_bound, check_psd,
-                                  DimensionError, psd_factor, psd_sqrt)
+                                  DimensionError, input_limits, NamedValueError, psd_factor,
+                                  psd_sqrt)
 import numpy as np
 import pytest
 
@@ -23,6 +25,32 @@ def test_validation_helpers():
     with pytest.raises(ValueError, match='S: expected a positive definite'):
         check_psd('S', np.diag([1.0, 0.0]), 2, strict=True)
     assert issubclass(DimensionError, ValueError)
+
+
+@pytest.mark.parametrize('call, parameter', [
+    (lambda: as_matrix('M', [[np.inf]]), 'M'),
+    (lambda: as_vector('v', [1, 2], 3), 'v'),
+    (lambda: check_psd('S', -np.eye(2), 2), 'S'),
+    (lambda: check_bound('bound', -1.0), 'bound'),
+    (lambda: input_limits([1.0], [2.0, 3.0], 1), 'u_max'),
+    (lambda: input_limits([np.nan], [], 1), 'u_min'),
+    (lambda: input_limits([2.0], [1.0], 1), 'u_max'),
+])
+def test_a_refusal_carries_the_name_of_what_it_refuses(call, parameter):
+    # The name is an attribute, so a caller maps it without reading the message.
+    with pytest.raises(NamedValueError) as raised:
+        call()
+    assert raised.value.parameter == parameter
+    assert str(raised.value) == '%s: %s' % (parameter, raised.value.expectation)
+
+
+def test_the_limits_parameters_name_the_side_they_refuse():
+    # u_min's message mentions u_max and the other way round: the name is not in the text.
+    for u_min, u_max, name in (([2.0, 2.0], [1.0], 'u_max'), ([1.0, np.nan], [], 'u_min'),
+                               ([], [1.0, 2.0, 3.0], 'u_max')):
+        with pytest.raises(ParameterError) as raised:
+            limits_parameters(u_min, u_max, 2)
+        assert raised.value.name == raised.value.parameter == name, raised.value
 
 
 def test_check_bound_refuses_what_is_not_a_positive_finite_number():

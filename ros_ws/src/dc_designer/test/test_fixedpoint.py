@@ -7,6 +7,7 @@ from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 import pytest
+from scipy.stats import beta
 
 
 @pytest.fixture(scope='module')
@@ -51,9 +52,12 @@ def test_infeasible_data_give_a_validated_gain_never_certified(paper_design):
                                x0=np.zeros(2), trials=300, bound=100.0)
     # An independent draw agrees with it to within what 300 rollouts can tell apart.
     assert abs(int(np.sum(~run.stable)) - validation['diverged']) <= 10
-    if validation['diverged'] == 0:
-        assert result.basis == 'validation'
-        assert validation['divergence_upper'] == pytest.approx(1 - 0.05 ** (1 / 300))
+    # The bound is the one-sided 95 % Clopper-Pearson bound of what diverged, and the gain
+    # carries the validation as its basis exactly when that bound is within max_divergence.
+    diverged = validation['diverged']
+    upper = 1.0 if diverged == 300 else float(beta.ppf(0.95, diverged + 1, 300 - diverged))
+    assert validation['divergence_upper'] == pytest.approx(upper)
+    assert result.basis == ('validation' if upper <= config.max_divergence else 'none')
     # No coverage is shown unless it reaches half of the closed-loop samples.
     scope = payload['lyapunov_scope']
     assert scope is None or (scope['data'] == 'closed_loop_model_samples'

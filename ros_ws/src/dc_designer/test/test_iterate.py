@@ -258,8 +258,13 @@ def test_learned_vertices_redesign_from_the_loops_transitions(monkeypatch):
         assert record['status'] == 'optimal', record['reason']
         # Every recorded step but the newest block's last has its successor.
         assert record['learned_model']['n_transitions'] == 300 * (index + 1)
-        assert record['accept']['validation'] is None or \
-            record['accept']['validation']['model'].startswith('learned model')
+        # An accepted step is validated, on the learned model; a refused one is not.
+        accept = record['accept']
+        assert (accept['validation'] is not None) == accept['accepted'], accept
+    validations = [record['accept']['validation'] for record in outcome.designs
+                   if record['accept']['accepted']]
+    assert validations, [record['accept'] for record in outcome.designs]
+    assert all(validation['model'].startswith('learned model') for validation in validations)
     # The same loop on the Jacobians reaches the plant's (a crash is a refusal in iterate).
     record = run_seed(IterateSettings(seeds=1, redesigns=1, steps=300, relax='soft'),
                       0).designs[0]

@@ -2,6 +2,7 @@
 
 import json
 
+import clarabel
 from dc_designer.experiments import protocol as experiment
 from dc_designer.experiments.protocol import CONTROLLERS, DEPARTURES
 from dc_designer.experiments.reproduce import DEPARTURE_FLAGS, main
@@ -147,9 +148,12 @@ def test_first_hull_dc_designs_each_trial_with_its_own_moments():
 
 def test_the_published_solver_path_is_clarabels_defaults_and_switchable():
     options = experiment.published_solver_options(experiment.PUBLISHED_PATH)
-    assert options == {'tol_gap_abs': 1e-8, 'tol_gap_rel': 1e-8, 'tol_feas': 1e-8,
-                       'max_iter': 200, 'equilibrate_enable': True, 'presolve_enable': True,
-                       'chordal_decomposition_enable': True}
+    # Clarabel's own defaults, read from the installed solver (the authors ran them).
+    defaults = clarabel.DefaultSettings()
+    assert options == {name: getattr(defaults, name) for name in options}
+    assert set(options) >= {'tol_gap_abs', 'tol_gap_rel', 'tol_feas', 'max_iter',
+                            'equilibrate_enable', 'presolve_enable',
+                            'chordal_decomposition_enable'}
     off = experiment.published_solver_options({'lmi': '3x3', 'chordal': False, 'tol': 1e-9})
     assert off['chordal_decomposition_enable'] is False and off['tol_feas'] == 1e-9
     with pytest.raises(ValueError, match='path: expected lmi in'):

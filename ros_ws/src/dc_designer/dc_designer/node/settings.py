@@ -28,6 +28,8 @@ from dc_plant.model.models import make_model, parse_model_params
 from dc_plant.model.selection import model_parameters, user_model
 import numpy as np
 
+# The linear model's matrices A and B (as LinearModel names them) are these parameters.
+LINEAR_PARAMETERS = {'A': 'linear.A', 'B': 'linear.B'}
 STATE_EFFORT_MODES = ('applied', 'ignore')
 PUBLISH_MODES = ('auto', 'approve')
 
@@ -196,8 +198,7 @@ def _model(checked):
     try:
         return make_model('linear', A=A, B=B), ()
     except NamedValueError as error:
-        # The linear model's arguments A and B are the parameters linear.A and linear.B.
-        raise ParameterError.of(error, 'linear.' + error.parameter) from None
+        raise ParameterError.of(error, LINEAR_PARAMETERS.get(error.parameter)) from None
 
 
 def _weights(checked, model):

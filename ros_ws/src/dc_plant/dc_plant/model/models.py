@@ -419,13 +419,13 @@ def make_model(name, **params):
     if A.ndim == 1:
         n_x = int(round(np.sqrt(A.size)))
         if n_x * n_x != A.size or n_x == 0:
-            raise ValueError('linear.A: expected n_x*n_x values (row-major) but found %d'
-                             % A.size)
+            raise NamedValueError('linear.A', 'expected n_x*n_x values (row-major) but found '
+                                  '%d' % A.size)
         A = A.reshape(n_x, n_x)
     B = np.asarray(params.pop('B'), dtype=float)
     if B.ndim == 1:
         if B.size == 0 or B.size % A.shape[0]:
-            raise ValueError('linear.B: expected n_x*n_u values (row-major, n_x=%d) but '
-                             'found %d' % (A.shape[0], B.size))
+            raise NamedValueError('linear.B', 'expected n_x*n_u values (row-major, n_x=%d) '
+                                  'but found %d' % (A.shape[0], B.size))
         B = B.reshape(A.shape[0], -1)
     return LinearModel(A, B, **params)
