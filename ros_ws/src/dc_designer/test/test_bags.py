@@ -11,6 +11,7 @@ from dc_designer.recording import bags
 from dc_designer.recording.bags import (BagError, dataset_from_bag, export_messages,
                                         GAINS_KEY, read_bag, write_bag)
 from dc_designer.recording.datafiles import save_dataset
+from dc_designer.recording.provenance import Provenance
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
@@ -119,12 +120,14 @@ def test_the_export_reads_back_message_for_message_with_the_mcap_reader(exported
 
 def test_an_affine_policy_reads_back_from_the_export_with_its_u_bar(tmp_path):
     X, U, X_next, stamps = recorded_dataset(steps=300)
-    gains = [{'published': 1, 'K': [[-0.25, -0.75]], 'u_bar': [0.125], 'basis': 'validation',
-              'stamp': int(stamps[100])},
-             {'published': 2, 'K': [[-0.5, -1.25]], 'u_bar': None, 'basis': 'certificate',
-              'stamp': int(stamps[200])}]
+    # The gains as the designer records them (its provenance) and exports them.
+    record = Provenance(identity={})
+    record.start_run('now', {})
+    record.note_gain([[-0.25, -0.75]], 'validation', 100, stamp=int(stamps[100]),
+                     u_bar=np.array([0.125]))
+    record.note_gain([[-0.5, -1.25]], 'certificate', 200, stamp=int(stamps[200]))
     path = str(tmp_path / 'affine')
-    assert write_bag(path, X, U, X_next, stamps, STEP, gains)['gains'] == 2
+    assert write_bag(path, X, U, X_next, stamps, STEP, record.gains)['gains'] == 2
     read = []
     with open(mcap_file(path), 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
@@ -139,6 +142,9 @@ def test_an_affine_policy_reads_back_from_the_export_with_its_u_bar(tmp_path):
     np.testing.assert_array_equal(u_bar, [0.125])
     assert linear_dims == [('rows', 1, 2), ('cols', 2, 2)] and no_offset is None
     np.testing.assert_array_equal(K_linear, [[-0.5, -1.25]])
+    with open(os.path.join(path, 'metadata.yaml')) as handle:
+        custom = yaml.safe_load(handle)['rosbag2_bagfile_information']['custom_data']
+    assert [gain['u_bar'] for gain in json.loads(custom[GAINS_KEY])] == [[0.125], None]
 
 
 def test_the_export_writes_the_gain_message_the_designer_publishes(tmp_path):

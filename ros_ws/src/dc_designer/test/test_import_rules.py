@@ -253,6 +253,11 @@ PLANTED = {
     'core': ('dc_designer/dc_designer/core/design.py',
              'from dc_designer.recording.bags import write_bag',
              'the design core imports only itself'),
+    'contract': ('dc_common/dc_common/contract.py', 'from rclpy.qos import QoSProfile',
+                 'a pure module (no rclpy or message types) imports rclpy'),
+    'gain wire format': ('dc_common/dc_common/gain_wire.py',
+                         'from std_msgs.msg import Float64MultiArray',
+                         'a pure module (no rclpy or message types) imports std_msgs'),
 }
 
 
