@@ -656,6 +656,35 @@ def test_export_bag_writes_the_kept_pairs_and_the_published_gain(make_designer, 
     assert len(persisted['X']) >= 300
 
 
+def test_an_affine_policy_is_recorded_and_exported_with_its_u_bar(make_designer, driver):
+    from dc_common.gain_wire import policy_from_fields
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    # The paper's grid: fixedpoint's validated gain, and stage two keeps an offset on it.
+    designer = make_designer(model='paper_example', formulation='dc', relax='fixedpoint',
+                             offset='two_stage', persist_every=0)
+    X, U = paper_protocol_data()
+    driver.feed(designer, X, U)
+    response, body = driver.call_redesign()
+    assert response.success and body['published'], body
+    assert body['offset']['status'] == 'applied', body['offset']
+    u_bar = body['offset']['u_bar']
+    # The provenance records the policy published: K with its u_bar.
+    assert designer.provenance.gains[-1]['u_bar'] == u_bar and np.any(u_bar)
+    assert designer.provenance.gains[-1]['K'] == body['K']
+    summary = designer.export_bag()
+    with open(os.path.join(summary['path'], os.path.basename(summary['path']) + '.mcap'),
+              'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        gains = [decoded for _, channel, _, decoded in reader.iter_decoded_messages()
+                 if channel.topic == GAIN_TOPIC]
+    assert len(gains) == 1
+    dims = [(dim.label, dim.size, dim.stride) for dim in gains[0].layout.dim]
+    K, offset = policy_from_fields(list(gains[0].data), dims, gains[0].layout.data_offset, 2, 1)
+    np.testing.assert_array_equal(K, body['K'])
+    np.testing.assert_array_equal(offset, u_bar)
+
+
 def _call(driver, name, timeout_s=30.0):
     client = driver.create_client(Trigger, name)
     assert client.wait_for_service(timeout_sec=10.0), 'no service %s' % name
