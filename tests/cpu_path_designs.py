@@ -23,7 +23,7 @@ import os
 import sys
 
 from dc_designer.core.config import DesignConfig
-from dc_designer.core.design import design_from_data
+from dc_designer.core.full_design import design_from_data
 from dc_plant.model.models import make_model
 import numpy as np
 import scipy

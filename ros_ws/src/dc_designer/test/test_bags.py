@@ -3,17 +3,23 @@
 import json
 import os
 
+from dc_common.contract import GAIN_TOPIC
+from dc_common.gain_message import gain_message
+from dc_common.gain_wire import policy_from_fields
 from dc_designer.experiments import design_cli
 from dc_designer.recording import bags
 from dc_designer.recording.bags import (BagError, dataset_from_bag, export_messages,
                                         GAINS_KEY, read_bag, write_bag)
 from dc_designer.recording.datafiles import save_dataset
+from dc_designer.recording.provenance import Provenance
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 import pytest
+from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_typestore, Stores
+from std_msgs.msg import Float64MultiArray
 from test_pairing import simulated_streams, STEP, streamed
 import yaml
 
@@ -112,6 +118,51 @@ def test_the_export_reads_back_message_for_message_with_the_mcap_reader(exported
                 assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == log_time
 
 
+def test_an_affine_policy_reads_back_from_the_export_with_its_u_bar(tmp_path):
+    X, U, X_next, stamps = recorded_dataset(steps=300)
+    # The gains as the designer records them (its provenance) and exports them.
+    record = Provenance(identity={})
+    record.start_run('now', {})
+    record.note_gain([[-0.25, -0.75]], 'validation', 100, stamp=int(stamps[100]),
+                     u_bar=np.array([0.125]))
+    record.note_gain([[-0.5, -1.25]], 'certificate', 200, stamp=int(stamps[200]))
+    path = str(tmp_path / 'affine')
+    assert write_bag(path, X, U, X_next, stamps, STEP, record.gains)['gains'] == 2
+    read = []
+    with open(mcap_file(path), 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            if channel.topic == GAIN_TOPIC:
+                dims = [(d.label, d.size, d.stride) for d in decoded.layout.dim]
+                read.append((dims, policy_from_fields(list(decoded.data), dims,
+                                                      decoded.layout.data_offset, 2, 1)))
+    (affine_dims, (K, u_bar)), (linear_dims, (K_linear, no_offset)) = read
+    assert affine_dims == [('rows', 1, 3), ('cols_offset', 3, 3)]
+    np.testing.assert_array_equal(K, [[-0.25, -0.75]])
+    np.testing.assert_array_equal(u_bar, [0.125])
+    assert linear_dims == [('rows', 1, 2), ('cols', 2, 2)] and no_offset is None
+    np.testing.assert_array_equal(K_linear, [[-0.5, -1.25]])
+    with open(os.path.join(path, 'metadata.yaml')) as handle:
+        custom = yaml.safe_load(handle)['rosbag2_bagfile_information']['custom_data']
+    assert [gain['u_bar'] for gain in json.loads(custom[GAINS_KEY])] == [[0.125], None]
+
+
+def test_the_export_writes_the_gain_message_the_designer_publishes(tmp_path):
+    # One encoder: rclpy reads from the bag the message the designer's publisher sends (the
+    # serialised bytes themselves differ in CDR's unspecified padding).
+    X, U, X_next, stamps = recorded_dataset(steps=200)
+    policies = [([[-0.25, -0.75]], [0.125]), ([[1.0 / 3.0, -2.0]], None)]
+    gains = [{'K': K, 'u_bar': u_bar, 'stamp': int(stamps[50 * (i + 1)])}
+             for i, (K, u_bar) in enumerate(policies)]
+    path = str(tmp_path / 'bytes')
+    write_bag(path, X, U, X_next, stamps, STEP, gains)
+    with Reader(path) as reader:
+        written = [raw for connection, _, raw in reader.messages()
+                   if connection.topic == GAIN_TOPIC]
+    assert [deserialize_message(raw, Float64MultiArray) for raw in written] == \
+        [gain_message(K, u_bar) for K, u_bar in policies]
+
+
 def test_the_export_pairs_back_into_the_data_set_it_came_from(exported):
     path, summary, (X, U, X_next, stamps), _ = exported
     assert np.isnan(X_next[:, 0]).sum() > 10  # resets, lost states, withdrawn pairs
@@ -174,10 +225,10 @@ def test_design_from_a_bag_is_the_design_from_the_same_data_file(tmp_path, capsy
 
 def test_truncated_corrupt_and_foreign_bags_are_refused_clearly(exported, tmp_path, capsys):
     path = exported[0]
-    whole = open(mcap_file(path), 'rb').read()
+    content = open(mcap_file(path), 'rb').read()
     truncated = tmp_path / 'truncated.mcap'
-    truncated.write_bytes(whole[:len(whole) // 2])
-    corrupt = bytearray(whole)
+    truncated.write_bytes(content[:len(content) // 2])
+    corrupt = bytearray(content)
     for i in range(2000, len(corrupt) - 2000, 499):
         corrupt[i] ^= 0xA5
     broken = tmp_path / 'corrupt.mcap'

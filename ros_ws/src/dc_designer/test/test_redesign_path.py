@@ -10,7 +10,7 @@ the same reply, stage two's ``u_bar`` included; the loop then applies exactly th
 from dataclasses import replace
 
 from dc_designer.core.config import DesignConfig
-from dc_designer.core.design import design_from_data
+from dc_designer.core.full_design import design_from_data
 from dc_designer.core.redesign import redesign_step, run_redesign
 from dc_designer.experiments.iterate import (DIVERGENCE_BOUND, IterateSettings, loop_redesign,
                                              redesign_seed, run_seed, seed_rng)

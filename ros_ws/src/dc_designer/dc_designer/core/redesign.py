@@ -32,7 +32,8 @@ from typing import Optional
 
 from dc_designer.core.acceptance import AcceptanceConfig, check_gain, fit_gain_in_force
 from dc_designer.core.affine import check_offset_mode, offset_for_design, OffsetDesign
-from dc_designer.core.design import design_from_data, learned_model_of_data
+from dc_designer.core.design import learned_model_of_data
+from dc_designer.core.full_design import design_from_data
 from dc_designer.core.identification import LearnedModel
 import numpy as np
 

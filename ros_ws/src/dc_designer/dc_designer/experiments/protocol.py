@@ -71,6 +71,7 @@ from dc_designer.core.design import (DesignConfig, hull_of_models, learned_model
 from dc_designer.core.identification import certainty_equivalence_gain
 from dc_designer.core.moments import data_statistics
 from dc_designer.core.redesign import run_redesign
+from dc_designer.core.relaxations import available_relaxations
 from dc_designer.core.results import NUMERICAL_ERROR
 from dc_designer.core.sdp import load_backend, solve_spec
 from dc_designer.core.sdp.spec import SdpSpec
@@ -79,7 +80,8 @@ from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 
-MODES = ('strict', 'published', 'soft', 'scenario', 'trim', 'fixedpoint')
+# The strict design, the authors' statement, then one mode per relaxation (the registry's).
+MODES = ('strict', 'published') + available_relaxations()
 CONTROLLERS = ('lqr', 'robust', 'dc')
 DEPARTURES = ('w_zero', 'z1_published', 'first_hull_dc', 'normalise_n', 'read_iterate',
               'nan_stable')

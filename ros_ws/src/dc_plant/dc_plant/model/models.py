@@ -19,7 +19,7 @@ rclpy.
 
 import importlib
 
-from dc_common.validation import as_matrix, check_psd
+from dc_common.validation import as_matrix, check_psd, NamedValueError
 import numpy as np
 import yaml
 
@@ -227,7 +227,8 @@ class LinearModel(PlantModel):
         self.A = as_matrix('A', A)
         self.n_x = self.A.shape[0]
         if self.A.shape != (self.n_x, self.n_x):
-            raise ValueError('A: expected a square matrix but found shape %s' % (self.A.shape,))
+            raise NamedValueError('A', 'expected a square matrix but found shape %s'
+                                  % (self.A.shape,))
         self.B = as_matrix('B', B, rows=self.n_x)
         self.n_u = self.B.shape[1]
         self.W = check_psd('W', 0.01 * np.eye(self.n_x) if W is None else W, self.n_x)
@@ -418,13 +419,13 @@ def make_model(name, **params):
     if A.ndim == 1:
         n_x = int(round(np.sqrt(A.size)))
         if n_x * n_x != A.size or n_x == 0:
-            raise ValueError('linear.A: expected n_x*n_x values (row-major) but found %d'
-                             % A.size)
+            raise NamedValueError('linear.A', 'expected n_x*n_x values (row-major) but found '
+                                  '%d' % A.size)
         A = A.reshape(n_x, n_x)
     B = np.asarray(params.pop('B'), dtype=float)
     if B.ndim == 1:
         if B.size == 0 or B.size % A.shape[0]:
-            raise ValueError('linear.B: expected n_x*n_u values (row-major, n_x=%d) but '
-                             'found %d' % (A.shape[0], B.size))
+            raise NamedValueError('linear.B', 'expected n_x*n_u values (row-major, n_x=%d) '
+                                  'but found %d' % (A.shape[0], B.size))
         B = B.reshape(A.shape[0], -1)
     return LinearModel(A, B, **params)
