@@ -84,3 +84,17 @@ def test_campi_garatti_bound_matches_its_definition():
     assert campi_garatti_epsilon(10, 10, d, beta) == 1.0
     assert decision_variable_count('robust', 2, 1) == 3 + 2 + 1
     assert decision_variable_count('dc', 2, 1) == 6 + 6 + 1 + 3
+
+
+@pytest.mark.parametrize('formulation, justified', [('robust', True), ('dc', False)])
+def test_the_scenario_bound_says_whether_the_theorem_justifies_it(formulation, justified):
+    # The theorem needs an objective fixed before sampling: the DC regulariser's moments
+    # come from the sample itself.
+    model = make_model('paper_example')
+    X, U = paper_protocol_data()
+    result = design_from_data(X, U, model, DesignConfig(formulation=formulation,
+                                                        relax='scenario'))
+    bound = result.to_json_dict()['details']['violation_bound']
+    assert bound['justified'] is justified
+    assert ('not justified' in bound['justification']) is not justified
+    assert 0.0 < bound['epsilon'] <= 1.0 and bound['N'] == len(X)

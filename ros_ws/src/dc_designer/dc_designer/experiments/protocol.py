@@ -56,9 +56,10 @@ Their margins ``Sigma >= 1e-5 I`` (LQR, robust) and ``1e-6 I`` (DC) come with
 switchable for the sensitivity table): the vertex LMI as the 2x2 block their code and the
 paper write (``assembly='reduced'``; ``'3x3'`` is the literal block with the ``B V^1/2``
 row), the cost unscaled and one solve (``scale_cost=False``), and Clarabel's default
-settings (:func:`published_solver_options`: tolerances ``1e-8``, 200 iterations,
-equilibration, presolve and chordal decomposition on; the same defaults in Clarabel.jl and
-the Python package); the project tightens the tolerances to ``1e-9`` elsewhere.
+settings (:func:`published_solver_options`: the gap, feasibility and infeasibility
+tolerances ``1e-8``, 200 iterations, equilibration, presolve and chordal decomposition on;
+the same defaults in Clarabel.jl and the Python package); the project tightens the gap and
+feasibility tolerances to ``1e-9`` elsewhere.
 """
 
 from dataclasses import dataclass, field
@@ -257,7 +258,9 @@ def sample_grid(model, seed, trial):
 def published_solver_options(path):
     """Return Clarabel's default settings, as the authors ran them, with ``path``'s changes."""
     tol = float(path['tol'])
-    return {'tol_gap_abs': tol, 'tol_gap_rel': tol, 'tol_feas': tol, 'max_iter': 200,
+    # Every published solve ends PrimalInfeasible: the infeasibility tolerances stop it.
+    return {'tol_gap_abs': tol, 'tol_gap_rel': tol, 'tol_feas': tol, 'tol_infeas_abs': tol,
+            'tol_infeas_rel': tol, 'max_iter': 200,
             'equilibrate_enable': True, 'presolve_enable': True,
             'chordal_decomposition_enable': bool(path['chordal'])}
 

@@ -5,8 +5,7 @@ The recorded points are the scenarios. Starting from the ``trim`` core, grow the
 points greedily (rank the others by their Lyapunov margin under the current solution, add
 the longest feasible prefix by bisection, repeat) until no point can be added; the rest are
 discarded. The DC regulariser uses the moments of *all* the data, fixed before any point is
-discarded, so the objective does not depend on which points are kept (the theorem below
-assumes one objective for every sample).
+discarded, so the objective does not depend on which points are kept.
 
 With ``k`` discarded points that the final gain violates, ``d`` decision variables and
 confidence ``1 - beta``, the probability that a new point drawn from the same distribution
@@ -19,8 +18,14 @@ discarded points the final gain violates), so the bound is a union over every ``
 ``0..N``: each at ``beta_k = beta / (N + 1)``, so that the one reported holds with
 confidence ``1 - beta`` whatever ``k`` turned out to be. Discarded points that the final
 gain happens to satisfy do not count in ``k``. The bound presumes independent samples;
-closed-loop data are not, so it is reported as a bound under that assumption, and the gain
-is not certified (:func:`dc_designer.core.design.judged_on_points`).
+closed-loop data are not, so it is reported as a bound under that assumption.
+
+The theorem also assumes an objective fixed before sampling. The robust objective is; the DC
+one is not (its regulariser uses the moments of the ``N`` sampled points themselves), so for
+``formulation: dc`` the bound is computed the same way but reported as not justified
+(``violation_bound.justified`` false, with the reason). Either way the gain is judged at
+every point's model (:func:`dc_designer.core.design.judged_on_points`): certified only if it
+passes the certificate at all of them.
 """
 
 from dataclasses import dataclass, replace
@@ -42,6 +47,13 @@ SCENARIO_BETA = 1e-6
 SCENARIO_MAX_ROUNDS = 20
 THEOREM = ('Campi and Garatti 2011, JOTA 148(2), Thm 2.1, union over k = 0..N '
            '(beta / (N + 1) each)')
+# Whether the theorem's fixed objective holds, by formulation, and why.
+JUSTIFICATION = {
+    'robust': (True, 'the objective is fixed before sampling'),
+    'dc': (False, "not justified: the DC regulariser uses the moments of the N sampled points "
+                  "themselves, so the objective is not fixed before sampling as the theorem "
+                  "requires"),
+}
 
 
 def decision_variable_count(formulation, n_x, n_u):
@@ -95,6 +107,9 @@ class ScenarioDetails:
         The bound and its confidence parameter.
     n_decision, n_points : int
         ``d`` and ``N`` of the bound.
+    formulation : str
+        ``'robust'`` or ``'dc'``: whether the theorem's fixed objective holds
+        (:data:`JUSTIFICATION`).
     discarded_point_indices : tuple of int
         The discarded points.
     core : TrimDetails or None
@@ -109,16 +124,19 @@ class ScenarioDetails:
     n_decision: int
     n_points: int
     discarded_point_indices: tuple
+    formulation: str
     core: Optional[TrimDetails] = None
 
     def to_json_dict(self):
         """Return the fields as ``details`` keys (the bound as ``violation_bound``)."""
         out = {} if self.core is None else self.core.to_json_dict()
+        justified, justification = JUSTIFICATION[self.formulation]
         out.update({
             'rounds': self.rounds, 'discarded_violated': self.discarded_violated,
             'violation_bound': {'epsilon': self.epsilon, 'beta': self.beta,
                                 'k': self.discarded_violated, 'd': self.n_decision,
-                                'N': self.n_points, 'theorem': THEOREM},
+                                'N': self.n_points, 'theorem': THEOREM,
+                                'justified': justified, 'justification': justification},
             'discarded_point_indices': list(self.discarded_point_indices)})
         return out
 
@@ -177,6 +195,7 @@ def design(problem, strict):
     details = ScenarioDetails(rounds=rounds, discarded_violated=violated, epsilon=epsilon,
                               beta=SCENARIO_BETA, n_decision=n_decision, n_points=n_points,
                               discarded_point_indices=tuple(int(i) for i in discarded),
+                              formulation=problem.config.formulation,
                               core=None if grew else core_details)
     result = judged_on_points(result, result.K, result.Sigma, problem.A_all, problem.B_all,
                               problem.weights, problem.config,

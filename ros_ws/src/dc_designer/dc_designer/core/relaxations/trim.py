@@ -4,10 +4,12 @@ The ``trim`` relaxation: keep the data's core, the shallowest points that admit 
 Trimming by data depth: keep the ``m`` points of smallest Mahalanobis depth
 ``z' Gamma_data^-1 z`` (``z = [x; u]``) and find by bisection the largest ``m`` for which the
 strict problem on their hull is feasible (nested sets: feasibility is monotone). The gain and
-its ``Sigma`` pass the certificate at the kept points; judged at every recorded point
-(:func:`dc_designer.core.design.judged_on_points`) the gain is not certified (it was designed
-on part of the data) and carries its Lyapunov coverage. The DC regulariser uses the moments
-of all the data, so the design conforms to the distribution the current gain produced.
+its ``Sigma`` pass the certificate at the kept points. The gain is then judged at every
+recorded point's model (:func:`dc_designer.core.design.judged_on_points`): certified if
+``(K, Sigma)`` passes there too, otherwise uncertified with its Lyapunov coverage (designed
+on part of the data, it usually fails at some of the rest). The DC regulariser uses the
+moments of all the data, so the design conforms to the distribution the current gain
+produced.
 """
 
 from dataclasses import dataclass, replace
