@@ -239,8 +239,8 @@ def figure_errors(path):
             continue
         parts = spec.split()
         if len(parts) < 3:
-            errors.append('%s:%d: expected fig FILES EXPRESSION FORMAT: %r' % (where, line,
-                                                                                spec))
+            errors.append('%s:%d: expected fig FILES EXPRESSION FORMAT: %r'
+                          % (where, line, spec))
             continue
         files, expression, form = parts[0], ' '.join(parts[1:-1]), parts[-1]
         files = previous if files == '^' else files

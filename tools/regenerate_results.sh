@@ -46,9 +46,14 @@ reproduction() {
 }
 
 sensitivity() {  # the published robust figure against the solver's path, 400 trials a cell
+    # --published-tol: the gap, feasibility and infeasibility tolerances together; 1e-6 (a
+    # looser stop) with chordal decomposition on only
+    local tols
     for lmi in 2x2 3x3; do
         for chordal in on off; do
-            for tol in 1e-8 1e-9; do
+            tols="1e-8 1e-9"
+            if [ "$chordal" = on ]; then tols="$tols 1e-6"; fi
+            for tol in $tols; do
                 say "published mode, 400 trials, $lmi LMI, chordal $chordal, tol $tol"
                 "$BIN/reproduce" --mode published --trials 400 --seed 0 --workers 2 \
                     --no-progress --published-lmi "$lmi" --published-chordal "$chordal" \

@@ -148,7 +148,8 @@ def test_first_hull_dc_designs_each_trial_with_its_own_moments():
 def test_the_published_solver_path_is_clarabels_defaults_and_switchable():
     options = experiment.published_solver_options(experiment.PUBLISHED_PATH)
     assert options == {'tol_gap_abs': 1e-8, 'tol_gap_rel': 1e-8, 'tol_feas': 1e-8,
-                       'tol_infeas_abs': 1e-8, 'tol_infeas_rel': 1e-8, 'max_iter': 200, 'equilibrate_enable': True, 'presolve_enable': True,
+                       'tol_infeas_abs': 1e-8, 'tol_infeas_rel': 1e-8, 'max_iter': 200,
+                       'equilibrate_enable': True, 'presolve_enable': True,
                        'chordal_decomposition_enable': True}
     off = experiment.published_solver_options({'lmi': '3x3', 'chordal': False, 'tol': 1e-9})
     assert off['chordal_decomposition_enable'] is False and off['tol_feas'] == 1e-9

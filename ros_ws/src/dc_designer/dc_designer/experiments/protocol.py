@@ -52,10 +52,12 @@ noise.
     become NaN before any finite state reaches 100 counts as stable.
 
 Their margins ``Sigma >= 1e-5 I`` (LQR, robust) and ``1e-6 I`` (DC) come with
-``variant='published'``. The solver's path is theirs too (:data:`PUBLISHED_PATH`, each part
-switchable for the sensitivity table): the vertex LMI as the 2x2 block their code and the
-paper write (``assembly='reduced'``; ``'3x3'`` is the literal block with the ``B V^1/2``
-row), the cost unscaled and one solve (``scale_cost=False``), and Clarabel's default
+``variant='published'``. So are their problem statement and solver defaults
+(:data:`PUBLISHED_PATH`, each part switchable for the sensitivity table), though not their
+modelling layer (JuMP and Clarabel.jl, docs/numerics.md §11): the vertex LMI as the 2x2
+block their code and the paper write (``assembly='reduced'``; ``'3x3'`` is the literal
+block with the ``B V^1/2`` row), the cost unscaled and one solve (``scale_cost=False``),
+and Clarabel's default
 settings (:func:`published_solver_options`: the gap, feasibility and infeasibility
 tolerances ``1e-8``, 200 iterations, equilibration, presolve and chordal decomposition on;
 the same defaults in Clarabel.jl and the Python package); the project tightens the gap and
@@ -91,8 +93,9 @@ GRID_POINTS = 500
 GRID_VARIANCE = 0.5
 STEPS = 500
 BOUND = 100.0
-# The authors' solver path: the 2x2 vertex LMI, Clarabel's defaults (chordal decomposition
-# on, tolerances 1e-8); 'lmi' '3x3' is the literal block (docs/numerics.md §11).
+# The authors' problem statement and solver defaults: the 2x2 vertex LMI, Clarabel's defaults
+# (chordal decomposition on, tolerances 1e-8); 'lmi' '3x3' is the literal block. Not their
+# solver path: they solve through JuMP and Clarabel.jl (docs/numerics.md §11 lists what differs).
 PUBLISHED_PATH = {'lmi': '2x2', 'chordal': True, 'tol': 1e-8}
 LMI_ASSEMBLIES = {'2x2': 'reduced', '3x3': 'literal'}
 VERTICES = ('jacobians', 'learned')

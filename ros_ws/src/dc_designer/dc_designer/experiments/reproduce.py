@@ -105,7 +105,7 @@ def build_parser():
                        help="Clarabel's chordal decomposition (theirs: on, the default)")
     group.add_argument('--published-tol', type=float, default=path['tol'],
                        help="Clarabel's tol_gap_abs, tol_gap_rel, tol_feas, tol_infeas_abs, "
-                       "tol_infeas_rel (theirs: 1e-8)")
+                       'tol_infeas_rel (theirs: 1e-8)')
     return parser
 
 

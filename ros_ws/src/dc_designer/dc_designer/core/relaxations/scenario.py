@@ -50,9 +50,9 @@ THEOREM = ('Campi and Garatti 2011, JOTA 148(2), Thm 2.1, union over k = 0..N '
 # Whether the theorem's fixed objective holds, by formulation, and why.
 JUSTIFICATION = {
     'robust': (True, 'the objective is fixed before sampling'),
-    'dc': (False, "not justified: the DC regulariser uses the moments of the N sampled points "
-                  "themselves, so the objective is not fixed before sampling as the theorem "
-                  "requires"),
+    'dc': (False, 'not justified: the DC regulariser uses the moments of the N sampled points '
+                  'themselves, so the objective is not fixed before sampling as the theorem '
+                  'requires'),
 }
 
 

@@ -96,7 +96,7 @@ class SdpSpec:
     scale_cost : bool
         The reduced assembly scales the cost to unit max-norm and, when it stalls, solves
         the literal one (the project's path). ``False``: neither, the cost as stated and one
-        solve: the authors' path, for the published mode, whose gains are read from the
+        solve: the authors' statement, for the published mode, whose gains are read from the
         iterates of infeasible solves, which depend on the solver's path.
 
     """
