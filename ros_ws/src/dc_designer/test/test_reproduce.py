@@ -151,11 +151,13 @@ def test_the_published_solver_path_is_clarabels_defaults_and_switchable():
     # Clarabel's own defaults, read from the installed solver (the authors ran them).
     defaults = clarabel.DefaultSettings()
     assert options == {name: getattr(defaults, name) for name in options}
-    assert set(options) >= {'tol_gap_abs', 'tol_gap_rel', 'tol_feas', 'max_iter',
+    assert set(options) >= {'tol_gap_abs', 'tol_gap_rel', 'tol_feas', 'tol_infeas_abs',
+                            'tol_infeas_rel', 'max_iter',
                             'equilibrate_enable', 'presolve_enable',
                             'chordal_decomposition_enable'}
     off = experiment.published_solver_options({'lmi': '3x3', 'chordal': False, 'tol': 1e-9})
     assert off['chordal_decomposition_enable'] is False and off['tol_feas'] == 1e-9
+    assert off['tol_infeas_abs'] == off['tol_infeas_rel'] == 1e-9
     with pytest.raises(ValueError, match='path: expected lmi in'):
         experiment.check_path({'lmi': '4x4', 'chordal': True, 'tol': 1e-8})
     with pytest.raises(SystemExit):
