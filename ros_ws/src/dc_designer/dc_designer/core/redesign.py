@@ -9,14 +9,9 @@ and, with ``offset='two_stage'``, stage two's ``u_bar`` for the gain to publish
 (:func:`dc_designer.core.affine.offset_for_design`), answered as one
 :class:`RedesignReply` (its :meth:`~RedesignReply.to_json_dict` is the node's reply).
 
-:func:`redesign_step`, the design and the acceptance test, is also what each round of the
-``fixedpoint`` relaxation runs on the model's closed loops. It is parameterised by
-
-- where the gain in force comes from (:class:`FittedGain`: the least-squares fit of the
-  pairs recorded under it, what the node and ``iterate`` use; :class:`KnownGain`: the gain
-  itself, what ``fixedpoint`` uses on its own simulated data);
-- the acceptance test's settings and rule (:class:`Acceptance`), or none;
-- the rollouts' start states (the newest states recorded under the gain in force, or given).
+:func:`redesign_step` is the design and the acceptance test: its settings and rule
+(:class:`Acceptance`), or none; the gain in force (:class:`FittedGain`, the least-squares fit
+of the pairs recorded under it); the rollouts start from the newest states recorded under it.
 
 Why the node fits the gain in force: the designer sees only ``/dc/state`` and ``/dc/input``.
 The gain it published last may have been refused by the controller, replaced by a
@@ -56,13 +51,6 @@ class FittedGain:
 
 
 @dataclass(frozen=True)
-class KnownGain:
-    """The gain in force, known exactly (the caller applied it itself)."""
-
-    K: np.ndarray
-
-
-@dataclass(frozen=True)
 class Acceptance:
     """
     The acceptance test of a redesign step.
@@ -73,15 +61,11 @@ class Acceptance:
         Rollouts, horizon, steps, bound, start states.
     rule : {'improve', 'fewer_divergences'}
         See :func:`dc_designer.core.acceptance.check_gain`.
-    starts : ndarray or None
-        The states the rollouts start from (drawn from the newest ``config.starts``);
-        ``None``: the newest states recorded under the gain in force.
 
     """
 
     config: AcceptanceConfig
     rule: str = 'improve'
-    starts: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True)
@@ -198,8 +182,6 @@ class RedesignOutcome:
 
 def _gain_in_force(X, U, incumbent, starts_cap):
     """Return ``(K, n_fit, residual_std)`` of the gain in force (``ValueError`` if unknown)."""
-    if isinstance(incumbent, KnownGain):
-        return np.asarray(incumbent.K, dtype=float), None, None
     available = len(X) if incumbent.pairs_under_gain is None else \
         min(len(X), max(0, int(incumbent.pairs_under_gain) - SWITCH_MARGIN_PAIRS))
     n_fit = min(available, starts_cap)
@@ -219,8 +201,8 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0, 
         The design's model (Jacobians, weights) and the acceptance test's rollouts.
     config : DesignConfig
         The design settings (its ``seed`` seeds a ``fixedpoint`` design's rollouts).
-    incumbent : FittedGain or KnownGain, optional
-        Where the gain in force comes from (needed with ``acceptance``).
+    incumbent : FittedGain, optional
+        Which pairs were recorded under the gain in force (needed with ``acceptance``).
     acceptance : Acceptance, optional
         The acceptance test; ``None``: a design's gain is applied as it is.
     seed : int
@@ -251,10 +233,7 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0, 
     except ValueError as error:
         return RedesignOutcome(design=design, K=None, tested=True, model=model,
                                refusal='the gain in force: %s' % error)
-    if acceptance.starts is not None:
-        starts = acceptance.starts
-    else:
-        starts = X if n_fit is None else X[len(X) - n_fit:]
+    starts = X[len(X) - n_fit:]
     try:
         check = check_gain(model, K_in_force, K, starts, acceptance.config, seed,
                            rule=acceptance.rule)
