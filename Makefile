@@ -14,17 +14,28 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # Each run gets a ROS domain of its own (the tests and the demo pick theirs per process).
 ACTIVATE := source $(VENV)/bin/activate && source ros_ws/install/setup.bash
 
-.PHONY: demo test soak build venv lock clean
+.PHONY: demo test check soak build venv lock clean
 
 demo: $(BUILD_STAMP)
 	$(ACTIVATE) && python tools/run_demo.py $(DEMO_ARGS)
 
+# Both suites on every core: pytest-xdist workers, a file's tests in one worker (its loops and
+# fixtures are shared by its tests). TEST_WORKERS=0 runs them in this process.
+TEST_WORKERS ?= $(shell nproc)
+XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
+PACKAGE_TESTS := cd ros_ws && colcon test --return-code-on-test-failure \
+    --event-handlers console_cohesion+ --pytest-args -q -p no:cacheprovider $(XDIST)
+
 test: $(BUILD_STAMP)
-	$(ACTIVATE) && cd ros_ws && colcon test --return-code-on-test-failure \
-	    --event-handlers console_cohesion+ --pytest-args -q -p no:cacheprovider \
-	    || { colcon test-result --verbose; exit 1; }
+	$(ACTIVATE) && $(PACKAGE_TESTS) || { colcon test-result --verbose; exit 1; }
 	$(ACTIVATE) && cd ros_ws && colcon test-result --verbose
-	$(ACTIVATE) && python -m pytest -q -p no:cacheprovider tests $(PYTEST_ARGS)
+	$(ACTIVATE) && python -m pytest -q -p no:cacheprovider $(XDIST) tests $(PYTEST_ARGS)
+
+# The fast part: the four packages' own tests (pure modules, nodes in one process), no system
+# tests.
+check: $(BUILD_STAMP)
+	$(ACTIVATE) && $(PACKAGE_TESTS) || { colcon test-result --verbose; exit 1; }
+	$(ACTIVATE) && cd ros_ws && colcon test-result --verbose
 
 # On demand, not part of make test: lockstep at full speed for 2 minutes, a redesign every
 # 10 s; prints resident memory over time, pairs lost and exceptions (out/soak.json).

@@ -22,7 +22,9 @@ whose status a change of CPU can flip (``docs/numerics.md`` §5).
 import argparse
 import json
 import os
+import platform
 import sys
+import time
 
 import clarabel
 from dc_designer.core.design import hull_of_models, model_vertices
@@ -56,6 +58,18 @@ class RecordingSolver:
         result = self._solver.solve()
         RecordingSolver.results.append(result)
         return result
+
+
+def cpu_model():
+    """Return this machine's CPU model name (Linux), else its architecture."""
+    try:
+        with open('/proc/cpuinfo') as handle:
+            for line in handle:
+                if line.startswith('model name'):
+                    return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return platform.machine()
 
 
 def achieved_accuracy(result):
@@ -113,27 +127,39 @@ def main(argv=None):
                              'status': solution.status, 'solver_status': str(first.status),
                              'iterations': int(first.iterations),
                              'achieved': achieved_accuracy(first)})
-    print('target %.0e, requirement %.0e (spec.DEFAULT_SOLVER_OPTIONS)'
-          % (DEFAULT_SOLVER_OPTIONS['tol_feas'], REQUIRED_ACCURACY))
-    print('| path | linear algebra | solves | Solved | AlmostSolved | other | worst achieved '
-          '| worst margin |')
-    print('|---|---|---|---|---|---|---|---|')
+    summary = []
     for path, _, _ in PATHS:
         for method in LINEAR_ALGEBRA:
             mine = [row for row in rows if row['path'] == path and row['linear_algebra'] == method]
             met = [row for row in mine if row['solver_status'] in ('Solved', 'AlmostSolved')]
             worst = max(row['achieved'] for row in met) if met else float('nan')
-            print('| %s | %s | %d | %d | %d | %d | %.2e | %.1f |' % (
-                path, method, len(mine), sum(r['solver_status'] == 'Solved' for r in mine),
-                sum(r['solver_status'] == 'AlmostSolved' for r in mine), len(mine) - len(met),
-                worst, REQUIRED_ACCURACY / worst))
+            summary.append({'path': path, 'linear_algebra': method, 'solves': len(mine),
+                            'solved': sum(r['solver_status'] == 'Solved' for r in mine),
+                            'almost_solved': sum(r['solver_status'] == 'AlmostSolved'
+                                                 for r in mine),
+                            'other': len(mine) - len(met), 'worst_achieved': worst,
+                            'worst_margin': REQUIRED_ACCURACY / worst})
+    print('target %.0e, requirement %.0e (spec.DEFAULT_SOLVER_OPTIONS), %d problems'
+          % (DEFAULT_SOLVER_OPTIONS['tol_feas'], REQUIRED_ACCURACY,
+             len({row['problem'] for row in rows})))
+    print('| path | linear algebra | solves | Solved | AlmostSolved | other | worst achieved '
+          '| worst margin |')
+    print('|---|---|---|---|---|---|---|---|')
+    for item in summary:
+        print('| %(path)s | %(linear_algebra)s | %(solves)d | %(solved)d | %(almost_solved)d '
+              '| %(other)d | %(worst_achieved).2e | %(worst_margin).1f |' % item)
     for row in rows:
         if row['solver_status'] not in ('Solved', 'AlmostSolved'):
             print('not met: %(problem)s on %(path)s/%(linear_algebra)s: %(solver_status)s '
                   '(achieved %(achieved).2e)' % row)
     if args.json:
         with open(args.json, 'w') as handle:
-            json.dump(rows, handle, indent=1)
+            json.dump({'target': DEFAULT_SOLVER_OPTIONS['tol_feas'],
+                       'requirement': REQUIRED_ACCURACY,
+                       'problems': len({row['problem'] for row in rows}),
+                       'machine': cpu_model(),
+                       'date': time.strftime('%Y-%m-%d'), 'paths': summary, 'solves': rows},
+                      handle, indent=1)
     return 0
 
 

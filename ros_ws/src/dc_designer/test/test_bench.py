@@ -169,8 +169,11 @@ def test_quick_run_with_the_loop_writes_the_json(tmp_path, capsys):
     assert results['redesign_ms_median'] > 0 and results['cvxpy_ms_median'] > 0
     assert results['loop_hz'] > 0
     assert 0 < results['loop_p50_ms'] <= results['loop_p99_ms']
+    # However loaded the machine, the loop ran on until steps fell inside the redesigns.
+    during = results['loop_during_redesign']
+    assert during['during_redesign']['steps'] >= bench.MIN_STEPS_DURING_REDESIGN
     assert results['loop_p99_ms_during_redesign'] > 0
-    assert results['loop_during_redesign']['redesigns']['count'] >= 1
+    assert during['redesigns']['count'] >= 1
     for name in TARGET_NAMES:
         assert set(results['targets'][name]) == {'target', 'measured', 'met'}
     assert {row['case'] for row in results['scaling']} == {'samples', 'state_dim'}

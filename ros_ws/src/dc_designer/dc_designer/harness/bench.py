@@ -121,9 +121,11 @@ DISCOVERY_SETTLE_S = 1.0
 BENCH_QUEUE_DEPTH = 100_000
 REDESIGN_TIMEOUT_S = 60.0
 # With the designer the plant may step past ``steps`` (up to this many times) until a redesign
-# has finished: a loaded machine can take longer over one redesign than over the loop's
-# second half, and the figures during redesign need steps inside a redesign.
+# has finished and this process has seen MIN_STEPS_DURING_REDESIGN steps since the first one
+# began: on a loaded machine the first call can start after the loop's second half is over,
+# and the figures during redesign need steps inside a redesign.
 DESIGNER_STEP_BUDGET = 10
+MIN_STEPS_DURING_REDESIGN = 200
 PLANT_DT_NS = 100_000_000  # the plant's default dt (0.1 s): x_k is stamped k * dt
 
 TARGETS = {
@@ -736,9 +738,21 @@ class _LoopRun:
             time.sleep(0.01)
 
     def _finished(self):
-        """Return whether the plant reached ``steps`` and (with the designer) a redesign ended."""
-        return self.last_key in self.states['source'] and (
-            self.redesigner is None or self.redesigner.last_end_ns is not None)
+        """
+        Return whether the measurement is complete.
+
+        The plant reached ``steps``; with the designer, a redesign has also ended and
+        :data:`MIN_STEPS_DURING_REDESIGN` states published since the first one began were seen.
+        """
+        if self.last_key not in self.states['source']:
+            return False
+        if self.redesigner is None:
+            return True
+        began = self.redesigner.first_start_ns
+        if began is None or self.redesigner.last_end_ns is None:
+            return False
+        published = list(self.states['source'].values())
+        return sum(1 for stamp in published if stamp >= began) >= MIN_STEPS_DURING_REDESIGN
 
     def run_to_end(self):
         """Wait until the plant published its last state (redesigning from half-way)."""
@@ -809,7 +823,8 @@ def run_loop(steps, with_designer, log_dir, install_root=None, node_executor='ev
     The plant runs in lockstep with ``max_steps = steps`` and ``wait_for_designer`` false,
     the controller with :data:`STABLE_GAIN`; with the designer the plant steps on past
     ``steps`` (at most :data:`DESIGNER_STEP_BUDGET` times as many) until a redesign has
-    finished, so the figures during redesign always have a redesign's steps. A node of this
+    finished and :data:`MIN_STEPS_DURING_REDESIGN` steps fell inside the redesigns, so the
+    figures during redesign always have steps to measure. A node of this
     process (private rclpy context, fresh domain id, a SingleThreadedExecutor looped in a
     thread) subscribes
     ``/dc/state`` and ``/dc/input`` raw and keeps three times per message (module
