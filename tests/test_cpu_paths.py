@@ -29,6 +29,7 @@ X86 = platform.machine() in ('x86_64', 'AMD64')
 DISPATCHED = [name for name in __cpu_dispatch__ if __cpu_features__.get(name)]
 
 # name -> (environment, script arguments, what the run's 'cpu' report must say)
+# The baseline runs Clarabel's default linear solver choice ('auto'); both choices are paths.
 PATHS = {
     'qdldl': ({}, ['--direct-solve-method', 'qdldl'], {'direct_solve_method': 'qdldl'}),
     'faer': ({}, ['--direct-solve-method', 'faer'], {'direct_solve_method': 'faer'}),
