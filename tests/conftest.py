@@ -9,6 +9,7 @@ its node logs go to a temporary directory, and the logs of every loop of the fai
 scope are attached to the failure report. Every wait is bounded.
 """
 
+import importlib.util
 import os
 import signal
 import time
@@ -174,6 +175,17 @@ class LiveLoop:
                          % (process.role, process.pid, process.poll(), process.log_path,
                             process.log_text(max_chars=LOG_TAIL_CHARS)))
         return '\n'.join(parts) or '(no process started)'
+
+
+@pytest.fixture(scope='session')
+def golden_tool():
+    """Return ``tools/golden.py`` as a module: the goldens' comparison and tolerances."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = importlib.util.spec_from_file_location('golden_tool',
+                                                  os.path.join(root, 'tools', 'golden.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture(scope='class')

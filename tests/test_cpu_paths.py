@@ -11,7 +11,6 @@ SciPy's LAPACK, Clarabel use), and Clarabel's two direct linear solvers (qdldl, 
 run reports the path it took, so a switch that did not take effect fails the test too.
 """
 
-import importlib.util
 import json
 import os
 import platform
@@ -42,15 +41,6 @@ PATHS = {
 X86_ONLY = ('numpy_baseline_simd', 'openblas_sandybridge', 'openblas_nehalem')
 
 
-def load_golden_tool():
-    """Return ``tools/golden.py`` as a module (its tolerances are the ones compared to)."""
-    spec = importlib.util.spec_from_file_location('golden_tool',
-                                                  os.path.join(ROOT, 'tools', 'golden.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def run_designs(environment, arguments):
     """Return the script's JSON object, run with ``environment`` over this one's."""
     env = dict(os.environ, **environment)
@@ -59,11 +49,6 @@ def run_designs(environment, arguments):
                           timeout=TIMEOUT_S, env=env, check=False)
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout)
-
-
-@pytest.fixture(scope='module')
-def golden_tool():
-    return load_golden_tool()
 
 
 @pytest.fixture(scope='module')

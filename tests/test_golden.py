@@ -28,18 +28,8 @@ def test_design_outputs_match_the_goldens():
     assert done.stdout.count('| design_') == 17, done.stdout
 
 
-def load_golden_tool():
-    """Return ``tools/golden.py`` as a module."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location('golden_tool',
-                                                  os.path.join(ROOT, 'tools', 'golden.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_the_comparison_holds_each_quantity_to_its_own_tolerance():
-    golden = load_golden_tool()
+def test_the_comparison_holds_each_quantity_to_its_own_tolerance(golden_tool):
+    golden = golden_tool
     old = {'status': 'optimal', 'n_vertices': 31, 'K': [[-0.35, -2.77]], 'objective': 97.5,
            'worst_lmi_margin': -2e-10, 'solver': {'iterations': 15, 'solver_status': 'Solved'}}
 
