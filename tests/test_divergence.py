@@ -21,7 +21,8 @@ import pytest
 UNSTABLE = {'linear.A': [1.2, 0.1, 0.0, 1.1], 'linear.B': [0.0, 0.5]}
 X0 = [1.0, 1.0]
 BOUND = 100.0
-RESET_MAX_STEPS = 2000
+RESET_MAX_STEPS = 600
+RESET_RATE_HZ = 100.0
 DIVERGED_LOG = r'state diverged at step \d+'
 
 
@@ -30,8 +31,8 @@ def divergence_loop(start_loop, policy, **plant):
     return start_loop(
         'diverge_' + policy,
         plant=dict(UNSTABLE, model='linear', W=[1e-4, 0.0, 0.0, 1e-4], x0=X0, seed=41,
-                   mode='lockstep', input_timeout_s=10.0, divergence_bound=BOUND,
-                   on_divergence=policy, **plant),
+                   **dict({'mode': 'lockstep'}, **plant), input_timeout_s=10.0,
+                   divergence_bound=BOUND, on_divergence=policy),
         controller={'K': [0.0, 0.0], 'V': [0.0], 'seed': 42},
         designer=dict(UNSTABLE, model='linear', persist_every=0),
         probe=Probe, designer_last=True)
@@ -81,10 +82,18 @@ class TestDivergenceHalt:
 @pytest.fixture(scope='class')
 def reset_run(start_loop):
     """Let the unstable plant diverge again and again with ``on_divergence=reset``."""
-    loop = divergence_loop(start_loop, 'reset', max_steps=RESET_MAX_STEPS)
+    # Realtime, not lockstep: the probe must see every state to count the resets, and a
+    # full-speed loop outruns a reader starved on a loaded machine (the plant's writer keeps
+    # the newest 1000). At RESET_RATE_HZ the probe may lag seconds without losing one.
+    loop = divergence_loop(start_loop, 'reset', max_steps=RESET_MAX_STEPS, mode='realtime',
+                           rate_hz=RESET_RATE_HZ)
     loop.wait_for(lambda: (loop.observer.diagnostics('dc_plant') or {}).get('finished')
                   == 'true', 90.0, 'the plant to reach max_steps')
     run = {'loop': loop, 'final': loop.diagnostics('dc_plant')}
+    # The probe may lag the plant on a loaded machine: its record is complete once it has
+    # the state of max_steps (or the one beyond, after a reset at the end).
+    loop.wait_for(lambda: max(loop.probe.node_states()[0] or [0]) >= RESET_MAX_STEPS, 60.0,
+                  'the probe to receive the last state')
     run['log'] = loop.process('plant').log_text()
     return run
 

@@ -203,8 +203,22 @@ def controller_kill_run(start_loop):
     first = counter(run['plant_resumed1'], 'step')
     loop.wait_for(lambda: counter(loop.diagnostics('dc_plant'), 'step') >= first
                   + PROGRESS_STEPS, PROGRESS_TIMEOUT_S, 'the resumed loop to go on')
+    # The probe may miss messages of a full-speed loop on a loaded machine (the plant's
+    # keep-last history outruns a starved reader); the loop goes on, so wait for its pairs.
+    loop.wait_for(lambda: len(resumed_pairs(probe, first)) > RESUMED_PAIRS, 60.0,
+                  '%d pairs of the restarted controller seen by the probe' % RESUMED_PAIRS)
     run['plant_resumed2'] = loop.diagnostics('dc_plant')
     return run
+
+
+RESUMED_PAIRS = 200
+
+
+def resumed_pairs(probe, first_step):
+    """Return the ``(x_k, u_k)`` the probe saw from ``first_step`` on."""
+    steps, X, _ = probe.node_states(first_step)
+    inputs = probe.node_inputs()
+    return [(x, inputs[k]) for k, x in zip(steps, X) if k in inputs]
 
 
 class TestControllerKilled:
@@ -238,11 +252,8 @@ class TestControllerKilled:
         assert counter(second, 'late_inputs') == counter(first, 'late_inputs')
         assert counter(second, 'step') >= counter(first, 'step') + PROGRESS_STEPS
         # The inputs of the restarted controller are K_NEW x exactly (no exploration).
-        probe = controller_kill_run['loop'].probe
-        steps, X, _ = probe.node_states(counter(first, 'step'))
-        inputs = probe.node_inputs()
-        pairs = [(x, inputs[k]) for k, x in zip(steps, X) if k in inputs]
-        assert len(pairs) > 200
+        pairs = resumed_pairs(controller_kill_run['loop'].probe, counter(first, 'step'))
+        assert len(pairs) > RESUMED_PAIRS
         X, U = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
         np.testing.assert_allclose(U[:, 0], X @ np.array(K_NEW), rtol=1e-12, atol=1e-12)
 
