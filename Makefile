@@ -20,10 +20,9 @@ demo: $(BUILD_STAMP)
 	$(ACTIVATE) && python tools/run_demo.py $(DEMO_ARGS)
 
 # Both suites on every core: pytest-xdist workers, a file's tests in one worker (its loops and
-# fixtures are shared by its tests); one more worker than cores, since the system tests spend
-# a third of their time waiting (DDS discovery, process start-up, bounded waits).
-# TEST_WORKERS=0 runs them in this process.
-TEST_WORKERS ?= $(shell echo $$(( $$(nproc) + 1 )))
+# fixtures are shared by its tests). One worker more than cores measured no faster (11 min 22 s
+# against 11 min 14 s for a fresh-clone .ci/run). TEST_WORKERS=0 runs them in this process.
+TEST_WORKERS ?= $(shell nproc)
 XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 PACKAGE_TESTS := cd ros_ws && colcon test --return-code-on-test-failure \
     --event-handlers console_cohesion+ --pytest-args -q -p no:cacheprovider $(XDIST)
