@@ -54,8 +54,8 @@ MAX_STEPS = {'single': 15000, 'events': 30000}
 LOCKSTEP_TIMEOUT_S = 10.0
 QUIESCENCE_TIMEOUT_S = 10.0
 REDESIGN_AFTER_STEPS = 500
-# Steps skipped after the controller reported the new gain: the gain arrives within ms of
-# its publication and the report comes up to 1 s later; this is slack on top.
+# Steps skipped after the first input count the controller reported with the new gain in
+# force: slack for an input computed under the old gain while the gain was being swapped.
 SWITCH_MARGIN_STEPS = 100
 MIN_PAIRS_AFTER_SWITCH = 1500
 
@@ -163,7 +163,12 @@ def certified_run(start_loop, request):
     run['plant_later'] = loop.diagnostics('dc_plant')
     redesign_and_await_gain(loop, run, timeout_s=60.0)
     if run['success']:
-        run['switch_step'] = observer.latest_step() + SWITCH_MARGIN_STEPS
+        # The controller's report counts the inputs it had published when the new gain was
+        # already in force: in lockstep from step 0, input k answers step k, so every step
+        # from that count on ran under the new gain. (The test's own latest step is no
+        # bound: a starved observer's state queue lags the loop by up to a second.)
+        run['switch_step'] = (int(run['controller_after']['inputs_published'])
+                              + SWITCH_MARGIN_STEPS)
     loop.wait_for(lambda: (observer.diagnostics('dc_plant') or {}).get('finished') == 'true',
                   120.0, 'the plant to reach max_steps=%d' % max_steps)
     # Quiescent: the plant has stopped. A reliable sample lost in transport is resent after
