@@ -3,7 +3,7 @@
 <package format="3">
   <name>dc_plant</name>
   <version>0.1.0</version>
-  <description>Simulated plants (the paper example and linear models) for the dc-control stack, and the plant node.</description>
+  <description>Simulated plants (the paper example, linear and MuJoCo models) for the dc-control stack, and the plant node.</description>
   <maintainer email="dev@dc-control.invalid">dc-control developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -14,6 +14,10 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+
+  <!-- pip: mujoco (the MuJoCo plants, dc_plant/model/mujoco_plant.py; no rosdep key installs
+       the pinned version; the README gives the pip command, requirements.txt the versions and
+       hashes) -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
