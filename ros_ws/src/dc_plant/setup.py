@@ -8,6 +8,8 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
+    # The built-in MuJoCo models' MJCF files, found next to dc_plant/model/mujoco_plant.py.
+    package_data={'dc_plant.model': ['mjcf/*.xml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -17,8 +19,8 @@ setup(
     maintainer='dc-control developers',
     maintainer_email='dev@dc-control.invalid',
     description=(
-        'Simulated plants (the paper example and linear models) for the dc-control stack, '
-        'and the plant node.'),
+        'Simulated plants (the paper example, linear and MuJoCo models) for the dc-control '
+        'stack, and the plant node.'),
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={

@@ -133,6 +133,24 @@ def _linear_model(A, B):
     return make_model('linear', A=A.reshape(n_x, n_x), B=B.reshape(n_x, -1))
 
 
+def model_input_limits(model, u_min, u_max, u_eq):
+    """
+    Return the parameters ``u_min``, ``u_max`` with the model's own limits where left empty.
+
+    A model with input limits of its own (``model.u_min``, ``model.u_max``, e.g. a MuJoCo
+    actuator's ``ctrlrange``) bounds its input ``u - u_eq``; the plant clips ``u``, so an
+    empty parameter becomes ``u_eq + model.u_min`` (``u_max`` alike). A given parameter wins.
+    """
+    limits = []
+    for given, own in ((u_min, getattr(model, 'u_min', None)),
+                       (u_max, getattr(model, 'u_max', None))):
+        given = np.asarray(given, dtype=float).reshape(-1)
+        if given.size == 0 and own is not None:
+            given = u_eq + np.asarray(own, dtype=float).reshape(-1)
+        limits.append(given)
+    return tuple(limits)
+
+
 def plant_config(values):
     """
     Check the plant node's parameters and return them as a :class:`PlantConfig`.
@@ -176,8 +194,9 @@ def plant_config(values):
         W = check_psd('W', W, n_x)
     except ValueError as error:
         raise ParameterError.wrap('W', error) from None
-    limits_parameters(checked['u_min'], checked['u_max'], model.n_u)
     x_eq, u_eq = operating_point(checked['x_eq'], checked['u_eq'], n_x, model.n_u)
+    u_min, u_max = model_input_limits(model, checked['u_min'], checked['u_max'], u_eq)
+    limits_parameters(u_min, u_max, model.n_u)
     if round(checked['dt'] * NS_PER_S) < 1:
         raise ParameterError('dt', 'expected at least 1e-9 s but found %r' % checked['dt'])
     if np.max(np.abs(x0)) >= checked['divergence_bound']:
@@ -191,5 +210,5 @@ def plant_config(values):
                        on_divergence=checked['on_divergence'],
                        wait_for_designer=checked['wait_for_designer'],
                        input_bound=checked['input_bound'], max_steps=checked['max_steps'],
-                       u_min=checked['u_min'], u_max=checked['u_max'], x_eq=x_eq, u_eq=u_eq,
+                       u_min=u_min, u_max=u_max, x_eq=x_eq, u_eq=u_eq,
                        start_settle_s=checked['start_settle_s'])

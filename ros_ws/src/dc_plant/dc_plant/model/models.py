@@ -38,12 +38,18 @@ class PlantModel:
         Default design weights: state cost ``Q >= 0``, input cost ``R > 0``, exploration
         noise covariance ``V > 0`` (``u = K x + v``, ``v ~ N(0, V)``) and process noise
         covariance ``W >= 0``.
+    u_min, u_max : ndarray of shape (n_u,), or None
+        The model's own input limits (``-inf``/``inf``: none on that side), e.g. a MuJoCo
+        actuator's ``ctrlrange``; ``None`` (the default): the model has none. The plant node
+        applies them when its ``u_min``/``u_max`` parameters are left empty.
 
     """
 
     name = 'abstract'
     n_x = 0
     n_u = 0
+    u_min = None
+    u_max = None
 
     def drift(self, x, u):
         """Noise-free map ``f(x, u)``; ``x`` is ``(..., n_x)``, ``u`` is ``(..., n_u)``."""
@@ -255,7 +261,21 @@ class LinearModel(PlantModel):
                 'Q': self.Q.copy(), 'R': self.R.copy(), 'V': self.V.copy()}
 
 
-MODELS = {'paper_example': PaperExample, 'paper_actuator': PaperActuator, 'linear': LinearModel}
+def _mujoco_builtin(name):
+    """Return a builder of the built-in MuJoCo plant ``name``, importing MuJoCo when called."""
+    def build():
+        # Imported here: mujoco takes a third of a second to import, which the models that
+        # do not use it should not pay.
+        from dc_plant.model.mujoco_plant import builtin_plant
+        return builtin_plant(name)
+    build.__name__ = build.__qualname__ = name
+    return build
+
+
+# MJCF models in dc_plant/model/mjcf/ (dc_plant.model.mujoco_plant.BUILTIN_MODELS).
+MUJOCO_MODELS = ('mujoco_arm2', 'mujoco_cartpole', 'mujoco_double_pendulum')
+MODELS = {'paper_example': PaperExample, 'paper_actuator': PaperActuator, 'linear': LinearModel,
+          **{name: _mujoco_builtin(name) for name in MUJOCO_MODELS}}
 MODEL_NAMES_TEXT = "one of %s, or a class 'package.module:ClassName'" % ', '.join(
     repr(name) for name in sorted(MODELS))
 
@@ -384,8 +404,9 @@ def make_model(name, **params):
     Parameters
     ----------
     name : str
-        ``'paper_example'``, ``'paper_actuator'``, ``'linear'`` or a user class
-        ``'package.module:ClassName'``.
+        ``'paper_example'``, ``'paper_actuator'``, ``'linear'``, a MuJoCo model
+        (``'mujoco_cartpole'``, ``'mujoco_double_pendulum'``, ``'mujoco_arm2'``;
+        :mod:`dc_plant.model.mujoco_plant`) or a user class ``'package.module:ClassName'``.
     **params
         Model arguments; ``linear`` needs ``A`` and ``B`` (``W``, ``Q``, ``R``, ``V``
         optional). Flat row-major arrays are accepted for ``A`` and ``B`` when the other
