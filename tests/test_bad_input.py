@@ -217,7 +217,8 @@ class TestBadMessages:
 # (role, parameters, text the log must contain: the parameter and what was expected)
 BAD_STARTUP = [
     ('plant', {'model': 'pendulum'},
-     "model: expected one of 'linear', 'paper_actuator', 'paper_example', or a class "
+     "model: expected one of 'linear', 'mujoco_arm2', 'mujoco_cartpole', "
+     "'mujoco_double_pendulum', 'paper_actuator', 'paper_example', or a class "
      "'package.module:ClassName' but found 'pendulum'"),
     ('plant', {'model': 'linear', 'linear.A': [1.0, 0.0, 0.0], 'linear.B': [0.0, 1.0]},
      'linear.A: expected n_x*n_x values'),
@@ -238,7 +239,8 @@ BAD_STARTUP = [
     ('designer', {'offset': 'three_stage'},
      "offset: expected one of 'zero', 'two_stage' but found 'three_stage'"),
     ('designer', {'model': 'pendulum'},
-     "model: expected one of 'linear', 'paper_actuator', 'paper_example', or a class "
+     "model: expected one of 'linear', 'mujoco_arm2', 'mujoco_cartpole', "
+     "'mujoco_double_pendulum', 'paper_actuator', 'paper_example', or a class "
      "'package.module:ClassName' but found 'pendulum'"),
     ('designer', {'model': 'no_such_package.models:Arm'},
      "model: model 'no_such_package.models:Arm': cannot import module 'no_such_package.models'"),

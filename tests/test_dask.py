@@ -10,8 +10,9 @@ computes in one process:
 * a worker SIGKILLed in the middle of a run loses and duplicates nothing: Dask reschedules
   its tasks on the other worker and the report is again the undisturbed one;
 * every socket the cluster listens on is on 127.0.0.1;
-* a ``sweep`` sent to the cluster, interrupted (SIGINT) once some of its tasks are saved and
-  run again, computes only the missing tasks and gives the one-process table;
+* a ``sweep`` sent to the cluster, interrupted (SIGINT) once some of its tasks are saved (one
+  worker held stopped meanwhile, so some are not) and run again, computes only the missing
+  tasks and gives the one-process table;
 * an unreachable scheduler ends ``reproduce`` with status 1 and what to check, not a hang.
 """
 
@@ -90,33 +91,49 @@ def cluster(tmp_path_factory):
         process.send_signal(signal.SIGTERM)
     for process in processes:
         try:
-            process.wait(timeout=10)
+            process.wait(timeout=3)
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait(timeout=5)
 
 
-def test_the_cluster_gives_the_one_process_report(cluster):
-    env, directory = cluster['env'], cluster['dir']
-    here, there = str(directory / 'here.json'), str(directory / 'there.json')
-    done = reproduce(env, '--mode', 'strict', '--trials', '12', '--json', here)
+# The strict protocol's trials: a report computed once in one process, then on the cluster,
+# undisturbed and with a worker killed.
+STRICT = ('--mode', 'strict', '--trials', '8')
+
+
+@pytest.fixture(scope='module')
+def one_process_report(cluster):
+    """Return the path of ``reproduce``'s :data:`STRICT` report computed in one process."""
+    here = str(cluster['dir'] / 'here.json')
+    done = reproduce(cluster['env'], *STRICT, '--json', here)
     assert done.returncode == 0, done.stderr
-    done = reproduce(env, '--mode', 'strict', '--trials', '12',
-                     '--scheduler', cluster['address'], '--json', there)
+    return here
+
+
+def test_the_cluster_gives_the_one_process_report(cluster, one_process_report):
+    there = str(cluster['dir'] / 'there.json')
+    done = reproduce(cluster['env'], *STRICT, '--scheduler', cluster['address'],
+                     '--json', there)
     assert done.returncode == 0, done.stderr
-    assert report(there) == report(here)
-    assert report(here)['trials'] == 12
+    assert report(there) == report(one_process_report)
+    assert report(there)['trials'] == 8
     with open(there) as handle:
         run = json.load(handle)
     # The trials were split for the cluster's two worker threads, and the report says where.
     assert (run['workers'], run['scheduler']) == (2, cluster['address'])
 
 
+# One trial per task (--chunk 1).
+SWEEP_TASKS = 6
+
+
 def test_an_interrupted_sweep_on_the_cluster_resumes_to_the_local_table(cluster):
     directory = cluster['dir']
     # Learned vertices and the soft relaxation: about a second per trial, one per task.
     options = ['--models', 'paper_example', '--gammas', '1,10', '--relaxations', 'soft',
-               '--vertices', 'learned', '--trials', '8', '--chunk', '1', '--quiet']
+               '--vertices', 'learned', '--trials', '%d' % SWEEP_TASKS, '--chunk', '1',
+               '--quiet']
     env = dict(cluster['env'])
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     command = [sys.executable, '-m', 'dc_designer.experiments.sweep'] + options
@@ -124,23 +141,34 @@ def test_an_interrupted_sweep_on_the_cluster_resumes_to_the_local_table(cluster)
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     there = directory / 'sweep_there'
-    run = subprocess.Popen(command + ['--out', str(there), '--scheduler', cluster['address']],
-                           env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120.0
-    while not (there / 'parts').is_dir() or not os.listdir(there / 'parts'):
-        assert run.poll() is None, 'the sweep ended before any part: %s' % (run.communicate(),)
-        assert time.monotonic() < deadline, 'no task saved within 120 s'
-        time.sleep(0.05)
-    run.send_signal(signal.SIGINT)
-    out, err = run.communicate(timeout=60)
+    # One worker is stopped (SIGSTOP) for the interrupted run: the tasks the scheduler gave
+    # it stay unfinished, so the interrupt always leaves some to resume, however fast the
+    # other worker runs and in whatever batches the results reach the client.
+    stopped = cluster['processes'][2]
+    stopped.send_signal(signal.SIGSTOP)
+    try:
+        run = subprocess.Popen(command + ['--out', str(there), '--scheduler',
+                                          cluster['address']],
+                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+        deadline = time.monotonic() + 120.0
+        while not (there / 'parts').is_dir() or not os.listdir(there / 'parts'):
+            assert run.poll() is None, 'the sweep ended before any part: %s' % (
+                run.communicate(),)
+            assert time.monotonic() < deadline, 'no task saved within 120 s'
+            time.sleep(0.05)
+        run.send_signal(signal.SIGINT)
+        out, err = run.communicate(timeout=60)
+    finally:
+        stopped.send_signal(signal.SIGCONT)
     assert run.returncode == 130, err
     saved = len(os.listdir(there / 'parts'))
-    assert 1 <= saved < 8, 'the interrupt came too late to leave tasks to resume: %d' % saved
+    assert 1 <= saved < SWEEP_TASKS, 'the interrupt left no task to resume: %d' % saved
     assert 'the same command resumes' in err
     done = subprocess.run(command + ['--out', str(there), '--scheduler', cluster['address']],
                           env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert '%d already in %s, computing %d' % (saved, there, 8 - saved) in done.stderr
+    assert '%d already in %s, computing %d' % (saved, there, SWEEP_TASKS - saved) in done.stderr
     assert sweep_rows(there / 'trials.csv') == sweep_rows(directory / 'sweep_here' /
                                                           'trials.csv')
 
@@ -154,26 +182,32 @@ def test_every_listening_socket_is_on_localhost(cluster):
     assert {connection.laddr.ip for connection in listening} == {'127.0.0.1'}, listening
 
 
-def test_a_killed_worker_loses_and_duplicates_nothing(cluster):
-    env, directory = cluster['env'], cluster['dir']
-    here, there = str(directory / 'fp_here.json'), str(directory / 'fp_there.json')
-    options = ['--mode', 'fixedpoint', '--trials', '10']
-    env = dict(env)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    done = reproduce(env, *options, '--json', here)
-    assert done.returncode == 0, done.stderr
-    run = subprocess.Popen([sys.executable, '-m', 'dc_designer.experiments.reproduce',
-                            '--no-progress', *options, '--workers', '2', '--scheduler',
-                            cluster['address'], '--json', there], env=env,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)  # the tasks are out on both workers (a trial takes about a second)
-    assert run.poll() is None, 'the run ended before the kill: %s' % (run.communicate(),)
+def test_a_killed_worker_loses_and_duplicates_nothing(cluster, one_process_report):
+    there = str(cluster['dir'] / 'killed.json')
     victim = cluster['processes'][1]
-    victim.send_signal(signal.SIGKILL)
-    victim.wait(timeout=10)
+    client = distributed.Client(cluster['address'], set_as_default=False, timeout=30)
+    try:
+        address = next(address for address, worker in client.scheduler_info()['workers'].items()
+                       if worker['name'] == 'worker0')
+        run = subprocess.Popen([sys.executable, '-m', 'dc_designer.experiments.reproduce',
+                                '--no-progress', *STRICT, '--scheduler', cluster['address'],
+                                '--json', there], env=cluster['env'],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # SIGKILL the worker as soon as the scheduler has given it a task of the run.
+        deadline = time.monotonic() + 120.0
+        while not client.processing(workers=[address]).get(address):
+            assert run.poll() is None, 'the run ended before the worker had a task: %s' % (
+                run.communicate(),)
+            assert time.monotonic() < deadline, 'the worker got no task within 120 s'
+            time.sleep(0.02)
+        victim.send_signal(signal.SIGKILL)
+        victim.wait(timeout=10)
+        assert run.poll() is None, 'the run ended before the kill: %s' % (run.communicate(),)
+    finally:
+        client.close()
     out, err = run.communicate(timeout=300)
     assert run.returncode == 0, err
-    assert report(there) == report(here)
+    assert report(there) == report(one_process_report)
 
 
 def test_unreachable_scheduler_is_an_error_not_a_hang(cluster):
