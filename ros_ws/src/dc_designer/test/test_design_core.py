@@ -1,8 +1,10 @@
 """Design core against closed forms and independent algorithms (no rclpy)."""
 
+from datasets import noisy_jacobian_cloud
+from dc_designer.core import hull
 from dc_designer.core.certificate import certify, spectral_radii
 from dc_designer.core.design import (design_from_vertices, design_on_models, hull_of_models,
-                                     hull_selection_of_models, model_vertices)
+                                     hull_selection_of_models, model_points, model_vertices)
 from dc_designer.core.full_design import design_from_data, DesignConfig
 from dc_designer.core.moments import data_statistics, jeffreys_divergence
 from dc_designer.core.sdp.spec import dc_regulariser_value
@@ -308,6 +310,93 @@ def test_constraint_generation_gives_the_design_on_every_model(formulation, gamm
     np.testing.assert_allclose(generated.K, every.K, atol=1e-4)
     assert generated.objective == pytest.approx(every.objective, rel=1e-5)
     assert np.all(certify(generated.K, generated.Sigma, A, B, weights[2], weights[3]).passed)
+
+
+def noisy_four_state_models(n_models=80):
+    """
+    Return 4-state, 1-input models with the pendulum's spectrum (``datasets``), and moments.
+
+    Five directions of signal, three of finite-difference noise around a nominal plant
+    with an unstable mode (1.02).
+    """
+    A0 = np.array([[0.9, 0.2, 0.0, 0.0], [0.0, 0.8, 0.1, 0.0], [0.1, 0.0, 0.7, 0.1],
+                   [0.0, 0.0, 0.1, 1.02]])
+    B0 = np.array([[0.0], [0.5], [1.0], [0.3]])
+    points = noisy_jacobian_cloud(n_models, nominal=np.concatenate([A0.ravel(), B0.ravel()]))
+    A, B = points[:, :16].reshape(-1, 4, 4), points[:, 16:].reshape(-1, 4, 1)
+    rng = np.random.default_rng(0)
+    stats = data_statistics(rng.normal(size=(200, 4)) * 0.3, rng.normal(size=(200, 1)) * 0.3)
+    weights = (np.eye(4), np.eye(1), 0.05 * np.eye(1), 0.01 * np.eye(4))
+    return A, B, stats, weights
+
+
+def vertex_lmi_minimum(K, Sigma, A, B, V, W):
+    """
+    Return ``lambda_min`` of the vertex LMI at each model over ``||Sigma||``, from its blocks.
+
+    The SDP's own form (``docs/numerics.md`` §3) with ``L = K Sigma``, independent of the
+    certificate's code: ``[[Sigma - W, A Sigma + B L, B V^1/2], [., Sigma, 0], [., 0, I]]``.
+    """
+    L = K @ Sigma
+    root = scipy.linalg.sqrtm(V).real
+    n, m = Sigma.shape[0], V.shape[0]
+    minima = []
+    for Ai, Bi in zip(A, B):
+        top = np.hstack([Sigma - W, Ai @ Sigma + Bi @ L, Bi @ root])
+        middle = np.hstack([(Ai @ Sigma + Bi @ L).T, Sigma, np.zeros((n, m))])
+        bottom = np.hstack([(Bi @ root).T, np.zeros((m, n)), np.eye(m)])
+        block = np.vstack([top, middle, bottom])
+        minima.append(np.linalg.eigvalsh(0.5 * (block + block.T))[0])
+    return np.array(minima) / np.linalg.norm(Sigma, 2)
+
+
+@pytest.mark.parametrize('formulation, gamma', [('robust', 0.0), ('dc', 10.0)])
+def test_a_noisy_jacobian_cloud_holds_at_every_recorded_model(formulation, gamma):
+    """
+    Noise directions dropped: the selection is incomplete, the design checks every model.
+
+    The gain and ``Sigma`` satisfy the vertex LMI (checked here from its blocks) and the
+    closed loop is Schur at every recorded model, not only at the candidates.
+    """
+    A, B, stats, weights = noisy_four_state_models()
+    selection = hull.select_hull(model_points(A, B))
+    assert (selection.rank, selection.exact_rank, selection.complete) == (5, 8, False)
+    indices, exact = hull_selection_of_models(A, B)
+    np.testing.assert_array_equal(indices, selection.indices)
+    assert not exact and len(indices) < len(A)
+    config = DesignConfig(formulation=formulation, gamma=gamma)
+    result = design_on_models(A, B, indices, exact, stats, weights, config)
+    assert result.certified, result.reason
+    record = result.solver.constraint_generation
+    assert record.converged and record.of_points == len(A)
+    V, W = weights[2], weights[3]
+    assert np.all(vertex_lmi_minimum(result.K, result.Sigma, A, B, V, W) >= -config.cert_tol)
+    assert np.all(spectral_radii(result.K, A, B) < 1.0)
+
+
+def test_directions_dropped_beyond_the_noise_are_completed_by_constraint_generation():
+    """
+    A noise rule far too coarse (a rank of 1 for a signal of 5) loses models on purpose.
+
+    The design on the candidates alone fails the vertex LMI at recorded models it never
+    saw; constraint generation adds models until every recorded one passes.
+    """
+    A, B, stats, weights = noisy_four_state_models()
+    selection = hull.select_hull(model_points(A, B), noise_rel_tol=0.2)
+    assert (selection.rank, selection.complete, len(selection.indices)) == (1, False, 2)
+    V, W = weights[2], weights[3]
+    config = DesignConfig(formulation='robust')
+    alone = design_from_vertices(A[selection.indices], B[selection.indices], stats, weights,
+                                 config)
+    assert alone.has_gain
+    missed = vertex_lmi_minimum(alone.K, alone.Sigma, A, B, V, W) < -config.cert_tol
+    assert np.any(missed)
+    result = design_on_models(A, B, selection.indices, selection.complete, stats, weights,
+                              config)
+    assert result.certified, result.reason
+    record = result.solver.constraint_generation
+    assert record.rounds >= 2 and record.final_points > record.initial_points
+    assert np.all(vertex_lmi_minimum(result.K, result.Sigma, A, B, V, W) >= -config.cert_tol)
 
 
 def test_constraint_generation_reports_an_infeasible_subset_as_infeasible():

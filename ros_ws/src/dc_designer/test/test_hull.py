@@ -1,5 +1,6 @@
 """Convex hull vertices against an independent LP membership test."""
 
+from datasets import noisy_jacobian_cloud
 from dc_designer.core import hull
 from dc_designer.core.hull import hull_vertex_indices, in_hull_lp
 import numpy as np
@@ -117,3 +118,105 @@ def test_up_to_the_qhull_rank_the_selection_is_exact():
     indices, exact = hull.hull_selection(points)
     assert exact
     assert_is_vertex_set(points, indices)
+
+
+class QhullSpy:
+    """Call the real ``ConvexHull``, recording the shape of the points of every call."""
+
+    def __init__(self):
+        self.shapes = []
+
+    def __call__(self, coords, qhull_options=None):
+        self.shapes.append(np.shape(coords))
+        return ConvexHull(coords, qhull_options=qhull_options)
+
+
+def test_noise_directions_are_dropped_and_the_selection_says_it_is_incomplete(monkeypatch):
+    """The pendulum's cloud: rank 8 by rounding, 5 of signal; Qhull runs in 5 dimensions."""
+    points = noisy_jacobian_cloud(500)
+    singular = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    assert np.all(singular[5:8] < 1e-6) and singular[4] > 1e-5  # the cloud is as intended
+    spy = QhullSpy()
+    monkeypatch.setattr(hull, 'ConvexHull', spy)
+    selection = hull.select_hull(points)
+    assert (selection.exact_rank, selection.rank) == (8, 5)
+    assert selection.method == 'qhull' and not selection.complete
+    assert len(selection.dropped) == 3 and max(selection.dropped) < 1e-6
+    assert spy.shapes and all(shape[1] == 5 for shape in spy.shapes)  # never in 8 dimensions
+    assert selection.estimated_facets <= hull.QHULL_MAX_FACETS
+    indices, complete = hull.hull_selection(points)
+    np.testing.assert_array_equal(indices, selection.indices)
+    assert not complete
+    # The candidates are the vertices of the projected cloud (the LP, in the signal
+    # coordinates): every recorded point's projection lies in their hull.
+    span = hull.affine_span(points)
+    coords = span.signal_coords
+    for point in coords[::25]:
+        assert in_hull_lp(coords[indices], point, tol=1e-9)
+    # Without the noise rule the rank is 8, as before.
+    assert hull.affine_span(points, noise_rel_tol=0.0).signal_rank == 8
+
+
+def test_a_clean_cloud_keeps_its_exact_selection():
+    """No direction between the rounding and the noise thresholds: the exact hull, complete."""
+    rng = np.random.default_rng(12)
+    points = np.zeros((80, 6))
+    points[:, [0, 3]] = [0.98, 0.95]
+    points[:, [1, 2, 5]] = rng.normal(size=(80, 3)) * [1.0, 0.2, 1e-3]
+    selection = hull.select_hull(points)
+    assert (selection.rank, selection.exact_rank, selection.complete) == (3, 3, True)
+    assert selection.dropped == ()
+    assert_is_vertex_set(points, selection.indices)
+
+
+def test_the_upper_bound_theorem():
+    """The cyclic polytope's facets: closed forms for r = 2, 3, 4 and a simplex."""
+    for n in (5, 10, 40):
+        assert hull.upper_bound_facets(n, 2) == n
+        assert hull.upper_bound_facets(n, 3) == 2 * n - 4
+        assert hull.upper_bound_facets(n, 4) == n * (n - 3) // 2
+    assert hull.upper_bound_facets(6, 5) == 6  # a simplex
+
+
+def moment_curve(n_points, rank):
+    """Return points on the moment curve ``(t, t^2, ..)``: every one a vertex (cyclic)."""
+    t = np.linspace(-1.0, 1.0, n_points)
+    return np.column_stack([t ** power for power in range(1, rank + 1)])
+
+
+def test_a_hull_beyond_the_facet_budget_is_not_enumerated(monkeypatch):
+    """
+    A cyclic polytope in 6 dimensions has ~N^3 / 6 facets: the support points stand in.
+
+    Deterministic: the cost rule probes subsamples (each within the budget) and never gives
+    Qhull the whole cloud.
+    """
+    points = moment_curve(400, 6)
+    assert hull.upper_bound_facets(400, 6) > 100 * hull.QHULL_MAX_FACETS
+    spy = QhullSpy()
+    monkeypatch.setattr(hull, 'ConvexHull', spy)
+    selection = hull.select_hull(points)
+    assert selection.method == 'support' and not selection.complete
+    assert selection.rank == selection.exact_rank == 6
+    assert selection.estimated_facets == np.inf
+    assert spy.shapes and max(shape[0] for shape in spy.shapes) < len(points)
+    first = hull._largest_bounded_sample(6, hull.QHULL_MAX_FACETS)
+    assert spy.shapes[0][0] == first
+    assert hull.upper_bound_facets(first, 6) <= hull.QHULL_MAX_FACETS
+    for index in selection.indices[::4]:
+        assert not in_hull_lp(np.delete(points, index, axis=0), points[index], tol=1e-9)
+    # The same cloud with a budget above its bound is enumerated: every point a vertex.
+    small = moment_curve(60, 6)
+    assert hull.upper_bound_facets(60, 6) <= hull.QHULL_MAX_FACETS
+    np.testing.assert_array_equal(hull.select_hull(small).indices, np.arange(60))
+
+
+def test_the_cost_rule_lets_a_blob_of_many_points_through():
+    """Gaussian points in 6 dimensions: facets grow slowly; the estimate is within 2 x."""
+    points = np.random.default_rng(13).normal(size=(1200, 6))
+    assert hull.upper_bound_facets(1200, 6) > hull.QHULL_MAX_FACETS
+    estimate = hull.qhull_cost_estimate(points)
+    facets = len(ConvexHull(points).simplices)
+    assert 0.5 * facets <= estimate <= 2.0 * facets <= hull.QHULL_MAX_FACETS
+    selection = hull.select_hull(points)
+    assert selection.method == 'qhull' and selection.complete

@@ -8,7 +8,9 @@ gain of a linear model is ``K = -(R + B'PB)^-1 B'PA``.
 Jacobians at the recorded points as candidate models (the gain-scheduling case, paper eq.
 "samples2vertex"), their hull, and solves the strict SDP on the hull's vertices
 (:func:`design_from_vertices`); where the hull is not enumerated (more than
-:data:`GENERATION_MIN_MODELS` models, or a rank above 8) by constraint generation
+:data:`GENERATION_MIN_MODELS` models, a rank above 8 or a hull the cost rule of
+:mod:`dc_designer.core.hull` expects too large) or was enumerated without the directions of
+noise (its vertices then only candidates) by constraint generation
 (:func:`design_on_models`), certified at every model all the same. A gain is returned
 only when the solver reports ``optimal`` and the independent certificate
 (:mod:`dc_designer.core.certificate`) holds on every vertex; otherwise ``K`` is ``None``
@@ -125,10 +127,13 @@ def hull_selection_of_models(A, B, candidates=None):
     Return ``(indices, exact)``: the hull vertices of ``[A_i B_i]``, and whether all of them.
 
     ``candidates``: indices known to include every vertex (:func:`hull_candidates`); the
-    hull is then found among them only. ``exact`` is false when the models span more than
-    :data:`~dc_designer.core.hull.QHULL_MAX_RANK` dimensions: ``indices`` are then some of
-    the vertices (:func:`~dc_designer.core.hull.support_point_indices`), which
-    :func:`design_on_models` completes.
+    hull is then found among them only. ``exact`` (the selection is complete) is false when
+    directions of noise were dropped (``indices`` are then the vertices of the projected
+    models: candidates whose recorded models the SDP constrains), or when the hull is not
+    enumerated (above :data:`~dc_designer.core.hull.QHULL_MAX_RANK` dimensions or
+    :data:`~dc_designer.core.hull.QHULL_MAX_FACETS` facets: some of the vertices,
+    :func:`~dc_designer.core.hull.support_point_indices`); :func:`design_on_models`
+    completes them either way (:func:`~dc_designer.core.hull.select_hull`).
     """
     points = model_points(A, B)
     if candidates is None:
@@ -421,7 +426,8 @@ def design_on_models(A_all, B_all, indices, exact, stats, weights, config, start
     Solve the strict SDP on the hull of all models ``A_all, B_all``, certified at each.
 
     With ``exact`` (``indices`` are all the hull's vertices) one solve on them. Otherwise
-    (a hull not enumerated, :func:`hull_selection_of_models`) by constraint generation: solve
+    (a hull not enumerated, or enumerated without its directions of noise:
+    :func:`hull_selection_of_models`) by constraint generation: solve
     on the working set ``S`` (first ``indices``), certify the gain at every model, add the
     :data:`GENERATION_BATCH` models that fail worst, and repeat until the gain passes at every
     model. The result is the strict design on the whole hull: the problem on ``S`` is a

@@ -540,8 +540,9 @@ class LearnedModel(PlantModel):
         the image of the hull of the ``z_c``: its vertices are among the images of those
         points' hull vertices (found once, in the ``n_x + n_u`` dimensions of ``z``).
 
-        ``None`` (search every model) when the ``z`` hull is not enumerated
-        (``hull_selection``), and from degree 3. A member's Jacobians then lie on a curved
+        ``None`` (search every model) when the ``z`` hull's selection is not complete
+        (``hull_selection``: not enumerated, or without its directions of noise), and from
+        degree 3. A member's Jacobians then lie on a curved
         surface, where nearly every point is a vertex of that member's own hull and
         Qhull takes seconds per member (8 to 28 s each at 2,500 transitions of the paper's
         example); most of them are inside the union's hull, which Qhull finds directly in
@@ -552,7 +553,7 @@ class LearnedModel(PlantModel):
         Z = np.concatenate([np.atleast_2d(X), np.atleast_2d(U)], axis=1)
         n = Z.shape[0]
         base, exact = hull_selection(np.clip(Z, self.fitted.z_low, self.fitted.z_high))
-        if not exact:  # z itself spans too many dimensions for its hull to be enumerated
+        if not exact:  # the z hull was not enumerated, or without its directions of noise
             return None
         return np.concatenate([index * n + base for index in range(self.n_members)])
 

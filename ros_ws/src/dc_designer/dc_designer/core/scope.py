@@ -36,8 +36,9 @@ class GainScope:
     points : ndarray of int
         The points of the prefix (indices into the recorded points).
     vertices : ndarray of int
-        Those of them whose models are the vertices of the prefix's hull (not enumerated
-        above rank 8: the models the last solve constrained, :func:`lyapunov_on_hull`).
+        Those of them whose models are the vertices of the prefix's hull (where the
+        selection is not complete, ``hull.select_hull``: the models the last solve
+        constrained, :func:`lyapunov_on_hull`).
     Sigma : ndarray
         The Lyapunov matrix.
     certificate : Certificate
