@@ -1,11 +1,12 @@
 """Tests of the offline iterative redesign loop (``iterate``)."""
 
+from dataclasses import replace
 import json
 
 from dc_designer.core.redesign import MIN_FIT_PAIRS, SWITCH_MARGIN_PAIRS
 from dc_designer.experiments.arguments import join_negative_lists
-from dc_designer.experiments.iterate import (IterateSettings, LIST_OPTIONS, main, run_seed,
-                                             run_seeds, summarise)
+from dc_designer.experiments.iterate import (format_summary, IterateSettings, LIST_OPTIONS,
+                                             main, run_seed, run_seeds, summarise)
 import numpy as np
 import pytest
 
@@ -67,6 +68,10 @@ def test_refused_designs_keep_the_gain_in_force():
     summary = summarise(settings, outcomes, None, 0.0)
     assert summary['refusals']['total'] == settings.seeds * settings.redesigns
     assert summary['refusals']['by_redesign'] == [settings.seeds] * settings.redesigns
+    # A refusal is not a redesign applied on no basis.
+    assert summary['applied_by_basis'] == {}
+    assert 'none applied; refused %d' % summary['refusals']['total'] in format_summary(
+        dict(summary, elapsed_s=0.0))
     assert summary['divergences'] == 0
     for path in summary['K_path']:
         assert path == [[[0.0, 0.0]]] * (settings.redesigns + 1)
@@ -227,6 +232,11 @@ def test_acceptance_test_gates_every_applied_gain():
                 np.testing.assert_array_equal(K_after, K_before)
     assert summary['refusals']['by_acceptance_test'] == by_acceptance
     assert summary['refusals']['total'] == by_acceptance
+    # Applied and refused designs are counted apart: the bases count the applied ones only.
+    applied = sum(record['applied'] for outcome in outcomes for record in outcome.designs)
+    assert sum(summary['applied_by_basis'].values()) == applied
+    assert 'none' not in summary['applied_by_basis']
+    assert applied + by_acceptance == settings.seeds * settings.redesigns
     # The first design improves on the poor K0 by far: it is taken.
     assert all(outcome.designs[0]['applied'] for outcome in outcomes)
     # Reproducible: the acceptance rollouts are seeded from the seed, not the clock.
@@ -297,3 +307,47 @@ def test_the_certainty_equivalence_loop_applies_the_riccati_gain_of_its_fit(base
     K, _, _ = certainty_equivalence_gain(run.X[0, :-1], run.U[0], run.X[0, 1:], model.Q,
                                          model.R)
     np.testing.assert_allclose(outcome.K_path[1], K, rtol=1e-12)
+
+
+def test_the_certainty_equivalence_gain_passes_the_acceptance_test_when_asked():
+    """``--baseline ce --accept simulate``: the CE gain is applied only as the test's step."""
+    settings = IterateSettings(seeds=1, redesigns=3, steps=300, baseline='ce',
+                               accept='simulate', accept_rollouts=16, accept_horizon=200,
+                               model_name='linear',
+                               model_params={'A': [[0.9, 0.2], [0.0, 0.8]],
+                                             'B': [[0.0], [1.0]]})
+    outcome = run_seed(settings, 0)
+    for block, record in enumerate(outcome.designs):
+        assert record['baseline'] == 'certainty_equivalence' and record['has_gain']
+        accept = record['accept']
+        assert record['applied'] == accept['accepted'], record
+        K_before = np.array(outcome.K_path[block])
+        K_after = np.array(outcome.K_path[block + 1])
+        if accept['accepted']:
+            K_fitted = np.array(accept['K_incumbent'])
+            step = K_fitted + accept['alpha'] * (np.array(accept['K_design']) - K_fitted)
+            np.testing.assert_allclose(K_after, step)
+            assert record['basis'] in ('validation', 'none')
+        else:
+            np.testing.assert_array_equal(K_after, K_before)
+            assert record['reason'].startswith('refused by the acceptance test')
+    assert outcome.designs[0]['applied']  # from K0 = 0 the Riccati gain of the fit wins
+    summary = summarise(settings, [outcome], None, 0.0)
+    refused = sum(not record['applied'] for record in outcome.designs)
+    assert summary['refusals']['by_acceptance_test'] == summary['refusals']['total'] == refused
+    # Without --accept the same baseline applies every gain as it is: no test record.
+    plain = run_seed(replace(settings, accept='none'), 0)
+    assert all(record['applied'] and 'accept' not in record for record in plain.designs)
+
+
+def test_off_a_terminal_each_finished_block_prints_a_line(capsys):
+    argv = ['--model', 'linear', '--A', '1.02,0.1,0,0.95', '--B', '0,0.5', '--relax', 'none',
+            '--k0', '-0.2,-0.5', '--seeds', '2', '--redesigns', '2', '--steps', '100',
+            '--evaluate-trials', '0']
+    assert main(argv) == 0
+    err = capsys.readouterr().err  # captured: not a terminal
+    lines = [line for line in err.splitlines() if line.startswith('iterate: ')]
+    assert [line.split(' (')[0] for line in lines] == \
+        ['iterate: %d/6 blocks' % done for done in range(1, 7)]
+    assert main(argv + ['--no-progress']) == 0
+    assert 'iterate: ' not in capsys.readouterr().err

@@ -227,24 +227,38 @@ def redesign_step(X, U, model, config, incumbent=None, acceptance=None, seed=0, 
     K = None if not design.has_gain else np.asarray(design.K, dtype=float)
     if acceptance is None or K is None:
         return RedesignOutcome(design=design, K=K, model=model)
+    return RedesignOutcome(design=design, model=model,
+                           **accepted_step(X, U, model, K, incumbent, acceptance, seed))
+
+
+def accepted_step(X, U, model, K, incumbent, acceptance, seed):
+    """
+    Run the acceptance test of the gain ``K`` against the gain in force fitted to ``X, U``.
+
+    What :func:`redesign_step` does with a design's gain, for any gain (``iterate``'s
+    certainty-equivalence baseline tests its own the same way).
+
+    Returns
+    -------
+    dict
+        The :class:`RedesignOutcome` fields ``K`` (the step the test took, or ``None``),
+        ``acceptance``, ``fitted_pairs``, ``fit_residual_std``, ``refusal`` and ``tested``.
+
+    """
     try:
         K_in_force, n_fit, residual_std = _gain_in_force(X, U, incumbent,
                                                          acceptance.config.starts)
     except ValueError as error:
-        return RedesignOutcome(design=design, K=None, tested=True, model=model,
-                               refusal='the gain in force: %s' % error)
+        return {'K': None, 'tested': True, 'refusal': 'the gain in force: %s' % error}
     starts = X[len(X) - n_fit:]
     try:
         check = check_gain(model, K_in_force, K, starts, acceptance.config, seed,
                            rule=acceptance.rule)
     except ValueError as error:  # e.g. actuator limits of another size than the data's n_u
-        return RedesignOutcome(design=design, K=None, tested=True, model=model,
-                               refusal='the acceptance test: %s' % error)
-    return RedesignOutcome(design=design, K=None if not check.accepted else
-                           np.asarray(check.K, dtype=float),
-                           acceptance=check, fitted_pairs=n_fit,
-                           fit_residual_std=residual_std, tested=True,
-                           refusal=None if check.accepted else check.reason, model=model)
+        return {'K': None, 'tested': True, 'refusal': 'the acceptance test: %s' % error}
+    return {'K': None if not check.accepted else np.asarray(check.K, dtype=float),
+            'acceptance': check, 'fitted_pairs': n_fit, 'fit_residual_std': residual_std,
+            'tested': True, 'refusal': None if check.accepted else check.reason}
 
 
 @dataclass(frozen=True)

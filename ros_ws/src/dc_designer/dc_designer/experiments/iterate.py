@@ -21,7 +21,9 @@ whose validation bounds its divergence probability by ``--max-divergence``, or, 
 ``--publish-unproven``, any returned gain; with ``--accept simulate`` only the step towards
 it that passes the node's acceptance test (the gain in force fitted to the pairs recorded
 under it, as the node does; rollouts on the model from the newest of those states, noise
-seeded apart from the plant's) and is validated on fresh rollouts. With ``--offset
+seeded apart from the plant's) and is validated on fresh rollouts. ``--baseline ce`` (or
+``ce_once``) applies the certainty-equivalence gain instead of a design, with no publish
+rule; with ``--accept simulate`` through the same acceptance test. With ``--offset
 two_stage`` the applied policy is the node's affine one, ``u = K x + u_bar + v``, with stage
 two's ``u_bar`` when its guard kept one (else ``u_bar = 0``). A refusal keeps the policy
 in force and is counted; each redesign's record says the basis it was applied on. A seed whose
@@ -29,7 +31,10 @@ state leaves ``|x|_inf < 100`` (or becomes non-finite) has diverged: it stops th
 remaining blocks cost ``inf``.
 
 Every seed draws its noise from ``np.random.SeedSequence([seed, seed_index])``, so the
-numbers do not depend on ``--workers``. Exit status 0, 1 when a worker fails, 2 on bad
+numbers do not depend on ``--workers``. Progress goes to stderr: a bar on a terminal, else a
+line per finished block (one per seed on Dask), none with ``--no-progress``. The summary
+counts the redesigns applied, by their basis (``none``: the baseline's, applied with none),
+apart from those refused. Exit status 0, 1 when a worker fails, 2 on bad
 options, 130 when interrupted.
 """
 
@@ -41,8 +46,10 @@ import time
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
 from dc_designer.core.affine import check_offset_mode, OFFSET_MODES
 from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
+from dc_designer.core.design import learned_model_of_data
 from dc_designer.core.identification import certainty_equivalence_gain
-from dc_designer.core.redesign import designer_acceptance, FittedGain, run_redesign
+from dc_designer.core.redesign import (accepted_step, designer_acceptance, FittedGain,
+                                       RedesignOutcome, run_redesign)
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.core.results import SKIPPED
 from dc_designer.core.sdp import backend_names
@@ -112,8 +119,10 @@ class IterateSettings:
     baseline : {'none', 'ce', 'ce_once'}
         ``'ce'``: instead of the SDP design, each redesign applies the certainty-equivalence
         gain (one global linear least-squares model of the recorded transitions and its
-        Riccati gain; no hull, no regulariser, no acceptance test), re-fitted every time;
-        ``'ce_once'``: only the first redesign does, the gain then stays.
+        Riccati gain; no hull, no regulariser, no publish rule), re-fitted every time;
+        ``'ce_once'``: only the first redesign does, the gain then stays. With
+        ``accept='simulate'`` the gain passes the same acceptance test as a design's
+        (applied only as the step it takes; a refusal keeps the gain in force).
     offset : {'zero', 'two_stage'}
         The node's ``offset``: ``'two_stage'`` applies stage two's ``u_bar`` with each gain
         it applies (:func:`dc_designer.core.redesign.run_redesign`).
@@ -280,8 +289,17 @@ def _redesign(settings, model, config, acceptance, X, U, X_next, pairs_under_gai
     return reply, design_record(reply), reply.elapsed_s
 
 
-def _certainty_equivalence(X, U, X_next, model):
-    """Return ``(K or None, record, elapsed)`` of the naive baseline on the transitions."""
+def _certainty_equivalence(X, U, X_next, model, acceptance=None, config=None,
+                           incumbent=None, seed=0):
+    """
+    Return ``(K or None, record, elapsed)`` of the naive baseline on the transitions.
+
+    With ``acceptance`` the gain is applied only as the step the acceptance test takes
+    (:func:`dc_designer.core.redesign.accepted_step`, as for a design), on ``model``, or
+    with ``config.vertices == 'learned'`` on the model learned from the same transitions;
+    its ``basis`` is then ``'validation'`` when the test's validation bounds the
+    divergence probability by ``config.max_divergence``.
+    """
     started = time.perf_counter()
     known = np.all(np.isfinite(X_next), axis=1)
     try:
@@ -290,12 +308,37 @@ def _certainty_equivalence(X, U, X_next, model):
         reason = None if np.all(np.isfinite(K)) else 'a non-finite gain'
     except ValueError as error:
         K, reason = None, str(error)
-    applied = reason is None
-    record = {'status': 'optimal' if applied else 'bad_input', 'has_gain': applied,
+    has_gain = reason is None
+    record = {'status': 'optimal' if has_gain else 'bad_input', 'has_gain': has_gain,
               'reason': reason, 'certified_scope': 'none', 'discarded': 0,
-              'n_samples': int(len(X)), 'applied': applied, 'basis': 'none',
+              'n_samples': int(len(X)), 'applied': has_gain, 'basis': 'none',
               'baseline': 'certainty_equivalence'}
-    return (K if applied else None), record, time.perf_counter() - started
+    if not has_gain or acceptance is None:
+        return (K if has_gain else None), record, time.perf_counter() - started
+    K, record = _accepted_baseline_gain(np.asarray(K, dtype=float), record, X, U, X_next,
+                                        model, acceptance, config, incumbent, seed)
+    return K, record, time.perf_counter() - started
+
+
+def _accepted_baseline_gain(K, record, X, U, X_next, model, acceptance, config, incumbent,
+                            seed):
+    """Return ``(K or None, record)``: the baseline's gain through the acceptance test."""
+    if config.vertices == 'learned':
+        model, failure = learned_model_of_data(X, U, X_next, config, time.perf_counter())
+        if failure is not None:
+            return None, dict(record, applied=False, accept={'accepted': False,
+                                                             'reason': failure.reason},
+                              reason='no model to test on: %s' % failure.reason)
+    outcome = RedesignOutcome(design=None, model=model,
+                              **accepted_step(X, U, model, K, incumbent, acceptance, seed))
+    record = dict(record, applied=outcome.K is not None, accept=outcome.acceptance_record())
+    if outcome.K is None:
+        record['reason'] = 'refused by the acceptance test: %s' % outcome.refusal
+        return None, record
+    validation = outcome.acceptance.validation
+    if validation is not None and validation.passes(config.max_divergence):
+        record['basis'] = 'validation'
+    return outcome.K, record
 
 
 def run_seed(settings, index):
@@ -357,8 +400,10 @@ def run_seed(settings, index):
                         'certified_scope': 'none', 'discarded': 0,
                         'n_samples': int(len(X_all))}, 0.0
                 else:
-                    K_new, record, elapsed = _certainty_equivalence(X_all, U_all, next_all,
-                                                                    model)
+                    K_new, record, elapsed = _certainty_equivalence(
+                        X_all, U_all, next_all, model, acceptance, config,
+                        FittedGain(None if applied_at is None else recorded - applied_at),
+                        seed)
                 designs.append(record)
                 times.append(elapsed)
                 if K_new is not None:
@@ -440,10 +485,12 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
     status_counts, basis_counts = {}, {}
     for outcome in outcomes:
         for redesign, record in enumerate(outcome.designs):
-            basis = record.get('basis', 'none')
-            basis_counts[basis] = basis_counts.get(basis, 0) + 1
             attempted[redesign] += 1
-            if not record['applied']:
+            if record['applied']:
+                # 'none': applied with no basis (the baseline; never a refusal).
+                basis = record.get('basis', 'none')
+                basis_counts[basis] = basis_counts.get(basis, 0) + 1
+            else:
                 by_redesign[redesign] += 1
             if record['has_gain'] and not record['applied']:
                 by_acceptance += 1
@@ -568,8 +615,9 @@ def build_parser():
     parser.add_argument('--baseline', choices=BASELINES, default='none',
                         help="'ce': the naive baseline instead of the design, re-fitted at "
                         'every redesign (certainty equivalence: one linear least-squares '
-                        "model and its Riccati gain, applied as it is); 'ce_once': fitted "
-                        'at the first redesign only')
+                        'model and its Riccati gain, applied with no publish rule; with '
+                        '--accept simulate only through the acceptance test, as a design); '
+                        "'ce_once': fitted at the first redesign only")
     parser.add_argument('--seed', type=integer(0), default=0,
                         help='base seed; seed i draws from SeedSequence([seed, i])')
     parser.add_argument('--workers', type=integer(1), default=1,
@@ -578,8 +626,9 @@ def build_parser():
                         help='a Dask scheduler, tcp://HOST:PORT (default $%s): run the seeds '
                         'on its workers instead; the numbers do not change' % SCHEDULER_ENV)
     parser.add_argument('--accept', choices=ACCEPT_MODES, default='none',
-                        help="'simulate': apply a design only through the designer node's "
-                        'acceptance test on the model (default none)')
+                        help="'simulate': apply a design (or the --baseline gain) only "
+                        "through the designer node's acceptance test on the model (default "
+                        'none)')
     parser.add_argument('--accept-rollouts', type=integer(1), default=AcceptanceConfig.rollouts,
                         help='rollouts per candidate and of the validation (default '
                         '%(default)s)')
@@ -607,8 +656,8 @@ def build_parser():
                         help='yardstick cost (default for paper_example: %g)'
                         % YARDSTICK_COST)
     parser.add_argument('--no-progress', '--quiet', dest='no_progress', action='store_true',
-                        help='no progress bar (there is none either when stderr is not a '
-                        'terminal)')
+                        help='no progress: neither the bar on a terminal nor, when stderr '
+                        'is not a terminal, its line per finished block')
     return parser
 
 
@@ -664,7 +713,7 @@ def main(argv=None):
     yardstick = resolve_yardstick(args, settings.model_name)
     # Redesigns slow down as the data grow (window 0), so the estimate runs low.
     progress = Progress(settings.seeds * (settings.redesigns + 1), unit='blocks',
-                        enabled=not args.no_progress, width=24)
+                        enabled=not args.no_progress, width=24, lines='iterate')
     started = time.perf_counter()
     try:
         outcomes = run_seeds(settings, args.workers, progress,
@@ -714,8 +763,10 @@ def format_summary(summary):
                     summary['refusals']['total'],
                     sum(summary['refusals']['designs_by_redesign']),
                     summary['refusals']['by_acceptance_test'], summary['elapsed_s']))
-    lines.append('redesigns by the basis they were applied on: %s'
-                 % ', '.join('%s %d' % item for item in summary['applied_by_basis'].items()))
+    applied = summary['applied_by_basis']
+    lines.append('redesigns applied, by the basis they were applied on: %s; refused %d'
+                 % (', '.join('%s %d' % item for item in applied.items()) or 'none applied',
+                    summary['refusals']['total']))
     evaluation = summary.get('final_gain_evaluation')
     if evaluation:
         line = ('final gains in the yardstick protocol (%d trials from x0 = 0, common '
