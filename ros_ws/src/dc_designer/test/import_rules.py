@@ -449,7 +449,7 @@ ROS_PACKAGES = ROS_CLIENT + ('launch', 'launch_ros', 'ament_index_python', 'amen
                              'ament_pep257')
 # No rosdep key installs these at the pinned versions: package.xml names them in a comment
 # ``<!-- pip: name ... -->`` and the README gives the pip command.
-PIP_ONLY = ('cvxpy', 'clarabel', 'rosbags', 'mcap', 'mcap_ros2', 'distributed')
+PIP_ONLY = ('cvxpy', 'clarabel', 'rosbags', 'mcap', 'mcap_ros2', 'distributed', 'mujoco')
 
 
 def dependency_key(name):

@@ -34,7 +34,7 @@ import numbers
 import os
 
 from dc_common.validation import check_psd, NamedValueError
-from dc_plant.model.models import PlantModel
+from dc_plant.model.base import PlantModel
 import mujoco
 import mujoco.rollout
 import numpy as np
