@@ -7,7 +7,8 @@ process that records ``/dc/state``, ``/dc/input`` and ``/diagnostics`` and calls
 ``/dc_designer/redesign``:
 
 * ``TestCertifiedRedesign``: a linear plant for which a strictly certified gain exists, in
-  lockstep with ``max_steps`` so that the number of steps is fixed. A redesign publishes a
+  lockstep with ``max_steps`` (set at run time once the new gain is in force) so that the
+  number of steps is fixed. A redesign publishes a
   certified gain, the controller's inputs then follow it (``u - K x ~ N(0, V)``), and the
   designer recorded exactly one pair per plant step.
 * ``TestRefusedRedesign``: the paper example, whose strict DC design on data of the
@@ -29,6 +30,7 @@ import math
 import os
 import time
 
+from dc_common.contract import PLANT_NODE
 from dc_designer.harness.live_demo import RUN_LOCAL, shipped_parameters
 from dc_designer.harness.processes import descendants, find_install_root, read_environ
 from dc_plant.model.models import make_model
@@ -36,6 +38,8 @@ from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 from probes import controller_gain, K_START, LINEAR, LINEAR_W, PAPER_K0, PROGRESS_TIMEOUT_S
 import pytest
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 
 Z = 4.5
 CHI2_2DOF_1E4 = -2.0 * math.log(1e-4)  # chi2(2) quantile at 1 - 1e-4 (18.4)
@@ -44,12 +48,12 @@ V = 0.05
 # A small DC weight, so that the new gain differs clearly from K_START (with gamma 10 the
 # design stays within ~0.01 of the gain that produced the data: nothing to tell apart).
 LINEAR_GAMMA = 0.1
-# Steps per run. The loop runs at full speed (1-2.5 kHz) while the redesign is called after
-# REDESIGN_AFTER_STEPS pairs and answered seconds later, so the run must be long enough for
-# MIN_PAIRS_AFTER_SWITCH pairs after the switch even when the answer is slow (6000 steps
-# are not; under CI load the EventsExecutor loop ran from step 500 to past 14,900 before a
-# redesign answered, its snapshot 10,114 pairs large, so it gets twice as many).
-MAX_STEPS = {'single': 15000, 'events': 30000}
+# The plant starts with no step limit, and max_steps is set at run time once the new gain is
+# in force: MIN_PAIRS_AFTER_SWITCH past the switch (slack for the steps the loop takes
+# between reading the plant's step and the set arriving: at full speed, 1-2.5 kHz, up to
+# a second's worth). A set for a step already passed is refused, and made again further on.
+STOP_AHEAD_STEPS = 3000
+STOP_ATTEMPTS = 5
 # Far above any answer time: every step waits for the input answering its state.
 LOCKSTEP_TIMEOUT_S = 10.0
 QUIESCENCE_TIMEOUT_S = 10.0
@@ -111,6 +115,25 @@ def redesign_and_await_gain(loop, run, timeout_s):
         run['controller_after'] = observer.diagnostics('dc_controller')
 
 
+def stop_plant_at(loop, at_least):
+    """
+    Set the plant's ``max_steps`` at run time to a step not yet passed, ``>= at_least``.
+
+    Returns the ``max_steps`` the plant took.
+    """
+    for _ in range(STOP_ATTEMPTS):
+        step = int(loop.diagnostics('dc_plant')['step'])
+        target = max(at_least, step + STOP_AHEAD_STEPS)
+        request = SetParameters.Request(
+            parameters=[Parameter('max_steps', value=target).to_parameter_msg()])
+        result = loop.observer.call(SetParameters, '/%s/set_parameters' % PLANT_NODE,
+                                    request, 10.0).results[0]
+        if result.successful:
+            return target
+        assert 'not yet passed' in result.reason, result.reason
+    pytest.fail('the plant passed every max_steps offered (%d attempts)' % STOP_ATTEMPTS)
+
+
 def assert_confined(loop):
     """Assert every process of ``loop`` (and its children) runs LOCALHOST in its domain."""
     checked = []
@@ -139,18 +162,16 @@ def certified_run(start_loop, request):
     (parameter ``executor``), so the faster executor is held to the same counts.
     """
     matrices = dict(LINEAR, executor=request.param)
-    max_steps = MAX_STEPS[request.param]
     loop = start_loop(
         'linear_%s' % request.param,
         plant=dict(matrices, model='linear', W=LINEAR_W, mode='lockstep', seed=3,
-                   max_steps=max_steps, on_divergence='halt',
-                   input_timeout_s=LOCKSTEP_TIMEOUT_S),
+                   on_divergence='halt', input_timeout_s=LOCKSTEP_TIMEOUT_S),
         controller={'K': K_START, 'V': [V], 'seed': 4, 'executor': request.param},
         designer=dict(matrices, model='linear', W=LINEAR_W, V=[V],
                       formulation='dc', gamma=LINEAR_GAMMA, min_samples=50,
                       persist_every=0))
     observer = loop.observer
-    run = {'loop': loop, 'max_steps': max_steps}
+    run = {'loop': loop}
     loop.wait_for(lambda: observer.latest_step() >= 1, 60.0, 'the first plant steps')
     run['plant_early'] = loop.diagnostics('dc_plant')
     loop.wait_for(lambda: designer_samples(observer) >= REDESIGN_AFTER_STEPS, 60.0,
@@ -169,6 +190,8 @@ def certified_run(start_loop, request):
         # bound: a starved observer's state queue lags the loop by up to a second.)
         run['switch_step'] = (int(run['controller_after']['inputs_published'])
                               + SWITCH_MARGIN_STEPS)
+    max_steps = run['max_steps'] = stop_plant_at(
+        loop, run.get('switch_step', 0) + MIN_PAIRS_AFTER_SWITCH)
     loop.wait_for(lambda: (observer.diagnostics('dc_plant') or {}).get('finished') == 'true',
                   120.0, 'the plant to reach max_steps=%d' % max_steps)
     # Quiescent: the plant has stopped. A reliable sample lost in transport is resent after

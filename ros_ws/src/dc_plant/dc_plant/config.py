@@ -52,8 +52,8 @@ PLANT_PARAMETERS = model_parameters('plant model') + (
            open_low=False, high=60.0, read_only=True),
     number('input_bound', 1e6, 'inputs with |u|_inf above this are refused',
            'a positive finite bound', read_only=True),
-    integer('max_steps', 0, 'stop stepping once k reaches this (0: unlimited)',
-            read_only=True),
+    integer('max_steps', 0, 'stop stepping once k reaches this (0: unlimited); may be set '
+            'at run time to 0 or a step not yet passed, until it is reached'),
     floats('u_min', 'actuator lower limits, n_u values (empty: none); the plant applies '
            'clip(u, u_min, u_max)', read_only=True, finite=False),
     floats('u_max', 'actuator upper limits, n_u values (empty: none)', read_only=True,

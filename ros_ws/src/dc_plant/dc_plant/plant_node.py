@@ -33,7 +33,8 @@ writer must report every listed peer matched. So no step goes unrecorded and ``x
 lost.
 
 Parameters: :mod:`dc_plant.config` (and the common ``executor`` and ``cpu_affinity``,
-:mod:`dc_common.runtime`); ``rate_hz`` and ``input_timeout_s`` may change at run time.
+:mod:`dc_common.runtime`); ``rate_hz``, ``input_timeout_s`` and ``max_steps`` may change at
+run time.
 
 ``~/reset`` (std_srvs/Trigger) restarts from ``x0``; the step counter goes on and skips one
 step number, so consecutive stamps always mean a real transition. A diverged state is never
@@ -301,9 +302,13 @@ class PlantNode(Node):
             if name not in RUNTIME_PARAMETERS:
                 continue  # not ours (use_sim_time), or read-only (refused by rclpy)
             try:
-                check_runtime_parameter(name, value)
+                value = check_runtime_parameter(name, value)
             except ParameterError as error:
                 return refused(error)
+            if name == 'max_steps':
+                reason = self.stepper.check_max_steps(value)
+                if reason is not None:
+                    return refused(ParameterError(name, reason))
         return accepted()
 
     def _after_set_parameters(self, parameters):
@@ -312,6 +317,11 @@ class PlantNode(Node):
                 continue
             self.config = self.config.with_runtime(parameter.name, parameter.value)
             value = getattr(self.config, parameter.name)
+            if parameter.name == 'max_steps':
+                self.stepper.set_max_steps(value)
+                self.get_logger().info('max_steps set to %d at step %d'
+                                       % (value, self.stepper.k))
+                continue
             if self._step_timer is None:
                 continue
             if parameter.name == 'rate_hz' and not self.lockstep:

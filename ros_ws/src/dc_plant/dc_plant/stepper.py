@@ -186,6 +186,29 @@ class PlantStepper:
         """Tell whether ``max_steps`` is set and has been reached."""
         return 0 < self.max_steps <= self.k
 
+    def check_max_steps(self, max_steps):
+        """
+        Return why ``max_steps`` cannot be set now, or ``None`` if it can.
+
+        A new ``max_steps`` may not lie in the past (``0 < max_steps < k``), and once the
+        plant has finished it stays finished: its last state was published and answered,
+        so stepping on would need a restart.
+        """
+        if self.finished:
+            return ('the plant finished at step %d (max_steps=%d); restart it to step on'
+                    % (self.k, self.max_steps))
+        if 0 < max_steps < self.k:
+            return ('expected 0 or a step not yet passed (>= %d) but found %d'
+                    % (self.k, max_steps))
+        return None
+
+    def set_max_steps(self, max_steps):
+        """Stop stepping at ``k = max_steps`` from now on (0: never); see check_max_steps."""
+        reason = self.check_max_steps(int(max_steps))
+        if reason is not None:
+            raise ValueError('max_steps: %s' % reason)
+        self.max_steps = int(max_steps)
+
     @property
     def stepping(self):
         """Tell whether the plant still steps (not halted, not finished)."""

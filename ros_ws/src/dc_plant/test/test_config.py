@@ -85,7 +85,7 @@ def test_runtime_parameters():
     assert config.with_runtime('rate_hz', 300).rate_hz == 300.0 and config.rate_hz == 100.0
 
 
-def test_only_the_rates_may_change_at_run_time():
-    assert RUNTIME_PARAMETERS == ('rate_hz', 'input_timeout_s')
+def test_only_the_rates_and_max_steps_may_change_at_run_time():
+    assert RUNTIME_PARAMETERS == ('rate_hz', 'input_timeout_s', 'max_steps')
     assert all(spec.read_only for spec in PLANT_PARAMETERS if spec.name not in
                RUNTIME_PARAMETERS)

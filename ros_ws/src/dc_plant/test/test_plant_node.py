@@ -332,6 +332,29 @@ def test_runtime_parameter_changes(loop):
     assert plant.get_parameter('dt').value == 0.1
 
 
+def test_max_steps_set_at_run_time_stops_there_and_refuses_the_past(loop):
+    gain = np.array([[-0.4, -0.9]])
+    plant = paper_plant(loop, input_timeout_s=5.0)  # max_steps 0: never stops by itself
+    fake = loop.controller(answer_with(gain))
+    assert loop.spin_until(lambda: plant.stepper.k >= 30)
+    k_now = plant.stepper.k
+    result = plant.set_parameters([Parameter('max_steps', value=5)])[0]
+    assert not result.successful, 'a max_steps in the past was taken'
+    assert result.reason.startswith('invalid parameter max_steps: expected 0 or a step not '
+                                    'yet passed'), result.reason
+    assert plant.stepper.max_steps == 0
+    target = plant.stepper.k + 40
+    assert plant.set_parameters([Parameter('max_steps', value=target)])[0].successful
+    assert loop.spin_until(lambda: plant.stepper.finished)
+    loop.spin_for(0.3)
+    assert plant.stepper.k == target > k_now
+    # x_0 ... x_target were published, each once, and nothing after.
+    assert [ns for ns, _, _ in fake.states] == [k * 100_000_000 for k in range(target + 1)]
+    result = plant.set_parameters([Parameter('max_steps', value=target + 10)])[0]
+    assert not result.successful and 'finished at step %d' % target in result.reason
+    assert plant.stepper.max_steps == target
+
+
 @pytest.mark.parametrize('parameter, value, words', [
     ('dt', -0.1, 'positive'),
     ('model', 'pendulum', "or a class 'package.module:ClassName'"),
