@@ -30,7 +30,8 @@ PACKAGE_TESTS := cd ros_ws && colcon test --return-code-on-test-failure \
 test: $(BUILD_STAMP)
 	$(ACTIVATE) && $(PACKAGE_TESTS) || { colcon test-result --verbose; exit 1; }
 	$(ACTIVATE) && cd ros_ws && colcon test-result --verbose
-	$(ACTIVATE) && python -m pytest -q -p no:cacheprovider $(XDIST) tests $(PYTEST_ARGS)
+	$(ACTIVATE) && python -m pytest -q -p no:cacheprovider $(XDIST) \
+	    --junitxml=ros_ws/build/system_tests.xml tests $(PYTEST_ARGS)
 
 # The fast part: the four packages' own tests (pure modules, nodes in one process), no system
 # tests.
