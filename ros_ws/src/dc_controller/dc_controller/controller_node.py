@@ -114,12 +114,17 @@ class ControllerLogic:
         self._inputs_published = 0
         self._reported_refusals = (0, 0, 0)
         self._input_names = entry_names(INPUT_NAME_PREFIX, self.n_u)
-        self.supervisor = Supervisor(config.supervisor, self.gain_state.gain)
         # The operating point: the gain acts on x - x_eq and adds to u_eq.
         self.x_eq, self.u_eq = config.x_eq, config.u_eq
         # Actuator limits: the input published (and recorded) is the one the plant applies.
         self._limits = config.limits
         self._limited = has_limits(config.limits)
+        # The supervisor judges deviations: its prediction clips u - u_eq to the limits
+        # shifted by u_eq, as the input published is clipped.
+        self.supervisor = Supervisor(
+            config.supervisor, self.gain_state.gain,
+            input_limits=(config.limits[0] - self.u_eq, config.limits[1] - self.u_eq)
+            if self._limited else None)
         self._clipped_steps = 0
         self._supervisor_pub = self.create_publisher(String, '~' + SUPERVISOR_TOPIC_SUFFIX,
                                                      GAIN_QOS)
@@ -186,7 +191,7 @@ class ControllerLogic:
                         return self._refuse_parameters(ParameterError('K', reason),
                                                        count_gain=False)
                     self._log_accepted()
-                    self.supervisor.on_switch(self.gain_state.version)
+                    self._start_probation()
                 elif gain_bound is not None:
                     try:
                         self.gain_state.set_gain_bound(gain_bound)
@@ -235,8 +240,13 @@ class ControllerLogic:
                 self.get_logger().warn('refused gain from /dc/gain: %s' % reason)
                 return
             self._log_accepted()
-            self.supervisor.on_switch(self.gain_state.version)
+            self._start_probation()
             self._write_back_gain()
+
+    def _start_probation(self):
+        """Put the gain now in force on probation (its policy is what the prediction steps)."""
+        record = self.gain_state.current
+        self.supervisor.on_switch(record.version, record.gain, record.offset)
 
     def _write_back_gain(self):
         """Show the gain in force in parameter ``K`` (under ``_apply_lock``)."""

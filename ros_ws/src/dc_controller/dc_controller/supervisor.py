@@ -9,9 +9,30 @@ supervisor reverts to the last gain that held when
    already comes from the restored gain. The trigger sits below the stated bound
    ``state_bound`` by the factor ``margin`` so that the one step that follows the crossing
    (under the restored gain) has room before ``state_bound``;
-2. **cost**: the mean stage cost ``x' Q x + u' R u`` over the newest ``window`` steps under the
+2. **prediction** (only with ``supervise_model``, the plant's noise-free step ``f``): the
+   state the new gain would produce, ``x^_1 = f(x_k, pi_new(x_k))``, followed by
+   ``horizon`` steps of the gain that held, ``x^_{j+1} = f(x^_j, pi_held(x^_j))``, reaches
+   ``max_i |x^_j,i| > margin * state_bound`` (or a non-finite value), or the rollout's last
+   state is larger (``max_i |.|``) than ``x_k``: the held gain would not bring the state
+   back within the horizon. The revert is immediate as for the state rule, so ``u_k``
+   already comes from the restored gain. The policies are the noise-free
+   ``pi(x) = K x + u_bar``, clipped to the actuator limits;
+3. **cost**: the mean stage cost ``x' Q x + u' R u`` over the newest ``window`` steps under the
    new gain exceeds ``cost_ratio`` times its mean over the last ``window`` steps of the gain
    that held (only once both windows are full).
+
+What the prediction guarantees (the proof is an induction on the states of the probation):
+if the plant is exactly ``x_{k+1} = f(x_k, u_k)`` with the noise-free inputs (no disturbance,
+``V = 0``) and the held gain's ``horizon``-step rollout from the state at the switch stays
+within the trigger, then every state from the switch to ``horizon`` steps after a revert
+stays within ``margin * state_bound``, and ``horizon`` steps after the revert the state is no
+larger than one step before it: a kept step lands on the predicted state, whose rollout was
+checked, and a revert follows a rollout that was checked one step earlier. After that the
+held gain is on its own (the horizon must cover its transient). A disturbance or a model
+error can take the state past the trigger; the gap ``(1 - margin) * state_bound`` is what
+absorbs it, with no guarantee (measured on the paper's example: ``tools/supervisor_study.py``,
+docs/results/robot.md). Without a model only the state rule guards the bound, and only while
+one step grows ``|x|`` by less than ``1 / margin``.
 
 A gain whose probation ends without a revert has held: it is the one a later revert restores.
 The initial gain holds from the start. A revert makes the restored gain the one in force (a
@@ -20,8 +41,9 @@ new version, source ``supervisor``) and produces a :class:`SupervisorEvent` sayi
 
 from collections import deque, namedtuple
 from dataclasses import dataclass
+import importlib
 
-from dc_common.parameters import flag, floats, integer, number, ParameterError
+from dc_common.parameters import flag, floats, integer, number, ParameterError, text
 import numpy as np
 
 SUPERVISOR_PARAMETERS = (
@@ -42,12 +64,19 @@ SUPERVISOR_PARAMETERS = (
            'ones)', read_only=True),
     floats('supervise_R', 'input weights of the stage cost, n_u values (diagonal; empty: '
            'ones)', read_only=True),
+    text('supervise_model', '', "the plant's noise-free step f(x, u) for the prediction rule: "
+         "'package.module:name' naming a callable f(x, u) -> next x, or a class built without "
+         'arguments whose drift(x, u) is f (a dc_plant PlantModel); empty: no prediction',
+         read_only=True),
+    integer('supervise_horizon', 100, 'steps of the held gain the prediction rolls out after '
+            "the new gain's next step", minimum=0, read_only=True),
 )
 
 SupervisorEvent = namedtuple('SupervisorEvent', ['kind', 'reason', 'stamp', 'steps',
                                                  'from_version', 'restored_version',
                                                  'restored_gain', 'max_abs_x', 'cost_ratio',
-                                                 'restored_offset'], defaults=(None,))
+                                                 'restored_offset', 'predicted_max_abs_x'],
+                             defaults=(None, None))
 SupervisorEvent.__doc__ = """What the supervisor did: ``kind`` ``'revert'`` or ``'held'``.
 
 ``reason`` is a sentence; ``stamp`` the state's stamp (ns); ``steps`` the states seen since
@@ -55,7 +84,8 @@ the switch; ``from_version`` the gain judged; ``restored_version`` the version o
 restored (a revert; ``None`` for ``held``); ``restored_gain`` its ``(n_u, n_x)`` list;
 ``max_abs_x`` the largest ``|x_i|`` seen since the switch; ``cost_ratio`` the windows' ratio
 when it was known, else ``None``; ``restored_offset`` the restored policy's ``u_bar`` list
-(``None``: a linear policy).
+(``None``: a linear policy); ``predicted_max_abs_x`` the largest ``|x^_j,i|`` of the
+prediction at that state (``None``: no model; ``inf``: a non-finite prediction).
 """
 
 
@@ -71,6 +101,9 @@ class SupervisorConfig:
     steps: int
     Q: np.ndarray
     R: np.ndarray
+    model: object = None
+    model_name: str = ''
+    horizon: int = 100
 
     @property
     def trigger(self):
@@ -88,12 +121,71 @@ def _weights(name, values, size):
 
 
 def supervisor_config(p, n_x, n_u):
-    """Return the :class:`SupervisorConfig` of the checked values ``p`` (names as above)."""
+    """
+    Return the :class:`SupervisorConfig` of the checked values ``p`` (names as above).
+
+    A non-empty ``supervise_model`` is imported here (:func:`load_step_model`), so a name
+    that does not give a working ``f`` is refused at start-up, ``supervise`` on or off.
+    """
+    name = p['supervise_model']
     return SupervisorConfig(enabled=p['supervise'], state_bound=p['supervise_state_bound'],
                             margin=p['supervise_margin'], cost_ratio=p['supervise_cost_ratio'],
                             window=p['supervise_window'], steps=p['supervise_steps'],
                             Q=_weights('supervise_Q', p['supervise_Q'], n_x),
-                            R=_weights('supervise_R', p['supervise_R'], n_u))
+                            R=_weights('supervise_R', p['supervise_R'], n_u),
+                            model=load_step_model(name, n_x, n_u) if name else None,
+                            model_name=name, horizon=p['supervise_horizon'])
+
+
+def load_step_model(name, n_x, n_u):
+    """
+    Import the step ``f(x, u)`` that ``name`` (``'package.module:attribute'``) names.
+
+    The attribute is a callable ``f(x, u)`` returning the next state, or a class: it is built
+    without arguments and its ``drift(x, u)`` is ``f`` (the interface of the plant's models,
+    docs/plant_models.md, so the class given to the plant's ``model`` can be named here; this
+    package never imports dc_plant itself). ``x`` and ``u`` are the deviations from the
+    operating point, float arrays of ``n_x`` and ``n_u`` values.
+
+    Raises
+    ------
+    ParameterError
+        ``supervise_model`` malformed, not importable, no such attribute, or an ``f`` that
+        does not map the zero state and input to ``n_x`` finite values.
+
+    """
+    module_name, _, attribute = name.partition(':')
+    if not attribute or not all(part.isidentifier()
+                                for part in module_name.split('.') + [attribute]):
+        raise ParameterError('supervise_model', "expected 'package.module:name' but found %r"
+                             % (name,))
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as error:
+        raise ParameterError('supervise_model', 'cannot import module %r (%s)'
+                             % (module_name, error)) from None
+    target = getattr(module, attribute, None)
+    if target is None:
+        raise ParameterError('supervise_model', 'module %r has no attribute %r'
+                             % (module_name, attribute))
+    if isinstance(target, type):
+        try:
+            target = target().drift
+        except Exception as error:  # user code: any failure is a refused parameter
+            raise ParameterError('supervise_model', 'cannot build %r without arguments and '
+                                 'take its drift(x, u) (%s)' % (name, error)) from None
+    if not callable(target):
+        raise ParameterError('supervise_model', 'expected a callable f(x, u) or a class but '
+                             'found %r' % (target,))
+    try:
+        probe = np.asarray(target(np.zeros(n_x), np.zeros(n_u)), dtype=float)
+    except Exception as error:  # user code: any failure is a refused parameter
+        raise ParameterError('supervise_model', '%r failed on the zero state and input (%s)'
+                             % (name, error)) from None
+    if probe.shape != (n_x,) or not np.all(np.isfinite(probe)):
+        raise ParameterError('supervise_model', 'expected f(0, 0) to be %d finite values but '
+                             'found %r' % (n_x, probe.tolist()))
+    return target
 
 
 class Supervisor:
@@ -109,6 +201,9 @@ class Supervisor:
         Its version.
     offset : array_like, optional
         Its policy's ``u_bar`` (``None``: linear).
+    input_limits : tuple of ndarray, optional
+        ``(low, high)`` of the input deviation ``u - u_eq`` (the actuator limits shifted by
+        ``u_eq``): the prediction clips its inputs as the controller does. ``None``: none.
 
     Notes
     -----
@@ -117,12 +212,14 @@ class Supervisor:
 
     """
 
-    def __init__(self, config, gain, version=0, offset=None):
+    def __init__(self, config, gain, version=0, offset=None, input_limits=None):
         self.config = config
         self.good = (np.array(gain, dtype=float), int(version), _offset(offset))
+        self.input_limits = input_limits
         self._good_costs = deque(maxlen=config.window)
         self._costs = deque(maxlen=config.window)
         self.watching = None  # version on probation
+        self._watched_policy = None  # (gain, offset) on probation, for the prediction
         self._steps = 0
         self._max_abs_x = 0.0
         self.reverts = 0
@@ -135,8 +232,18 @@ class Supervisor:
             return 'off'
         return 'watching' if self.watching is not None else 'holding'
 
-    def on_switch(self, version):
-        """Start the probation of the gain ``version`` that went in force (not by a revert)."""
+    def on_switch(self, version, gain=None, offset=None):
+        """
+        Start the probation of the gain ``version`` that went in force (not by a revert).
+
+        ``gain`` and ``offset`` (its ``u_bar``) are the policy the prediction steps with; the
+        gain is required when a model is set.
+        """
+        if self.config.model is not None and gain is None:
+            raise ValueError('gain: the prediction (supervise_model) needs the gain on '
+                             'probation but found None')
+        self._watched_policy = None if gain is None else (np.array(gain, dtype=float),
+                                                          _offset(offset))
         if self.watching is None:
             # The costs so far ran under the gain that held: the reference of the probation.
             self._good_costs = deque(self._costs, maxlen=self.config.window)
@@ -158,12 +265,14 @@ class Supervisor:
         largest = float(np.max(np.abs(x)))
         self._max_abs_x = max(self._max_abs_x, largest)
         ratio = self._cost_ratio()
-        reason = None
+        reason = predicted = None
         if not largest <= self.config.trigger:
             reason = ('max |x_i| = %.6g exceeds %.6g (supervise_margin %g x supervise_state_'
                       'bound %g)' % (largest, self.config.trigger, self.config.margin,
                                      self.config.state_bound))
-        elif ratio is not None and ratio > self.config.cost_ratio:
+        elif self.config.model is not None:
+            reason, predicted = self._prediction_reason(x, largest)
+        if reason is None and ratio is not None and ratio > self.config.cost_ratio:
             reason = ('mean stage cost over the last %d steps is %.4g times that of the gain '
                       'that held (supervise_cost_ratio %g)'
                       % (self.config.window, ratio, self.config.cost_ratio))
@@ -172,7 +281,69 @@ class Supervisor:
         offset = self.good[2]
         return SupervisorEvent('revert', reason, int(stamp), self._steps, self.watching,
                                None, self.good[0].tolist(), self._max_abs_x, ratio,
-                               None if offset is None else offset.tolist())
+                               None if offset is None else offset.tolist(), predicted)
+
+    def _policy_input(self, policy, x):
+        """Return the noise-free input ``K x + u_bar`` of ``policy``, clipped to the limits."""
+        gain, offset = policy
+        u = gain @ x if offset is None else gain @ x + offset
+        if self.input_limits is not None:
+            u = np.clip(u, self.input_limits[0], self.input_limits[1])
+        return u
+
+    def prediction(self, x):
+        r"""
+        Return ``(largest, step, end, failure)`` of the prediction from the state ``x``.
+
+        .. math::
+
+            \hat x_1 = f(x, \pi_{new}(x)), \qquad
+            \hat x_{j+1} = f(\hat x_j, \pi_{held}(\hat x_j)), \quad j = 1 \dots H,
+
+        with ``H = horizon``; ``largest`` is ``max_j max_i |\hat x_{j,i}|`` (``inf`` for a
+        non-finite state), ``step`` the ``j`` where it was reached and ``end`` the size
+        ``max_i |\hat x_{H+1,i}|`` of the last state (``None`` when the rollout stopped at
+        the first state beyond the trigger: the verdict is known). ``failure`` is the error
+        the model raised, else ``None``.
+        """
+        model, trigger = self.config.model, self.config.trigger
+        held = (self.good[0], self.good[2])
+        policy, largest, worst_step, size = self._watched_policy, 0.0, 0, None
+        state = np.asarray(x, dtype=float)
+        try:
+            for step in range(1, self.config.horizon + 2):
+                state = np.asarray(model(state, self._policy_input(policy, state)),
+                                   dtype=float).reshape(-1)
+                size = float(np.max(np.abs(state))) if np.all(np.isfinite(state)) else np.inf
+                if size > largest:
+                    largest, worst_step = size, step
+                if not largest <= trigger:
+                    return largest, worst_step, None, None
+                policy = held
+        except Exception as error:  # user code: a failing model reverts, it does not crash
+            return None, None, None, '%s: %s' % (type(error).__name__, error)
+        return largest, worst_step, size, None
+
+    def _prediction_reason(self, x, largest_now):
+        """Return ``(reason or None, predicted largest)`` of the prediction rule at ``x``."""
+        predicted, step, end, failure = self.prediction(x)
+        config = self.config
+        if failure is not None:
+            return ('the prediction failed: supervise_model %r raised %s'
+                    % (config.model_name, failure)), None
+        if not predicted <= config.trigger:
+            return ('predicted max |x_i| = %.6g exceeds %.6g (supervise_margin %g x '
+                    'supervise_state_bound %g) %d step(s) ahead: one of the new gain, then '
+                    'the gain that held' % (predicted, config.trigger, config.margin,
+                                            config.state_bound, step)), predicted
+        if config.horizon > 0 and end > largest_now:
+            # The held gain would not undo the new gain's step within the horizon: a revert
+            # now is the last one after which the held rollout is known to come back.
+            reason = ('predicted max |x_i| = %.6g after one step of the new gain and %d of the '
+                      'gain that held, above max |x_i| = %.6g now: the gain that held would '
+                      'not bring it back within supervise_horizon')
+            return reason % (end, config.horizon, largest_now), predicted
+        return None, predicted
 
     def _cost_ratio(self):
         window = self.config.window
@@ -226,7 +397,7 @@ def _offset(offset):
 def event_json(event):
     """Return a :class:`SupervisorEvent` as a JSON-ready dict."""
     out = event._asdict()
-    for key in ('max_abs_x', 'cost_ratio'):
+    for key in ('max_abs_x', 'cost_ratio', 'predicted_max_abs_x'):
         if out[key] is not None and not np.isfinite(out[key]):
             out[key] = None
     return out
