@@ -1,6 +1,16 @@
 """
 The controller's supervisor on the real loop: a diverging gain pushed on purpose is reverted.
 
+Two loops. :class:`TestNonlinearRevert`: the paper's nonlinear example (its noise, the plant
+halting at ``max |x_i| >= 100``) with the supervisor's defaults (state bound 100, margin 0.5)
+and the plant's step named to the controller (``supervise_model``): a good gain pushed holds
+through its probation, then ``K = [0, 3]`` is pushed (the ``0.25 x2^2`` term carried the state
+past the bound in one step when the supervisor had only its state rule, issue 26 item 6). It
+must be reverted to the held gain by the prediction, the state must stay below 100 and the
+plant must not halt.
+
+:class:`TestSupervisorRevert`, the linear plant:
+
 The plant (linear, open-loop unstable) runs under a stabilising gain; the probe publishes a
 gain under which the closed loop grows by 1.3 per step. The supervisor (state bound 20, margin
 0.25: it reverts once ``|x_i| > 5``) must restore the first gain at the first state beyond 5,
@@ -19,7 +29,8 @@ from dc_common.contract import EXPORT_BAG_SERVICE
 from dc_designer.recording.bags import dataset_from_bag
 
 import numpy as np
-from probes import gain_msg, K_START, LINEAR, LINEAR_W, plant_progress, Probe, wait_until
+from probes import (counter, gain_msg, K_START, LINEAR, LINEAR_W, plant_progress, Probe,
+                    wait_until)
 import pytest
 
 K_BAD = [0.0, 0.7]  # A + B K_BAD = [[1.02, 0.1], [0, 1.30]]: grows by 1.3 per step
@@ -119,3 +130,55 @@ class TestSupervisorRevert:
         assert [k for k in window if k not in applied and k in revert_run['recorded']] == []
         assert revert_run['designer']['refused_messages'] == '0'
         assert steps == list(range(STEPS + 1))  # the probe saw every state
+
+
+# -- the paper's nonlinear example, the prediction rule ------------------------------------------
+
+PAPER_HELD = [-0.1, -2.0]  # holds on the paper's example under its noise (tools/supervisor_study)
+PAPER_BAD = [0.0, 3.0]
+PAPER_MODEL = 'dc_plant.model.models:PaperExample'
+PAPER_PROBATION = 200
+PAPER_STEPS_AFTER = 200
+
+
+@pytest.fixture(scope='class')
+def paper_run(start_loop):
+    """Push PAPER_HELD (it holds), then PAPER_BAD; wait for the revert and 200 more steps."""
+    loop = start_loop(
+        'supervisor_paper',
+        plant={'model': 'paper_example', 'mode': 'lockstep', 'seed': 61},
+        controller={'K': PAPER_HELD, 'seed': 62, 'supervise': True,
+                    'supervise_model': PAPER_MODEL, 'supervise_steps': PAPER_PROBATION},
+        designer={'model': 'paper_example', 'persist_every': 0}, probe=Probe)
+    plant_progress(loop, steps=50)
+
+    def events(kind):
+        return [e for e in loop.probe.supervisor_events() if e['kind'] == kind]
+
+    loop.probe.inject('/dc/gain', [gain_msg(PAPER_HELD, GAIN_DIMS)], readers=2)
+    wait_until(lambda: events('held'), 60.0, 'the pushed gain to hold')
+    loop.probe.inject('/dc/gain', [gain_msg(PAPER_BAD, GAIN_DIMS)], readers=2)
+    wait_until(lambda: events('revert'), 60.0, 'the supervisor to revert')
+    plant_progress(loop, steps=PAPER_STEPS_AFTER)
+    return {'events': loop.probe.supervisor_events(),
+            'plant': loop.diagnostics('dc_plant'),
+            'controller': loop.diagnostics('dc_controller')}
+
+
+class TestNonlinearRevert:
+    """K = [0, 3] on the paper's example after a held gain: reverted, within the bound."""
+
+    def test_the_bad_gain_was_reverted_to_the_held_one_by_the_prediction(self, paper_run):
+        kinds = [(e['kind'], e['from_version']) for e in paper_run['events']]
+        assert kinds == [('held', 1), ('revert', 2)], paper_run['events']
+        revert = paper_run['events'][1]
+        assert revert['restored_gain'] == [PAPER_HELD] and revert['restored_version'] == 3
+        assert revert['reason'].startswith('predicted max |x_i|'), revert['reason']
+        assert json.loads(paper_run['controller']['gain']) == [PAPER_HELD]
+        assert paper_run['controller']['gain_source'] == 'supervisor'
+
+    def test_the_state_never_passed_the_bound_and_the_plant_never_halted(self, paper_run):
+        plant = paper_run['plant']
+        assert float(plant['max_abs_x']) < 100.0
+        assert plant['halted'] == 'false' and plant['diverged'] == 'false'
+        assert counter(plant, 'divergences') == 0

@@ -68,7 +68,7 @@ SUPERVISOR_PARAMETERS = (
          "'package.module:name' naming a callable f(x, u) -> next x, or a class built without "
          'arguments whose drift(x, u) is f (a dc_plant PlantModel); empty: no prediction',
          read_only=True),
-    integer('supervise_horizon', 100, 'steps of the held gain the prediction rolls out after '
+    integer('supervise_horizon', 30, 'steps of the held gain the prediction rolls out after '
             "the new gain's next step", minimum=0, read_only=True),
 )
 
@@ -103,7 +103,7 @@ class SupervisorConfig:
     R: np.ndarray
     model: object = None
     model_name: str = ''
-    horizon: int = 100
+    horizon: int = 30
 
     @property
     def trigger(self):
@@ -314,11 +314,13 @@ class Supervisor:
             for step in range(1, self.config.horizon + 2):
                 state = np.asarray(model(state, self._policy_input(policy, state)),
                                    dtype=float).reshape(-1)
-                size = float(np.max(np.abs(state))) if np.all(np.isfinite(state)) else np.inf
+                # One pass over the state per step: the rollout runs at every state of a
+                # probation, within the loop's period (NaN fails the comparison).
+                size = float(abs(state).max())
+                if not size <= trigger:
+                    return (size if size == size else np.inf), step, None, None
                 if size > largest:
                     largest, worst_step = size, step
-                if not largest <= trigger:
-                    return largest, worst_step, None, None
                 policy = held
         except Exception as error:  # user code: a failing model reverts, it does not crash
             return None, None, None, '%s: %s' % (type(error).__name__, error)
