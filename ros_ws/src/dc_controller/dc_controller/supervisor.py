@@ -12,10 +12,10 @@ supervisor reverts to the last gain that held when
 2. **prediction** (only with ``supervise_model``, the plant's noise-free step ``f``): the
    state the new gain would produce, ``x^_1 = f(x_k, pi_new(x_k))``, followed by
    ``horizon`` steps of the gain that held, ``x^_{j+1} = f(x^_j, pi_held(x^_j))``, reaches
-   ``max_i |x^_j,i| > margin * state_bound`` (or a non-finite value), or the rollout's last
-   state is larger (``max_i |.|``) than ``x_k``: the held gain would not bring the state
-   back within the horizon. The revert is immediate as for the state rule, so ``u_k``
-   already comes from the restored gain. The policies are the noise-free
+   ``max_i |x^_j,i| > margin * state_bound`` (or a non-finite value), or (``horizon > 0``)
+   the rollout's last state is larger (``max_i |.|``) than ``x_k``: the held gain would not
+   bring the state back within the horizon. The revert is immediate as for the state rule,
+   so ``u_k`` already comes from the restored gain. The policies are the noise-free
    ``pi(x) = K x + u_bar``, clipped to the actuator limits;
 3. **cost**: the mean stage cost ``x' Q x + u' R u`` over the newest ``window`` steps under the
    new gain exceeds ``cost_ratio`` times its mean over the last ``window`` steps of the gain
