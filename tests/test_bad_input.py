@@ -24,7 +24,7 @@ from dc_common.contract import (CONTROLLER_NODE, DESIGNER_NODE, GAIN_TOPIC, INPU
 from dc_designer.harness.processes import (executable_path, find_install_root,
                                            loop_environment, NODES, params_file_text)
 from probes import (controller_gain, counter, gain_msg, GOOD_DIMS, joint_state, K_START,
-                    LINEAR, LINEAR_W, log_lines, Probe, wait_counts, WAIT_S)
+                    LINEAR_W, log_lines, Probe, wait_counts, WAIT_S)
 import pytest
 
 BAD_STATES = [  # to the controller (refused_states) and the designer (refused_messages)
@@ -95,15 +95,23 @@ GOOD_RUNTIME_PARAMETERS = [
 ]
 
 
+# An open-loop stable plant (spectral radius 0.95): a realtime plant holds its last input
+# when the controller is late, and a starved controller on an unstable plant (the shared
+# LINEAR, 1.02) lets the state grow past the divergence bound in a second and a half at
+# 150 Hz, as it did under heavy load. Here only an applied bad input can make it diverge.
+STABLE_LINEAR = {'linear.A': [0.9, 0.1, 0.0, 0.95], 'linear.B': [0.0, 0.5]}
+
+
 @pytest.fixture(scope='class')
 def bad_input_run(start_loop):
     """Inject bad messages and parameter sets into a running linear loop; record it all."""
     loop = start_loop(
         'bad_input',
         # Realtime at 100 Hz: a steady loop that leaves the CPU to the test.
-        plant=dict(LINEAR, model='linear', W=LINEAR_W, mode='realtime', rate_hz=100.0, seed=11),
+        plant=dict(STABLE_LINEAR, model='linear', W=LINEAR_W, mode='realtime', rate_hz=100.0,
+                   seed=11),
         controller={'K': K_START, 'V': [0.05], 'seed': 12},
-        designer=dict(LINEAR, model='linear', W=LINEAR_W, V=[0.05], persist_every=0),
+        designer=dict(STABLE_LINEAR, model='linear', W=LINEAR_W, V=[0.05], persist_every=0),
         probe=Probe)
     probe = loop.probe
     run = {'loop': loop}

@@ -158,9 +158,15 @@ def test_an_interrupted_sweep_on_the_cluster_resumes_to_the_local_table(cluster)
             assert time.monotonic() < deadline, 'no task saved within 120 s'
             time.sleep(0.05)
         run.send_signal(signal.SIGINT)
-        out, err = run.communicate(timeout=60)
+        # The interrupted client cancels its tasks and closes; should that wait on the
+        # stopped worker (seen once under heavy load), the worker goes on after 10 s: the
+        # client stopped collecting results when it took the interrupt.
+        deadline = time.monotonic() + 10.0
+        while run.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
     finally:
         stopped.send_signal(signal.SIGCONT)
+    out, err = run.communicate(timeout=60)
     assert run.returncode == 130, err
     saved = len(os.listdir(there / 'parts'))
     assert 1 <= saved < SWEEP_TASKS, 'the interrupt left no task to resume: %d' % saved
@@ -189,9 +195,11 @@ def test_a_killed_worker_loses_and_duplicates_nothing(cluster, one_process_repor
     try:
         address = next(address for address, worker in client.scheduler_info()['workers'].items()
                        if worker['name'] == 'worker0')
+        env = dict(cluster['env'])
+        env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         run = subprocess.Popen([sys.executable, '-m', 'dc_designer.experiments.reproduce',
                                 '--no-progress', *STRICT, '--scheduler', cluster['address'],
-                                '--json', there], env=cluster['env'],
+                                '--json', there], env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         # SIGKILL the worker as soon as the scheduler has given it a task of the run.
         deadline = time.monotonic() + 120.0

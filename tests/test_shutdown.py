@@ -21,6 +21,9 @@ from probes import alive, counter, K_START, LINEAR, LINEAR_W
 import pytest
 
 EXIT_WAIT_S = 15.0
+# The plant reports once a second; a test process starved beside a full-speed lockstep loop
+# once took more than 5 s to receive a report.
+DIAGNOSTICS_WAIT_S = 30.0
 CHILDREN_WAIT_S = 5.0
 # name -> (signal the process group, seconds before one more SIGINT to each node or None)
 WAYS = {
@@ -55,9 +58,9 @@ def stops(start_loop):
             plant=dict(LINEAR, model='linear', W=LINEAR_W, mode='lockstep', seed=60 + index),
             controller={'K': K_START, 'seed': 70 + index},
             designer=dict(LINEAR, model='linear', W=LINEAR_W, V=[0.05], persist_every=0))
-        first = counter(loop.diagnostics('dc_plant'), 'step')
-        loop.wait_for(lambda: counter(loop.diagnostics('dc_plant'), 'step') > first + 500, 30.0,
-                      'the loop to run')
+        first = counter(loop.diagnostics('dc_plant', DIAGNOSTICS_WAIT_S), 'step')
+        loop.wait_for(lambda: counter(loop.diagnostics('dc_plant', DIAGNOSTICS_WAIT_S), 'step')
+                      > first + 500, 60.0, 'the loop to run')
         children = {process.role: descendants(process.pid) for process in loop.processes}
         interrupt(loop.processes, group, second_after_s)
         codes = {process.role: process.wait(EXIT_WAIT_S) for process in loop.processes}
