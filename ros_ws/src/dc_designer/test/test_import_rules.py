@@ -7,6 +7,7 @@ green run means the rules hold, not that the checker reads nothing.
 """
 
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import sys
@@ -271,19 +272,53 @@ def workspace_copy(tmp_path_factory):
     return root
 
 
-@pytest.mark.parametrize('part', sorted(PLANTED))
-def test_checker_fails_on_a_violation_planted_in_a_copy_of_the_workspace(workspace_copy, part):
-    relative, line, expected = PLANTED[part]
-    path = workspace_copy / relative
-    original = path.read_text()
+@pytest.fixture(scope='module')
+def planted_report(workspace_copy):
+    """
+    Plant every line of :data:`PLANTED` (one file each) in the copy; check it once.
+
+    Return ``{part: (path, line number)}`` of the planted lines and the checker's report.
+    The checker reads the whole tree and reports every broken rule (it stops at none), and
+    an import's rules depend on its own module alone (the workspace's module names, which a
+    planted import does not change, resolve its target): each planted line is reported as
+    if it were planted alone. Only the cycle check sees the whole graph; its test asserts
+    the cycle through the planted import's two ends.
+    """
+    assert len({relative for relative, _, _ in PLANTED.values()}) == len(PLANTED)
+    originals, where = {}, {}
     try:
-        path.write_text(original + '\n' + line + '\n')
+        for part, (relative, line, _) in PLANTED.items():
+            path = workspace_copy / relative
+            originals[path] = path.read_text()
+            where[part] = (str(path), len((originals[path] + '\n').splitlines()) + 1)
+            path.write_text(originals[path] + '\n' + line + '\n')
         broken = import_rules.check(import_rules.collect(str(workspace_copy)))
     finally:
-        path.write_text(original)
-    assert broken and all(relative.split('/')[-1] in line or line.startswith('import cycle')
+        for path, original in originals.items():
+            path.write_text(original)
+    return where, broken
+
+
+def test_checker_reports_only_the_lines_planted_in_the_copy(planted_report):
+    where, broken = planted_report
+    planted = {'%s:%d: ' % place for place in where.values()}
+    assert broken and all(line.startswith('import cycle: ') or
+                          any(line.startswith(prefix) for prefix in planted)
                           for line in broken), broken
-    assert any(expected in line for line in broken), broken
+
+
+@pytest.mark.parametrize('part', sorted(PLANTED))
+def test_checker_fails_on_a_violation_planted_in_a_copy_of_the_workspace(planted_report, part):
+    where, broken = planted_report
+    relative, planted, expected = PLANTED[part]
+    if expected == 'import cycle: ':
+        # The cycle holds the planted import's module and its target ('from target import').
+        ends = {'.'.join(Path(relative).with_suffix('').parts[1:]), planted.split()[1]}
+        assert any(line.startswith(expected) and ends <= set(line[len(expected):].split(
+            ' <-> ')) for line in broken), (ends, broken)
+    else:
+        prefix = '%s:%d: ' % where[part]
+        assert any(line.startswith(prefix) and expected in line for line in broken), broken
 
 
 MANIFEST = """<?xml version="1.0"?>
