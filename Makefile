@@ -24,7 +24,10 @@ demo: $(BUILD_STAMP)
 # against 11 min 14 s for a fresh-clone .ci/run). TEST_WORKERS=0 runs them in this process.
 TEST_WORKERS ?= $(shell nproc)
 XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
-PACKAGE_TESTS := cd ros_ws && colcon test --return-code-on-test-failure \
+# drop_test_deps: a package's tests need its dependencies built, not tested first, so the
+# long dc_designer tests start at once beside the others.
+PACKAGE_TESTS := cd ros_ws && COLCON_FEATURE_FLAGS=drop_test_deps colcon test \
+    --return-code-on-test-failure \
     --event-handlers console_cohesion+ --pytest-args -q -p no:cacheprovider $(XDIST)
 
 test: $(BUILD_STAMP)
@@ -48,7 +51,8 @@ venv: $(VENV_STAMP)
 
 $(VENV_STAMP): requirements.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install --quiet --require-hashes --no-deps -r requirements.txt
+	$(VENV)/bin/python -m pip install --quiet --require-hashes --no-deps --no-compile \
+	    -r requirements.txt
 	touch $@
 
 build: $(BUILD_STAMP)

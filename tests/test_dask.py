@@ -124,6 +124,12 @@ def test_the_cluster_gives_the_one_process_report(cluster, one_process_report):
     assert (run['workers'], run['scheduler']) == (2, cluster['address'])
 
 
+# Runs the module named by its first argument as ``python -m`` does, SIGINT's handler first
+# set to Python's default (KeyboardInterrupt).
+DEFAULT_SIGINT_SHIM = ('import runpy, signal, sys; '
+                       'signal.signal(signal.SIGINT, signal.default_int_handler); '
+                       'module = sys.argv.pop(1); '
+                       "runpy.run_module(module, run_name='__main__', alter_sys=True)")
 # One trial per task (--chunk 1).
 SWEEP_TASKS = 6
 
@@ -136,7 +142,10 @@ def test_an_interrupted_sweep_on_the_cluster_resumes_to_the_local_table(cluster)
                '--quiet']
     env = dict(cluster['env'])
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    command = [sys.executable, '-m', 'dc_designer.experiments.sweep'] + options
+    # SIGINT at its default: a run started in the background of a non-interactive shell
+    # (nohup, `make test &`) inherits SIGINT ignored, and Python then leaves it ignored.
+    command = [sys.executable, '-c', DEFAULT_SIGINT_SHIM, 'dc_designer.experiments.sweep'] \
+        + options
     done = subprocess.run(command + ['--out', str(directory / 'sweep_here')], env=env,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
@@ -166,7 +175,12 @@ def test_an_interrupted_sweep_on_the_cluster_resumes_to_the_local_table(cluster)
             time.sleep(0.05)
     finally:
         stopped.send_signal(signal.SIGCONT)
-    out, err = run.communicate(timeout=60)
+    try:
+        out, err = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:  # a failure: leave no client behind
+            run.kill()
+            run.wait(timeout=10)
     assert run.returncode == 130, err
     saved = len(os.listdir(there / 'parts'))
     assert 1 <= saved < SWEEP_TASKS, 'the interrupt left no task to resume: %d' % saved

@@ -28,6 +28,7 @@ and the chi-square quantile at ``1e-4`` (false alarm rate about 1e-5 per check).
 
 import math
 import os
+import re
 import time
 
 from dc_common.contract import PLANT_NODE
@@ -49,11 +50,15 @@ V = 0.05
 # design stays within ~0.01 of the gain that produced the data: nothing to tell apart).
 LINEAR_GAMMA = 0.1
 # The plant starts with no step limit, and max_steps is set at run time once the new gain is
-# in force: MIN_PAIRS_AFTER_SWITCH past the switch (slack for the steps the loop takes
-# between reading the plant's step and the set arriving: at full speed, 1-2.5 kHz, up to
-# a second's worth). A set for a step already passed is refused, and made again further on.
+# in force and the observer holds MIN_PAIRS_AFTER_SWITCH pairs under it, STOP_AHEAD_STEPS
+# past the plant's last report (slack for the steps the loop takes until the set arrives: at
+# full speed, 1-2.5 kHz, about a second's worth). A set for a step already passed is
+# refused, and made again further ahead of the step the refusal names.
 STOP_AHEAD_STEPS = 3000
 STOP_ATTEMPTS = 5
+# A starved test process once waited more than 5 s for a report of a full-speed loop.
+DIAGNOSTICS_WAIT_S = 30.0
+OBSERVED_PAIRS_TIMEOUT_S = 120.0
 # Far above any answer time: every step waits for the input answering its state.
 LOCKSTEP_TIMEOUT_S = 10.0
 QUIESCENCE_TIMEOUT_S = 10.0
@@ -115,22 +120,40 @@ def redesign_and_await_gain(loop, run, timeout_s):
         run['controller_after'] = observer.diagnostics('dc_controller')
 
 
+def wait_for_observed_pairs(loop, first, count):
+    """Wait (bounded) until the observer holds ``count`` pairs from step ``first`` on."""
+    deadline = time.monotonic() + OBSERVED_PAIRS_TIMEOUT_S
+    while len(loop.observer.pairs(first)[0]) < count:
+        loop.check_alive()
+        if time.monotonic() > deadline:
+            pytest.fail('the observer holds %d of %d pairs after step %d after %g s'
+                        % (len(loop.observer.pairs(first)[0]), count, first,
+                           OBSERVED_PAIRS_TIMEOUT_S))
+        time.sleep(0.25)  # pairs() holds the observer's lock: poll gently
+
+
 def stop_plant_at(loop, at_least):
     """
     Set the plant's ``max_steps`` at run time to a step not yet passed, ``>= at_least``.
 
+    The first offer is ahead of the step the plant last reported; a refusal names the
+    plant's step at that moment, and the next offer is further ahead of it (the lead
+    doubling each time, for a loop that outruns a starved test process).
     Returns the ``max_steps`` the plant took.
     """
+    step = int(loop.diagnostics('dc_plant', DIAGNOSTICS_WAIT_S)['step'])
+    lead = STOP_AHEAD_STEPS
     for _ in range(STOP_ATTEMPTS):
-        step = int(loop.diagnostics('dc_plant')['step'])
-        target = max(at_least, step + STOP_AHEAD_STEPS)
+        target = max(at_least, step + lead)
         request = SetParameters.Request(
             parameters=[Parameter('max_steps', value=target).to_parameter_msg()])
         result = loop.observer.call(SetParameters, '/%s/set_parameters' % PLANT_NODE,
-                                    request, 10.0).results[0]
+                                    request, DIAGNOSTICS_WAIT_S).results[0]
         if result.successful:
             return target
-        assert 'not yet passed' in result.reason, result.reason
+        passed = re.search(r'not yet passed \(>= (\d+)\)', result.reason)
+        assert passed, result.reason
+        step, lead = int(passed.group(1)), 2 * lead
     pytest.fail('the plant passed every max_steps offered (%d attempts)' % STOP_ATTEMPTS)
 
 
@@ -190,6 +213,10 @@ def certified_run(start_loop, request):
         # bound: a starved observer's state queue lags the loop by up to a second.)
         run['switch_step'] = (int(run['controller_after']['inputs_published'])
                               + SWITCH_MARGIN_STEPS)
+        # The test's observer keeps up with a full-speed loop only in part (its reader holds
+        # the newest 1000 samples, a starved process loses older ones: 1375 of 3195 once),
+        # so the loop runs on until the observer holds the pairs the statistics need.
+        wait_for_observed_pairs(loop, run['switch_step'], MIN_PAIRS_AFTER_SWITCH)
     max_steps = run['max_steps'] = stop_plant_at(
         loop, run.get('switch_step', 0) + MIN_PAIRS_AFTER_SWITCH)
     loop.wait_for(lambda: (observer.diagnostics('dc_plant') or {}).get('finished') == 'true',
@@ -299,8 +326,8 @@ def refused_run(start_loop):
     run['controller_before'] = loop.diagnostics('dc_controller')
     run['success'], run['body'] = observer.redesign(timeout_s=60.0)
     run['call_step'] = observer.latest_step()
-    loop.wait_for(lambda: observer.latest_step() >= run['call_step'] + PAPER_PAIRS_AFTER,
-                  60.0, '%d more steps' % PAPER_PAIRS_AFTER)
+    # Pairs the observer holds, not steps the plant took: a starved observer loses some.
+    wait_for_observed_pairs(loop, run['call_step'], PAPER_PAIRS_AFTER)
     # Two reports after the answer: a gain published before it would be in by then.
     loop.diagnostics('dc_controller')
     run['controller_after'] = loop.diagnostics('dc_controller')
