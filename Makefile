@@ -24,10 +24,10 @@ demo: $(BUILD_STAMP)
 # against 11 min 14 s for a fresh-clone .ci/run). TEST_WORKERS=0 runs them in this process.
 TEST_WORKERS ?= $(shell nproc)
 XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
-# drop_test_deps: a package's tests need its dependencies built, not tested first, so the
-# long dc_designer tests start at once beside the others.
-PACKAGE_TESTS := cd ros_ws && COLCON_FEATURE_FLAGS=drop_test_deps colcon test \
-    --return-code-on-test-failure \
+# colcon tests a package after its dependencies. Starting dc_designer's at once beside the
+# others (COLCON_FEATURE_FLAGS=drop_test_deps) took 4 min 10 s against 3 min 36 s (one run
+# each, which also differed in pip's --no-compile), so it is not used.
+PACKAGE_TESTS := cd ros_ws && colcon test --return-code-on-test-failure \
     --event-handlers console_cohesion+ --pytest-args -q -p no:cacheprovider $(XDIST)
 
 test: $(BUILD_STAMP)
