@@ -632,7 +632,9 @@ def test_killed_designer_keeps_its_data_and_leaves_no_solver_behind(driver, tmp_
         process.wait(timeout=10)
         saved = load_dataset(path)
         assert 20 <= len(saved['X']) <= 40
-        wait_until(lambda: not any(_alive(pid) for pid in workers), 10,
+        # The solver process watches its parent once its imports are done, which on a loaded
+        # machine took longer than 10 s (the node was killed 2 s after the start).
+        wait_until(lambda: not any(_alive(pid) for pid in workers), 60,
                    'the solver process to end with its node')
     finally:
         if process.poll() is None:
