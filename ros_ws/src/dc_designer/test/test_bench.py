@@ -155,17 +155,10 @@ def test_acceptance_timing_counts_the_batches_of_the_test():
     assert timing['test_ms'] > 0
 
 
-# The loops' length in the whole run: 1000 steps, not --quick's 6000. The loops' structure
-# does not depend on it (warm-up 200 steps, redesigns back to back from step 600, so 400 steps
-# fall inside them unless the machine is loaded; the plant may step on to 10,000 until
-# MIN_STEPS_DURING_REDESIGN did), and each process still starts, matches and stops.
-TEST_LOOP_STEPS = 1000
-
-
 def test_quick_run_with_the_loop_writes_the_json(tmp_path, capsys):
     """The executable's whole --quick run: redesign, both loops (processes), scaling."""
     path = tmp_path / 'bench.json'
-    status = bench.main(['--quick', '--steps', str(TEST_LOOP_STEPS), '--json', str(path)])
+    status = bench.main(['--quick', '--json', str(path)])
     captured = capsys.readouterr()
     assert status == 0, captured.err[-3000:]
     results = json.loads(path.read_text())
@@ -176,7 +169,6 @@ def test_quick_run_with_the_loop_writes_the_json(tmp_path, capsys):
     assert results['redesign_ms_median'] > 0 and results['cvxpy_ms_median'] > 0
     assert results['loop_hz'] > 0
     assert 0 < results['loop_p50_ms'] <= results['loop_p99_ms']
-    assert results['loop']['steps'] == TEST_LOOP_STEPS
     # However loaded the machine, the loop ran on until steps fell inside the redesigns.
     during = results['loop_during_redesign']
     assert during['during_redesign']['steps'] >= bench.MIN_STEPS_DURING_REDESIGN
