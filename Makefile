@@ -47,12 +47,15 @@ check: $(BUILD_STAMP)
 soak: $(BUILD_STAMP)
 	$(ACTIVATE) && ros_ws/install/dc_designer/lib/dc_designer/soak $(SOAK_ARGS)
 
+# Byte-compiled at install (pip's default, and compileall for the workspace): with
+# PYTHONDONTWRITEBYTECODE set, as on this project's machines, Python never caches what it
+# compiles, and every node and test process would compile cvxpy, SciPy and rclpy from source
+# (1.6 s against 0.65 s of CPU for `import cvxpy, scipy, rclpy` here).
 venv: $(VENV_STAMP)
 
 $(VENV_STAMP): requirements.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install --quiet --require-hashes --no-deps --no-compile \
-	    -r requirements.txt
+	$(VENV)/bin/python -m pip install --quiet --require-hashes --no-deps -r requirements.txt
 	touch $@
 
 build: $(BUILD_STAMP)
@@ -60,6 +63,7 @@ build: $(BUILD_STAMP)
 $(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
 	source $(VENV)/bin/activate && cd ros_ws && colcon build --event-handlers console_cohesion- \
 	    summary+
+	$(VENV)/bin/python -m compileall -q ros_ws/install
 	touch $@
 
 # Re-pin requirements.txt from requirements.in (needs pip-tools; not part of the normal flow).
