@@ -9,11 +9,16 @@ included). Prints a table, largest first, with each suite's sum::
 
     python tools/test_durations.py            # every file
     python tools/test_durations.py --top 15   # the 15 largest
+    python tools/test_durations.py --json docs/results/data/test_durations.json --label L
+
+``--json`` also records each suite's wall time (its JUnit ``testsuite`` time: the pytest
+session, workers included) and the JUnit timestamp, under ``label``.
 """
 
 import argparse
 import collections
 import glob
+import json
 import os
 import sys
 import xml.etree.ElementTree as ElementTree
@@ -46,10 +51,19 @@ def file_durations(path):
     return {name: tuple(value) for name, value in totals.items()}
 
 
+def suite_wall_time(path):
+    """Return ``(seconds, timestamp)`` of the pytest session a JUnit file records."""
+    root = ElementTree.parse(path).getroot()
+    suite = root if root.tag == 'testsuite' else root.find('testsuite')
+    return float(suite.get('time', 0.0)), suite.get('timestamp', '')
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--top', type=int, default=0, help='only the N largest files')
     parser.add_argument('--root', default=ROOT, help='the repository (default: this one)')
+    parser.add_argument('--json', help='also write the figures to this JSON file')
+    parser.add_argument('--label', default='', help='what run this was (with --json)')
     args = parser.parse_args(argv)
     files = junit_files(args.root)
     if not files:
@@ -73,6 +87,19 @@ def main(argv=None):
     for suite, seconds, count in sums:
         print('| %s | %d | %.1f |' % (suite, count, seconds))
     print('| all | %d | %.1f |' % (sum(c for _, _, c in sums), sum(s for _, s, _ in sums)))
+    if args.json:
+        suites = {}
+        for suite, seconds, count in sums:
+            wall_s, timestamp = suite_wall_time(files[suite])
+            suites[suite] = {'tests': count, 'seconds_one_worker': round(seconds, 1),
+                             'wall_s': round(wall_s, 1), 'timestamp': timestamp}
+        record = {'label': args.label, 'suites': suites,
+                  'files': [{'file': name, 'suite': suite, 'tests': count,
+                             'seconds': round(seconds, 1)}
+                            for seconds, count, suite, name in rows]}
+        with open(args.json, 'w') as handle:
+            json.dump(record, handle, indent=1)
+            handle.write('\n')
     return 0
 
 
