@@ -29,6 +29,7 @@ IN_FLIGHT_S = 0.4
 
 # How long a node's diagnostics may be missing after a kill and restart.
 AFTER_KILL_S = 30.0
+RECORDING_AGAIN_S = 60.0
 
 
 def restart_designer(loop, tag):
@@ -101,6 +102,13 @@ def designer_kill_run(start_loop):
     loop.wait_for(lambda: controller_gain(
         loop.diagnostics('dc_controller', AFTER_KILL_S))[0] > version,
         AFTER_KILL_S, 'the controller to take the new gain')
+    # The restarted designer records the loop again: wait, bounded, for a report that says
+    # so (beside two CPU hogs its first report after the redesign still held the restored
+    # count).
+    # test_restarted_designer_serves_redesigns asserts on the count it saw.
+    deadline = time.monotonic() + RECORDING_AGAIN_S
+    while samples() <= run['restored2'][1] and time.monotonic() < deadline:
+        time.sleep(0.1)
     run['designer_final'] = loop.diagnostics('dc_designer')
     run['final_steps'] = plant_steps_on(loop, 1.0)
     return run
