@@ -47,7 +47,7 @@ INPUT_NAME_PREFIX = 'u'
 # The keys of each node's DiagnosticStatus (values are strings), in the order published.
 PLANT_DIAGNOSTICS = ('step', 'max_abs_x', 'diverged', 'late_inputs', 'refused_inputs', 'mode',
                      'halted', 'finished', 'started', 'stale_inputs', 'divergences',
-                     'saturated_steps')
+                     'saturated_steps', 'last_failure')
 CONTROLLER_DIAGNOSTICS = ('gain_version', 'gain', 'refused_gains', 'refused_states',
                           'gain_source', 'last_refusal', 'inputs_published', 'supervisor',
                           'reverts', 'last_supervisor_event', 'clipped_steps', 'offset',

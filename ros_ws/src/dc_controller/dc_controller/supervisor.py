@@ -5,7 +5,12 @@ After every gain switch (a gain from ``/dc/gain`` or a ``K`` set) the new gain i
 probation for ``steps`` states. At each state ``x_k``, before its input is computed, the
 supervisor reverts to the last gain that held when
 
-1. **state**: ``max_i |x_k,i| > margin * state_bound``. The revert is immediate: ``u_k``
+Sizes are in units of the bound: ``|x| = max_i |x_i|``, or, with per-state limits
+``state_limits`` (a pole's angle), ``|x| = state_bound * phi(x)`` with ``phi`` the fraction
+of the way to the stated failure set (:meth:`dc_common.failure.FailureSet.fraction`), so
+that each state is kept within ``margin`` times its own limit as well.
+
+1. **state**: ``|x_k| > margin * state_bound``. The revert is immediate: ``u_k``
    already comes from the restored gain. The trigger sits below the stated bound
    ``state_bound`` by the factor ``margin`` so that the one step that follows the crossing
    (under the restored gain) has room before ``state_bound``;
@@ -43,7 +48,9 @@ from collections import deque, namedtuple
 from dataclasses import dataclass
 import importlib
 
+from dc_common.failure import check_state_limits, FailureSet
 from dc_common.parameters import flag, floats, integer, number, ParameterError, text
+from dc_common.validation import NamedValueError
 import numpy as np
 
 SUPERVISOR_PARAMETERS = (
@@ -51,8 +58,13 @@ SUPERVISOR_PARAMETERS = (
          'misbehaves to the last one that held', read_only=True),
     number('supervise_state_bound', 100.0, 'stated bound on |x_i| the supervisor keeps the '
            'loop within', 'a positive finite number', read_only=True),
+    floats('supervise_state_limits', 'stated per-state limits on |x_i|, n_x values (inf: '
+           "none; empty: the supervise_model class's own state_limits, else none): the state "
+           'rule and the prediction keep each state within margin times its limit too',
+           read_only=True, finite=False),
     number('supervise_margin', 0.5, 'revert as soon as |x_i| exceeds this fraction of '
-           'supervise_state_bound', 'a number in (0, 1]', high=1.0, read_only=True),
+           'supervise_state_bound (or of its state limit)', 'a number in (0, 1]', high=1.0,
+           read_only=True),
     number('supervise_cost_ratio', 3.0, 'revert when the mean stage cost over the window '
            'under the new gain exceeds this times that of the gain that held',
            'a number > 1', low=1.0, read_only=True),
@@ -91,7 +103,12 @@ prediction at that state (``None``: no model; ``inf``: a non-finite prediction).
 
 @dataclass(frozen=True)
 class SupervisorConfig:
-    """Validated supervisor parameters (:func:`supervisor_config`)."""
+    """
+    Validated supervisor parameters (:func:`supervisor_config`).
+
+    ``failure`` (built from ``state_bound`` and ``state_limits``) is the stated set, a
+    :class:`dc_common.failure.FailureSet`: the bound the supervisor keeps the loop within.
+    """
 
     enabled: bool
     state_bound: float
@@ -104,11 +121,36 @@ class SupervisorConfig:
     model: object = None
     model_name: str = ''
     horizon: int = 30
+    state_limits: np.ndarray = None
 
     @property
     def trigger(self):
-        """Return ``margin * state_bound``: the ``|x_i|`` that triggers a revert."""
+        """Return ``margin * state_bound``: the size (:meth:`size`) that triggers a revert."""
         return self.margin * self.state_bound
+
+    def __post_init__(self):
+        """Build the stated set once: the state rule measures every state with it."""
+        object.__setattr__(self, 'failure', FailureSet(
+            self.state_bound, self.state_limits,
+            None if self.state_limits is None else self.state_limits.size))
+
+    def size(self, x):
+        """
+        Return the size of ``x`` in units of the bound: ``state_bound * phi(x)``.
+
+        ``phi`` is :meth:`dc_common.failure.FailureSet.fraction` of the stated set, so the
+        size is ``max_i |x_i|`` without limits, and with them the largest ``|x_i|`` scaled
+        by ``state_bound / min(state_bound, limit_i)`` (``inf`` for a non-finite state).
+        """
+        if self.state_limits is None:
+            size = float(np.max(np.abs(x)))
+            return size if size == size else np.inf
+        return self.state_bound * float(self.failure.fraction(x))
+
+    def size_text(self):
+        """Return what :meth:`size` measures, for the revert's reason."""
+        return 'max |x_i|' if self.state_limits is None else \
+            'max_i |x_i| x supervise_state_bound / min(supervise_state_bound, limit_i)'
 
 
 def _weights(name, values, size):
@@ -128,13 +170,22 @@ def supervisor_config(p, n_x, n_u):
     that does not give a working ``f`` is refused at start-up, ``supervise`` on or off.
     """
     name = p['supervise_model']
+    model = load_step_model(name, n_x, n_u) if name else None
+    limits = p['supervise_state_limits']
+    if np.size(limits) == 0:
+        # A PlantModel class named as the model states its own limits (a MuJoCo model's).
+        limits = getattr(getattr(model, '__self__', None), 'state_limits', None)
+    try:
+        limits = check_state_limits('supervise_state_limits', limits, n_x)
+    except NamedValueError as error:
+        raise ParameterError('supervise_state_limits', error.expectation) from None
     return SupervisorConfig(enabled=p['supervise'], state_bound=p['supervise_state_bound'],
                             margin=p['supervise_margin'], cost_ratio=p['supervise_cost_ratio'],
                             window=p['supervise_window'], steps=p['supervise_steps'],
                             Q=_weights('supervise_Q', p['supervise_Q'], n_x),
                             R=_weights('supervise_R', p['supervise_R'], n_u),
-                            model=load_step_model(name, n_x, n_u) if name else None,
-                            model_name=name, horizon=p['supervise_horizon'])
+                            model=model, model_name=name, horizon=p['supervise_horizon'],
+                            state_limits=limits)
 
 
 def load_step_model(name, n_x, n_u):
@@ -262,14 +313,14 @@ class Supervisor:
         if not self.config.enabled or self.watching is None:
             return None
         self._steps += 1
-        largest = float(np.max(np.abs(x)))
+        largest = self.config.size(x)
         self._max_abs_x = max(self._max_abs_x, largest)
         ratio = self._cost_ratio()
         reason = predicted = None
         if not largest <= self.config.trigger:
-            reason = ('max |x_i| = %.6g exceeds %.6g (supervise_margin %g x supervise_state_'
-                      'bound %g)' % (largest, self.config.trigger, self.config.margin,
-                                     self.config.state_bound))
+            reason = ('%s = %.6g exceeds %.6g (supervise_margin %g x supervise_state_'
+                      'bound %g)' % (self.config.size_text(), largest, self.config.trigger,
+                                     self.config.margin, self.config.state_bound))
         elif self.config.model is not None:
             reason, predicted = self._prediction_reason(x, largest)
         if reason is None and ratio is not None and ratio > self.config.cost_ratio:
@@ -306,7 +357,7 @@ class Supervisor:
         the first state beyond the trigger: the verdict is known). ``failure`` is the error
         the model raised, else ``None``.
         """
-        model, trigger = self.config.model, self.config.trigger
+        model, trigger, size_of = self.config.model, self.config.trigger, self.config.size
         held = (self.good[0], self.good[2])
         policy, largest, worst_step, size = self._watched_policy, 0.0, 0, None
         state = np.asarray(x, dtype=float)
@@ -314,9 +365,9 @@ class Supervisor:
             for step in range(1, self.config.horizon + 2):
                 state = np.asarray(model(state, self._policy_input(policy, state)),
                                    dtype=float).reshape(-1)
-                # One pass over the state per step: the rollout runs at every state of a
-                # probation, within the loop's period (NaN fails the comparison).
-                size = float(abs(state).max())
+                # The rollout runs at every state of a probation, within the loop's
+                # period (NaN fails the comparison).
+                size = size_of(state)
                 if not size <= trigger:
                     return (size if size == size else np.inf), step, None, None
                 if size > largest:
@@ -334,17 +385,17 @@ class Supervisor:
             return ('the prediction failed: supervise_model %r raised %s'
                     % (config.model_name, failure)), None
         if not predicted <= config.trigger:
-            return ('predicted max |x_i| = %.6g exceeds %.6g (supervise_margin %g x '
+            return ('predicted %s = %.6g exceeds %.6g (supervise_margin %g x '
                     'supervise_state_bound %g) %d step(s) ahead: one of the new gain, then '
-                    'the gain that held' % (predicted, config.trigger, config.margin,
-                                            config.state_bound, step)), predicted
+                    'the gain that held' % (config.size_text(), predicted, config.trigger,
+                                            config.margin, config.state_bound, step)), predicted
         if config.horizon > 0 and end > largest_now:
             # The held gain would not undo the new gain's step within the horizon: a revert
             # now is the last one after which the held rollout is known to come back.
-            reason = ('predicted max |x_i| = %.6g after one step of the new gain and %d of the '
-                      'gain that held, above max |x_i| = %.6g now: the gain that held would '
-                      'not bring it back within supervise_horizon')
-            return reason % (end, config.horizon, largest_now), predicted
+            reason = ('predicted %s = %.6g after one step of the new gain and %d of the '
+                      'gain that held, above %.6g now: the gain that held would not bring it '
+                      'back within supervise_horizon')
+            return reason % (config.size_text(), end, config.horizon, largest_now), predicted
         return None, predicted
 
     def _cost_ratio(self):

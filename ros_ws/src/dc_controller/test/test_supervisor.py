@@ -53,6 +53,43 @@ def test_a_state_beyond_the_trigger_reverts_at_once_to_the_gain_that_held():
     assert sup.check(np.array([8.0, 0.0]), 200) is None  # the restored gain is not on trial
 
 
+def test_state_limits_keep_each_state_within_margin_times_its_limit():
+    # Bound 10, x2 limited to 2: margin 0.5 reverts at |x2| > 1 (a size of 5 in units of the
+    # bound), while x1 keeps the bound's trigger 5.
+    sup = supervisor(supervise_state_limits=[float('inf'), 2.0])
+    assert sup.config.size([4.0, 0.5]) == 4.0 and sup.config.size([0.0, 1.5]) == 7.5
+    sup.on_switch(1)
+    event, k = run(sup, [[4.0, 0.0], [4.9, 0.9], [0.0, 1.1]], K2, 1)
+    assert event.kind == 'revert' and k == 2
+    assert 'supervise_state_bound / min(supervise_state_bound, limit_i) = 5.5 exceeds 5' \
+        in event.reason
+    with pytest.raises(ParameterError, match=r'^supervise_state_limits: expected 2 positive'):
+        supervisor(supervise_state_limits=[1.0])
+
+
+def test_a_model_class_brings_its_state_limits(tmp_path, monkeypatch):
+    (tmp_path / 'limited_model.py').write_text(LIMITED_MODULE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    values = {'supervise': True, 'supervise_model': 'limited_model:Limited'}
+    config = controller_config(values).supervisor
+    np.testing.assert_array_equal(config.state_limits, [0.5, np.inf])
+    given = controller_config(dict(values, supervise_state_limits=[1.0, 1.0])).supervisor
+    np.testing.assert_array_equal(given.state_limits, [1.0, 1.0])
+
+
+LIMITED_MODULE = """
+import math
+import numpy as np
+
+
+class Limited:
+    state_limits = [0.5, math.inf]
+
+    def drift(self, x, u):
+        return 0.5 * np.asarray(x, dtype=float)
+"""
+
+
 def test_a_gain_that_lasts_its_probation_holds_and_is_the_one_restored_later():
     sup = supervisor()
     sup.on_switch(1)

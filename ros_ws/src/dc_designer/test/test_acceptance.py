@@ -212,3 +212,16 @@ def test_actuator_limits_reach_every_rollout_and_a_saturating_gain_is_reported()
     with pytest.raises(ValueError, match='u_min: expected 1 values'):
         validate_gain(model, [[-0.1, -1.0]], states,
                       AcceptanceConfig(u_min=[-1.0, -1.0]), 3)
+
+
+def test_the_validation_counts_a_fallen_pole_as_a_failure():
+    # The cart-pole under K = 0 stays far below the divergence bound, but its pole passes
+    # the model's limit: every rollout failed, and the record says by which set.
+    cartpole = make_model('mujoco_cartpole')
+    config = AcceptanceConfig(rollouts=10, horizon=150, starts=1)
+    validation = validate_gain(cartpole, np.zeros((1, 4)), np.zeros((1, 4)), config, seed=0)
+    assert validation.diverged == 10
+    assert 'failure |x|_inf >= 100 or |x_i| > [1, 0.5, inf, inf]' in validation.model
+    paper = validate_gain(make_model('paper_example'), [[-0.1, -1.0]], np.zeros((1, 2)),
+                          AcceptanceConfig(rollouts=10, horizon=50, starts=1), seed=0)
+    assert 'failure' not in paper.model

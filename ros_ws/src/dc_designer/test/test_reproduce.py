@@ -226,6 +226,20 @@ def test_nan_rule_counts_a_nan_run_as_stable_and_strict_rule_does_not():
     assert not stable_nan[1] and not strict[1]
 
 
+def test_the_protocol_judges_by_the_models_failure_set():
+    # The cart-pole under K = 0: the pole falls, yet every state stays far below the bound.
+    model = make_model('mujoco_cartpole')
+    run_ = experiment.simulate_gains(model, np.zeros((2, 1, 4)), np.random.default_rng(3))
+    assert np.all(np.isfinite(run_.X)) and np.max(np.abs(run_.X)) < experiment.BOUND
+    bound_only, _ = experiment.closed_loop_verdicts(run_)
+    assert bound_only.all()
+    stable, strictly = experiment.closed_loop_verdicts(run_, failure=experiment.failure_set(
+        model))
+    assert not stable.any() and not strictly.any()
+    assert experiment.failure_set(model).limits_list() == model.state_limits
+    assert experiment.failure_set(make_model('paper_example')).state_limits is None
+
+
 def test_trial_randomness_depends_on_seed_and_index_only():
     model = make_model('paper_example')
     X, U = experiment.sample_grid(model, 5, 17)

@@ -11,9 +11,10 @@ runs.
 from dataclasses import dataclass, field, replace
 import math
 
+from dc_common.failure import check_state_limits, FailureSet
 from dc_common.parameters import (check_values, choice, flag, floats, integer,
                                   limits_parameters, number, operating_point, ParameterError)
-from dc_common.validation import check_psd
+from dc_common.validation import check_psd, NamedValueError
 from dc_plant.model.models import make_model, parse_model_params
 from dc_plant.model.selection import model_parameters, user_model
 import numpy as np
@@ -41,6 +42,9 @@ PLANT_PARAMETERS = model_parameters('plant model') + (
            'a positive number of seconds'),
     number('divergence_bound', 100.0, 'the state diverged when |x|_inf reaches this bound',
            'a positive finite bound', read_only=True),
+    floats('state_limits', 'per-state failure limits on |xi_i|, n_x values (inf: none; empty: '
+           "the model's own, e.g. a MuJoCo model's pole angle and cart travel): past one the "
+           'state has failed, as past divergence_bound', read_only=True, finite=False),
     choice('on_divergence', 'halt', "'halt' (stop stepping) or 'reset' (back to x0, k "
            'continues)', DIVERGENCE_POLICIES, read_only=True),
     flag('wait_for_designer', True, 'wait for the designer to subscribe /dc/state and '
@@ -92,6 +96,11 @@ class PlantConfig:
     x_eq: np.ndarray = None
     u_eq: np.ndarray = None
     start_settle_s: float = 1.0
+    state_limits: np.ndarray = None
+
+    def failure_set(self):
+        """Return the plant's :class:`dc_common.failure.FailureSet`."""
+        return FailureSet(self.divergence_bound, self.state_limits, self.x0.size)
 
     def build_model(self):
         """Return the plant model these parameters name."""
@@ -151,6 +160,26 @@ def model_input_limits(model, u_min, u_max, u_eq):
     return tuple(limits)
 
 
+def model_state_limits(model, given):
+    """
+    Return the plant's state limits: the parameter, or the model's own when it is empty.
+
+    Raises
+    ------
+    ParameterError
+        ``state_limits`` is given with the wrong length or a value that is not positive.
+
+    """
+    given = np.asarray(given, dtype=float).reshape(-1)
+    if given.size == 0:
+        own = getattr(model, 'state_limits', None)
+        return check_state_limits('state_limits', own, model.n_x)
+    try:
+        return check_state_limits('state_limits', given, model.n_x)
+    except NamedValueError as error:
+        raise ParameterError('state_limits', error.expectation) from None
+
+
 def plant_config(values):
     """
     Check the plant node's parameters and return them as a :class:`PlantConfig`.
@@ -202,6 +231,11 @@ def plant_config(values):
     if np.max(np.abs(x0)) >= checked['divergence_bound']:
         raise ParameterError('x0', 'expected |x0|_inf below divergence_bound=%g but found %g'
                              % (checked['divergence_bound'], np.max(np.abs(x0))))
+    state_limits = model_state_limits(model, checked['state_limits'])
+    failure = FailureSet(checked['divergence_bound'], state_limits, n_x)
+    if failure.failed(x0):
+        raise ParameterError('x0', 'expected a state that has not failed (%s) but %s'
+                             % (failure.describe(), failure.reason(x0)))
     return PlantConfig(model=checked['model'], model_params=checked['model_params'], linear_A=A,
                        linear_B=B, x0=x0, W=W, seed=checked['seed'],
                        dt=checked['dt'], mode=checked['mode'], rate_hz=checked['rate_hz'],
@@ -211,4 +245,5 @@ def plant_config(values):
                        wait_for_designer=checked['wait_for_designer'],
                        input_bound=checked['input_bound'], max_steps=checked['max_steps'],
                        u_min=u_min, u_max=u_max, x_eq=x_eq, u_eq=u_eq,
-                       start_settle_s=checked['start_settle_s'])
+                       start_settle_s=checked['start_settle_s'],
+                       state_limits=failure.state_limits)

@@ -265,8 +265,8 @@ class PlantNode(Node):
         stepper = self.stepper
         self._reported_divergence = True
         self.get_logger().error(
-            'state diverged at step %d (|x|_inf=%g, bound %g): %s'
-            % (stepper.diverged_at_step, stepper.max_abs_x, stepper.divergence_bound,
+            'state diverged at step %d (%s; failure set %s): %s'
+            % (stepper.diverged_at_step, stepper.failure_reason, stepper.failure.describe(),
                'halted (call ~/reset to restart)' if stepper.halted
                else 'restarting from x0 (on_divergence=reset)'))
         self.publish_diagnostics()
@@ -355,6 +355,7 @@ class PlantNode(Node):
             'stale_inputs': str(stepper.stale_inputs),
             'divergences': str(stepper.divergences),
             'saturated_steps': str(stepper.saturated_steps),
+            'last_failure': stepper.failure_reason or '',
         }
         status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
         return status

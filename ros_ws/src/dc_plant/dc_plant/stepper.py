@@ -22,6 +22,7 @@ The node's parameters are checked in :mod:`dc_plant.config`.
 
 import math
 
+from dc_common.failure import FailureSet
 from dc_common.validation import as_vector, check_psd, input_limits, psd_factor
 from dc_plant.config import DIVERGENCE_POLICIES, NS_PER_S
 import numpy as np
@@ -57,6 +58,10 @@ class PlantStepper:
         Step length in seconds; it only sets the stamps.
     divergence_bound : float
         The state diverged when it is non-finite or ``|x|_inf >= divergence_bound``.
+    state_limits : array_like, shape (n_x,), optional
+        Per-state limits (``inf``: none): a state with ``|x_i| > state_limits[i]`` has
+        failed too, handled as a divergence (:class:`dc_common.failure.FailureSet`;
+        :attr:`failure_reason` says which). Default none.
     on_divergence : {'halt', 'reset'}
         ``'halt'``: stop stepping for good (until :meth:`reset`); ``'reset'``: restart from
         ``x0`` (``k`` continues, one step number skipped) and go on stepping.
@@ -113,7 +118,7 @@ class PlantStepper:
 
     def __init__(self, model, x0=None, W=None, seed=0, dt=0.1, divergence_bound=100.0,
                  on_divergence='halt', input_bound=1e6, max_steps=0, u_min=(), u_max=(),
-                 x_eq=None, u_eq=None):
+                 x_eq=None, u_eq=None, state_limits=None):
         self.model = model
         self.n_x, self.n_u = model.n_x, model.n_u
         self.x_eq = np.zeros(self.n_x) if x_eq is None else as_vector('x_eq', x_eq, self.n_x)
@@ -134,6 +139,8 @@ class PlantStepper:
             raise ValueError('on_divergence: expected one of %s but found %r'
                              % (DIVERGENCE_POLICIES, on_divergence))
         self.divergence_bound = float(divergence_bound)
+        self.failure = FailureSet(self.divergence_bound, state_limits, self.n_x)
+        self.failure_reason = None  # why the last failed state failed
         self.on_divergence = on_divergence
         self.input_bound = float(input_bound)
         self.max_steps = int(max_steps)
@@ -159,7 +166,7 @@ class PlantStepper:
                    dt=config.dt, divergence_bound=config.divergence_bound,
                    on_divergence=config.on_divergence, input_bound=config.input_bound,
                    max_steps=config.max_steps, u_min=config.u_min, u_max=config.u_max,
-                   x_eq=config.x_eq, u_eq=config.u_eq)
+                   x_eq=config.x_eq, u_eq=config.u_eq, state_limits=config.state_limits)
 
     @property
     def published_state(self):
@@ -276,7 +283,8 @@ class PlantStepper:
         Advance one step with the fresh input of step ``k``, or the held one.
 
         Without a fresh input the held input is applied and ``late_inputs`` counted. A
-        diverged next state (non-finite or ``|x|_inf >= divergence_bound``) is recorded;
+        failed next state (non-finite, ``|x|_inf >= divergence_bound`` or past a state
+        limit: a divergence) is recorded;
         with ``on_divergence='halt'`` the plant stops there (the diverged state keeps its
         step number ``k`` but is not for publishing); with ``'reset'`` the diverged state's
         step number is skipped and the new state is ``x0`` at the step after it.
@@ -312,10 +320,12 @@ class PlantStepper:
         size = self._abs_max(x_next)
         if size > self.max_abs_x:
             self.max_abs_x = size
-        if size < self.divergence_bound:
+        reason = self.failure.reason(x_next)
+        if reason is None:
             self.x = x_next
             self.applied_input = u
             return True
+        self.failure_reason = reason
         self.divergences += 1
         if not self.diverged:
             self.diverged = True

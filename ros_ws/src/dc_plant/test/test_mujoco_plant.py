@@ -4,9 +4,12 @@ import os
 import pickle
 import textwrap
 
+from dc_common.failure import FailureSet
+from dc_common.parameters import ParameterError
 from dc_plant.config import plant_config
 from dc_plant.model.models import check_model, make_model, MUJOCO_MODELS
 from dc_plant.model.mujoco_plant import BUILTIN_MODELS, MujocoPlant, START_TIME
+from dc_plant.model.simulation import simulate_closed_loop
 from dc_plant.stepper import PlantStepper
 import mujoco
 import numpy as np
@@ -274,6 +277,40 @@ def test_ctrlrange_becomes_the_plants_input_limits(plants, user_mjcf):
     np.testing.assert_array_equal(user.u_min, [-np.inf])
     np.testing.assert_array_equal(user.u_max, [np.inf])
     assert plant_config({'model': 'paper_example'}).u_min.size == 0
+
+
+def test_each_shipped_model_states_its_limits_and_the_plant_takes_them(plants):
+    for name, plant in plants.items():
+        limits = np.array(plant.state_limits)
+        assert limits.shape == (plant.n_x,) and np.all(limits > 0)
+        assert np.any(np.isfinite(limits)), name  # a pole angle, a cart's travel, a joint
+        config = plant_config({'model': name})
+        np.testing.assert_array_equal(config.state_limits, limits)
+    # A given parameter wins; a wrong one is refused naming it.
+    config = plant_config({'model': 'mujoco_cartpole', 'state_limits': [2.0, 1.0, 9.0, 9.0]})
+    np.testing.assert_array_equal(config.state_limits, [2.0, 1.0, 9.0, 9.0])
+    with pytest.raises(ParameterError, match=r'^state_limits: expected 4 positive numbers'):
+        plant_config({'model': 'mujoco_cartpole', 'state_limits': [1.0]})
+    with pytest.raises(ParameterError, match=r'^x0: .*\|x_2\| = 0.6 passed its limit 0.5'):
+        plant_config({'model': 'mujoco_cartpole', 'x0': [0.0, 0.6, 0.0, 0.0]})
+    assert plant_config({'model': 'paper_example'}).state_limits is None
+
+
+def test_a_fallen_pole_is_a_failure_not_a_stable_loop(plants):
+    # K = 0: the pole falls. The joint range keeps every state far below the divergence
+    # bound 100, so the bound alone calls the loop stable; the model's limits do not.
+    cartpole = plants['mujoco_cartpole']
+    K = np.zeros((1, 4))
+    run = simulate_closed_loop(cartpole, K, 200, np.random.default_rng(0), trials=20)
+    assert not np.any(run.stable)
+    bound_only = simulate_closed_loop(cartpole, K, 200, np.random.default_rng(0), trials=20,
+                                      bound=FailureSet(100.0))
+    assert np.all(bound_only.stable)
+    assert np.all(np.nanmax(np.abs(bound_only.X[:, :, 1]), axis=1) > 0.5)
+    stepper = PlantStepper.from_config(plant_config({'model': 'mujoco_cartpole'}))
+    while stepper.step():
+        assert abs(stepper.x[1]) <= 0.5
+    assert stepper.halted and 'x_2' in stepper.failure_reason
 
 
 def test_a_user_mjcf_through_model_params(user_mjcf):

@@ -176,6 +176,19 @@ def test_non_finite_state_diverges():
     assert plant.halted and math.isinf(plant.max_abs_x)
 
 
+def test_a_state_past_its_limit_fails_as_a_divergence():
+    # x: 1, 2, 4, 8: 8 passes the limit 5 before the bound 10.
+    plant = doubling_plant(on_divergence='halt', state_limits=[5.0])
+    assert [plant.step() for _ in range(2)] == [True, True]
+    assert plant.failure_reason is None
+    assert plant.step() is False
+    assert plant.diverged and plant.halted and plant.diverged_at_step == 3
+    assert plant.failure_reason == '|x_1| = 8 passed its limit 5'
+    bounded = doubling_plant(on_divergence='halt', state_limits=[math.inf])
+    assert [bounded.step() for _ in range(4)] == [True, True, True, False]
+    assert 'divergence bound 10' in bounded.failure_reason
+
+
 def test_max_steps_stops_stepping():
     plant = doubling_plant(max_steps=3, divergence_bound=1e9)
     assert [plant.step() for _ in range(5)] == [True, True, True, False, False]

@@ -36,6 +36,7 @@ The redesign step (:mod:`dc_designer.core.redesign`) runs it for the designer no
 from dataclasses import dataclass
 import time
 
+from dc_common.failure import FailureSet
 from dc_common.validation import has_limits, input_limits
 from dc_designer.core.evidence import DEFAULT_CONFIDENCE, Validation
 from dc_plant.model.simulation import simulate_closed_loop
@@ -58,7 +59,9 @@ class AcceptanceConfig:
     alphas : tuple of float
         Trust-region steps tried, largest first, each in ``(0, 1]``.
     bound : float
-        A rollout whose ``|x|_inf`` reaches it diverged.
+        The divergence bound: a rollout whose ``|x|_inf`` reaches it, or whose state passes
+        one of the model's ``state_limits``, failed (:mod:`dc_common.failure`; counted as
+        diverged).
     starts : int
         Newest recorded states the rollouts' initial states are drawn from.
     confidence : float
@@ -260,14 +263,15 @@ def validate_gain(model, K, states, config, seed, offset=None):
     """
     x0s, noise_seed = _starts(model, states, config, seed, stream=_VALIDATE_STREAM)
     limits = config.limits(model.n_u)
+    failure = FailureSet.of_model(model, config.bound)
     stable, _, saturated = rollout_costs(model, np.asarray(K, dtype=float), x0s,
-                                         config.horizon, noise_seed, config.bound, limits,
-                                         offset)
+                                         config.horizon, noise_seed, failure, limits, offset)
     return Validation(rollouts=config.rollouts, horizon=config.horizon,
                       diverged=int(np.sum(~stable)), confidence=config.confidence,
-                      model='%s model with its W and V noise%s'
+                      model='%s model with its W and V noise%s%s'
                       % (model.name, '' if limits is None else ', inputs clipped to '
-                         '[u_min, u_max]'),
+                         '[u_min, u_max]', ', failure %s' % failure.describe()
+                         if failure.limited else ''),
                       starts=_describe_starts(states, config), bound=config.bound,
                       saturated=None if limits is None else float(np.mean(saturated)))
 

@@ -27,8 +27,9 @@ rule; with ``--accept simulate`` through the same acceptance test. With ``--offs
 two_stage`` the applied policy is the node's affine one, ``u = K x + u_bar + v``, with stage
 two's ``u_bar`` when its guard kept one (else ``u_bar = 0``). A refusal keeps the policy
 in force and is counted; each redesign's record says the basis it was applied on. A seed whose
-state leaves ``|x|_inf < 100`` (or becomes non-finite) has diverged: it stops there and its
-remaining blocks cost ``inf``.
+state fails (:mod:`dc_common.failure`: ``|x|_inf`` reaches 100, a state passes the model's
+``state_limits``, or a state is not finite) has diverged: it stops there and its remaining
+blocks cost ``inf``; the final gains' evaluation counts the same failures.
 
 Every seed draws its noise from ``np.random.SeedSequence([seed, seed_index])``, so the
 numbers do not depend on ``--workers``. Progress goes to stderr: a bar on a terminal, else a
@@ -43,6 +44,7 @@ from dataclasses import asdict, dataclass, field
 import sys
 import time
 
+from dc_common.failure import DEFAULT_DIVERGENCE_BOUND
 from dc_designer.core.acceptance import ACCEPT_MODES, AcceptanceConfig
 from dc_designer.core.affine import check_offset_mode, OFFSET_MODES
 from dc_designer.core.config import DesignConfig, VARIANTS, VERTICES
@@ -66,7 +68,9 @@ from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 
-DIVERGENCE_BOUND = 100.0
+# The divergence bound of every simulated closed loop; with the model's own state_limits
+# it is the failure set (dc_common.failure).
+DIVERGENCE_BOUND = DEFAULT_DIVERGENCE_BOUND
 # The yardstick (docs/numerics.md) for the paper's example (``python tools/yardstick.py``:
 # 1000 trials of 500 steps, seed 0); quoted, not recomputed.
 BASELINES = ('none', 'ce', 'ce_once')

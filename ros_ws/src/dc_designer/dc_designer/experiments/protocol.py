@@ -5,7 +5,8 @@ One trial: sample ``GRID_POINTS`` grid points ``x ~ N(0, .5 I)``, ``u ~ N(0, .5)
 independently; take the Jacobians at them as candidate models (``model_vertices``) and their
 hull; design the robust and the data-conforming (DC) gains; simulate every gain once on the
 true nonlinear plant (``STEPS`` steps from ``x0 = 0`` with the model's ``W`` and ``V``
-noise); a closed loop is stable when every state is finite and ``max |x_k|_inf < BOUND``.
+noise); a closed loop is stable when no state fails: every state finite, ``max |x_k|_inf <
+BOUND`` and within the model's ``state_limits`` (:mod:`dc_common.failure`).
 The LQR gain about the origin is designed once per run.
 
 Randomness: trial ``i`` of a run with seed ``s`` draws its grid from
@@ -68,6 +69,7 @@ from dataclasses import dataclass, field
 import time
 from typing import Optional
 
+from dc_common.failure import FailureSet
 from dc_common.validation import psd_factor
 from dc_designer.core.design import (DesignConfig, hull_of_models, learned_model_for,
                                      model_vertices)
@@ -513,36 +515,41 @@ class CommonNoise:
         return np.broadcast_to(self._rng.standard_normal(size[1:]), size)
 
 
-def closed_loop_verdicts(run, nan_stable=False, bound=BOUND):
+def closed_loop_verdicts(run, nan_stable=False, failure=None):
     """
     Return ``(stable, strictly_stable)`` per row of a closed-loop run.
 
-    ``run`` is a :class:`~dc_plant.model.simulation.ClosedLoopRun`. ``strictly_stable``:
-    every state finite and ``max |x_k|_inf < bound``. ``stable`` is that, or with
-    ``nan_stable`` the authors' test: no *finite* state reaches ``bound`` (states after a
-    non-finite one are NaN in the run).
+    ``run`` is a :class:`~dc_plant.model.simulation.ClosedLoopRun`; ``failure`` a
+    :class:`dc_common.failure.FailureSet` (default: ``|x|_inf >= BOUND`` alone; the
+    protocol passes the model's, :func:`failure_set`). ``strictly_stable``: no state failed,
+    every state finite. ``stable`` is that, or with ``nan_stable`` the authors' test: no
+    *finite* state failed (states after a non-finite one are NaN in the run).
     """
     # The run does not record non-finite states, so an Inf state counts like NaN here (in
     # their code abs(Inf) >= 100 holds). Jumping from below the bound to Inf in one step
     # needs |K| of order 1e300; every finite state on the way is recorded and checked.
+    failure = FailureSet(BOUND) if failure is None else failure
     X = run.X
-    finite = np.isfinite(X)
-    with np.errstate(invalid='ignore'):
-        reached = np.any(finite & (np.abs(np.where(finite, X, 0.0)) >= bound), axis=(1, 2))
-    strictly = np.all(finite, axis=(1, 2)) & ~reached
+    reached = np.any(failure.failed_finite(X), axis=1)
+    strictly = np.all(np.isfinite(X), axis=(1, 2)) & ~reached
     return (~reached if nan_stable else strictly), strictly
+
+
+def failure_set(model):
+    """Return the protocol's failure set for ``model``: ``BOUND`` and the model's limits."""
+    return FailureSet.of_model(model, BOUND)
 
 
 def simulate_gains(model, gains, rng):
     """
     Simulate each gain of ``gains (C, n_u, n_x)`` once with common noise from ``rng``.
 
-    The run has no early stop (``bound = inf``), so states are kept until they stop being
-    finite; :func:`closed_loop_verdicts` applies the bound.
+    The run stops a trial only once its state is not finite (no bound, no limits), so every
+    finite state is kept; :func:`closed_loop_verdicts` applies the failure set.
     """
     with np.errstate(all='ignore'):
         return simulate_closed_loop(model, gains, STEPS, CommonNoise(rng), trials=len(gains),
-                                    bound=np.inf)
+                                    bound=FailureSet(np.inf))
 
 
 def run_trial(model, protocol, trial):
@@ -577,7 +584,8 @@ def run_trial(model, protocol, trial):
         started = time.perf_counter()
         run = simulate_gains(model, gains, trial_rng(protocol.seed, trial, _NOISE_STREAM))
         simulate_s = time.perf_counter() - started
-        stable, strictly = closed_loop_verdicts(run, protocol.departures['nan_stable'])
+        stable, strictly = closed_loop_verdicts(run, protocol.departures['nan_stable'],
+                                                failure_set(model))
         for row, name in enumerate(names):
             design = designs[name]
             cost = float(run.cost[row]) if strictly[row] else float('nan')

@@ -8,6 +8,7 @@ own gain if wanted.
 
 from dataclasses import dataclass
 
+from dc_common.failure import as_failure_set, DEFAULT_DIVERGENCE_BOUND
 from dc_common.validation import psd_factor
 import numpy as np
 
@@ -24,7 +25,8 @@ class ClosedLoopRun:
     U : ndarray, shape (T, steps, n_u)
         Inputs ``u_0 .. u_{steps-1}``.
     stable : ndarray of bool, shape (T,)
-        Every state finite and ``max_k |x_k|_inf < bound``.
+        No state of the trial failed (:class:`dc_common.failure.FailureSet`: every state
+        finite, ``max_k |x_k|_inf < bound`` and every state within its limit).
     cost : ndarray, shape (T,)
         Mean over the steps of ``x_k' Q x_k + u_k' R u_k`` (k = 0..steps-1); ``inf`` when
         the trial is not stable.
@@ -42,7 +44,7 @@ class ClosedLoopRun:
 
 
 def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None, Q=None,
-                         R=None, bound=100.0, limits=None, offset=None):
+                         R=None, bound=DEFAULT_DIVERGENCE_BOUND, limits=None, offset=None):
     """
     Simulate ``trials`` closed loops of ``model`` under ``u = K x + u_bar + v``.
 
@@ -62,9 +64,11 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
         Number of independent trials.
     V, W, Q, R : array_like, optional
         Default to the model's.
-    bound : float
-        A trial whose ``|x|_inf`` reaches ``bound`` (or becomes non-finite) is unstable;
-        it is frozen from then on so that no overflow propagates.
+    bound : float or dc_common.failure.FailureSet
+        A trial whose state fails is unstable, and frozen from then on so that no overflow
+        propagates. A number is the divergence bound, with the model's own
+        ``state_limits`` (a MuJoCo model's pole angle, say): the state fails when it is
+        non-finite, ``|x|_inf`` reaches ``bound``, or ``|x_i|`` passes its limit.
     limits : tuple of ndarray, optional
         Actuator limits ``(low, high)``, each ``(n_u,)``
         (:func:`dc_common.validation.input_limits`): the applied input is
@@ -74,6 +78,7 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
 
     """
     n_x, n_u = model.n_x, model.n_u
+    failure = as_failure_set(model, bound)
     K = np.asarray(K, dtype=float)
     if K.shape == (n_u, n_x):
         K = np.broadcast_to(K, (trials, n_u, n_x))
@@ -105,7 +110,7 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
                              % (n_x, trials, n_x, x0.shape))
         x = np.broadcast_to(x0, (trials, n_x)).copy()
     X[:, 0] = x
-    alive = np.all(np.isfinite(x), axis=1) & (np.max(np.abs(x), axis=1) < bound)
+    alive = ~failure.failed(x)
     clipped = np.zeros(trials)
     alive_steps = np.zeros(trials)
     for k in range(steps):
@@ -120,7 +125,7 @@ def simulate_closed_loop(model, K, steps, rng, x0=None, trials=1, V=None, W=None
         with np.errstate(over='ignore', invalid='ignore'):
             x_next = model.step(x, u, w)
         U[alive, k] = u[alive]
-        alive &= np.all(np.isfinite(x_next), axis=1) & (np.max(np.abs(x_next), axis=1) < bound)
+        alive &= ~failure.failed(x_next)
         x = np.where(alive[:, None], x_next, 0.0)
         X[alive, k + 1] = x[alive]
     stage = np.einsum('tki,ij,tkj->tk', X[:, :-1], Q, X[:, :-1]) + \
