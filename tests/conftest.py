@@ -45,6 +45,9 @@ class LiveLoop:
         ``probe(domain_id, dt)`` returns a helper in the loop's domain (an object with
         ``close()`` and ``ready()``), made before any node starts; kept as :attr:`probe`
         and closed by :meth:`stop`.
+    bridge : dict, optional
+        Parameters of a ``dc_bridge`` started with the controller: the plant is then a
+        ros2_control robot (``interface: ros2_control``) behind it.
     designer_last : bool
         Start the controller, then the plant, then (once ``probe.ready()`` holds, e.g. its
         reader matched the plant's writer) the designer, which the plant waits for
@@ -53,13 +56,16 @@ class LiveLoop:
 
     """
 
-    def __init__(self, log_dir, plant, controller, designer, probe=None, designer_last=False):
+    def __init__(self, log_dir, plant, controller, designer, probe=None, designer_last=False,
+                 bridge=None):
         self.log_dir = str(log_dir)
         self.install_root = find_install_root()
         self.env = None
         self.domain_id = None
         self.params = {'plant': dict(plant), 'controller': dict(controller),
                        'designer': dict(designer)}
+        if bridge is not None:
+            self.params['bridge'] = dict(bridge)
         self.params['designer'].setdefault('output_dir', os.path.join(self.log_dir,
                                                                       'designer'))
         self.processes = []
@@ -198,9 +204,9 @@ def start_loop(tmp_path_factory):
     """
     loops = []
 
-    def start(name, plant, controller, designer, probe=None, designer_last=False):
+    def start(name, plant, controller, designer, probe=None, designer_last=False, bridge=None):
         loop = LiveLoop(tmp_path_factory.mktemp(name), plant, controller, designer,
-                        probe=probe, designer_last=designer_last)
+                        probe=probe, designer_last=designer_last, bridge=bridge)
         loops.append(loop)
         return loop.start()
 

@@ -48,7 +48,9 @@ PURE = ('dc_plant.model', 'dc_plant.stepper', 'dc_plant.config', 'dc_controller.
         'dc_controller.config', 'dc_designer.core', 'dc_designer.recording',
         'dc_designer.experiments', 'dc_designer.worker_pool', 'dc_designer.node.settings',
         'dc_designer.node.worker', 'dc_common.contract', 'dc_common.gain_wire',
-        'dc_common.parameters', 'dc_common.validation', 'dc_common.jsonable')
+        'dc_common.parameters', 'dc_common.validation', 'dc_common.jsonable',
+        'dc_common.failure', 'dc_plant.robot', 'dc_controller.supervisor',
+        'dc_controller.bridge')
 # The parts of the designer package, lowest first: a part imports its own part or a lower
 # layer, never a part beside it (the node and the experiments are independent ways to run
 # the core) nor above it.
@@ -260,9 +262,9 @@ def rule_core_stays_below(module, target):
         return 'the design core imports no %s' % top(target)
     if top(target).startswith('dc_') and not under(target, (
             'dc_designer.core', 'dc_common.validation', 'dc_common.jsonable',
-            'dc_plant.model')):
+            'dc_common.failure', 'dc_plant.model')):
         return ('the design core imports only itself, dc_common.validation, '
-                'dc_common.jsonable and dc_plant.model')
+                'dc_common.jsonable, dc_common.failure and dc_plant.model')
 
 
 def rule_core_layers(module, target):

@@ -13,10 +13,12 @@ import math
 
 from dc_common.failure import check_state_limits, FailureSet
 from dc_common.parameters import (check_values, choice, flag, floats, integer,
-                                  limits_parameters, number, operating_point, ParameterError)
+                                  limits_parameters, number, operating_point, ParameterError,
+                                  text)
 from dc_common.validation import check_psd, NamedValueError
 from dc_plant.model.models import make_model, parse_model_params
 from dc_plant.model.selection import model_parameters, user_model
+from dc_plant.robot import INTERFACES, RobotInterface
 import numpy as np
 
 NS_PER_S = 1_000_000_000
@@ -62,11 +64,20 @@ PLANT_PARAMETERS = model_parameters('plant model') + (
            'clip(u, u_min, u_max)', read_only=True, finite=False),
     floats('u_max', 'actuator upper limits, n_u values (empty: none)', read_only=True,
            finite=False),
-    floats('x_eq', 'operating point state, n_x values (empty: zeros): the plant publishes '
-           'x_eq + xi, xi the model state (x0 and divergence_bound are about xi)',
+    floats('x_eq', 'operating point state, n_x values (empty: zeros; with interface '
+           "ros2_control the model's keyframe): the plant publishes x_eq + xi, xi the model "
+           'state (x0 and divergence_bound are about xi)', read_only=True),
+    floats('u_eq', 'operating point input, n_u values (empty: zeros; with interface '
+           "ros2_control the keyframe's ctrl): the model is driven by u - u_eq",
            read_only=True),
-    floats('u_eq', 'operating point input, n_u values (empty: zeros): the model is driven by '
-           'u - u_eq', read_only=True),
+    choice('interface', 'loop', "'loop' (/dc/state and /dc/input) or 'ros2_control' (play "
+           'the robot: JointState on joint_state_topic, commands on '
+           '/<command_controller>/commands; realtime only; a MuJoCo model)', INTERFACES,
+           read_only=True),
+    text('joint_state_topic', '/joint_states', "interface ros2_control: the robot's "
+         'JointState topic', read_only=True),
+    text('command_controller', 'forward_command_controller', 'interface ros2_control: the '
+         'forward_command_controller whose /<name>/commands the robot takes', read_only=True),
 )
 RUNTIME_PARAMETERS = tuple(spec.name for spec in PLANT_PARAMETERS if not spec.read_only)
 
@@ -97,6 +108,15 @@ class PlantConfig:
     u_eq: np.ndarray = None
     start_settle_s: float = 1.0
     state_limits: np.ndarray = None
+    interface: str = 'loop'
+    joint_state_topic: str = '/joint_states'
+    command_controller: str = 'forward_command_controller'
+    robot: RobotInterface = None
+
+    @property
+    def command_topic(self):
+        """Return ``/<command_controller>/commands`` (interface ``ros2_control``)."""
+        return '/%s/commands' % self.command_controller
 
     def failure_set(self):
         """Return the plant's :class:`dc_common.failure.FailureSet`."""
@@ -223,6 +243,24 @@ def plant_config(values):
         W = check_psd('W', W, n_x)
     except ValueError as error:
         raise ParameterError.wrap('W', error) from None
+    robot = None
+    if checked['interface'] == 'ros2_control':
+        robot = RobotInterface.of_model(model, checked['model'])
+        if checked['mode'] != 'realtime':
+            raise ParameterError('mode', "expected 'realtime' with interface 'ros2_control' "
+                                 '(a robot steps at its own rate) but found %r'
+                                 % checked['mode'])
+        topic = checked['joint_state_topic']
+        if not topic.startswith('/') or ' ' in topic:
+            raise ParameterError('joint_state_topic', 'expected an absolute topic name but '
+                                 'found %r' % topic)
+        controller = checked['command_controller']
+        if not controller or '/' in controller or ' ' in controller:
+            raise ParameterError('command_controller', 'expected a controller name (no /, '
+                                 'no spaces) but found %r' % controller)
+        for name, own in (('x_eq', robot.keyframe_state), ('u_eq', robot.keyframe_input)):
+            if checked[name].size == 0:
+                checked[name] = own
     x_eq, u_eq = operating_point(checked['x_eq'], checked['u_eq'], n_x, model.n_u)
     u_min, u_max = model_input_limits(model, checked['u_min'], checked['u_max'], u_eq)
     limits_parameters(u_min, u_max, model.n_u)
@@ -246,4 +284,6 @@ def plant_config(values):
                        input_bound=checked['input_bound'], max_steps=checked['max_steps'],
                        u_min=u_min, u_max=u_max, x_eq=x_eq, u_eq=u_eq,
                        start_settle_s=checked['start_settle_s'],
-                       state_limits=failure.state_limits)
+                       state_limits=failure.state_limits, interface=checked['interface'],
+                       joint_state_topic=checked['joint_state_topic'],
+                       command_controller=checked['command_controller'], robot=robot)

@@ -32,6 +32,13 @@ their diagnostics (:mod:`dc_plant.startup`): the designer's readers (with
 writer must report every listed peer matched. So no step goes unrecorded and ``x_0`` is not
 lost.
 
+With ``interface: ros2_control`` (a MuJoCo model, realtime) the node plays a ros2_control
+robot instead (:mod:`dc_plant.robot`): it publishes ``sensor_msgs/JointState`` on
+``joint_state_topic`` and takes ``std_msgs/Float64MultiArray`` commands on
+``/<command_controller>/commands``, for a ``dc_bridge`` to drive; it neither publishes
+``/dc/state`` nor reads ``/dc/input``, and before its first step it waits only for its
+driver's endpoints (a matched reader of its joint states, a matched writer of commands).
+
 Parameters: :mod:`dc_plant.config` (and the common ``executor`` and ``cpu_affinity``,
 :mod:`dc_common.runtime`); ``rate_hz``, ``input_timeout_s`` and ``max_steps`` may change at
 run time.
@@ -53,15 +60,21 @@ from dc_common.qos import LOOP_QOS
 from dc_common.runtime import declare_parameters, run_node
 from dc_plant.config import (check_runtime_parameter, plant_config, PLANT_PARAMETERS,
                              RUNTIME_PARAMETERS)
+from dc_plant.robot import CommandError
 from dc_plant.startup import unreported_matches
 from dc_plant.stepper import PlantStepper, REFUSALS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 PEER_CHECK_PERIOD_S = 0.05
+# interface ros2_control: the QoS of ros2_control's broadcaster and forward_command_controller
+# (the system default: reliable, volatile, keep last 10), as dc_bridge uses.
+ROBOT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE)
 REFUSAL_WARN_PERIOD_S = 5.0
 
 
@@ -112,11 +125,19 @@ class PlantNode(Node):
         self.started = False
         self._reported_divergence = False
 
+        self.robot = self.config.robot  # None: the loop's own interface
         self._state_msg = JointState()
-        self._state_msg.name = entry_names(STATE_NAME_PREFIX, self.stepper.n_x)
-        self._state_pub = self.create_publisher(JointState, STATE_TOPIC, LOOP_QOS)
-        self._input_sub = self.create_subscription(JointState, INPUT_TOPIC, self._on_input,
-                                                   LOOP_QOS)
+        if self.robot is None:
+            self._state_msg.name = entry_names(STATE_NAME_PREFIX, self.stepper.n_x)
+            self._state_pub = self.create_publisher(JointState, STATE_TOPIC, LOOP_QOS)
+            self._input_sub = self.create_subscription(JointState, INPUT_TOPIC,
+                                                       self._on_input, LOOP_QOS)
+        else:
+            self._state_msg.name = list(self.robot.joint_names)
+            self._state_pub = self.create_publisher(JointState, self.config.joint_state_topic,
+                                                    ROBOT_QOS)
+            self._input_sub = self.create_subscription(
+                Float64MultiArray, self.config.command_topic, self._on_command, ROBOT_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                                       DIAGNOSTICS_DEPTH)
         self._reset_srv = self.create_service(Trigger, PLANT_RESET_SERVICE, self._on_reset)
@@ -141,6 +162,8 @@ class PlantNode(Node):
 
     def missing_peers(self):
         """Return what the first step still waits for (empty when it can start)."""
+        if self.robot is not None:
+            return self._missing_robot_peers()
         input_writers = self.get_publishers_info_by_topic(INPUT_TOPIC)
         publishers = {(info.node_namespace, info.node_name) for info in input_writers}
         readers = self.get_subscriptions_info_by_topic(STATE_TOPIC)
@@ -179,6 +202,15 @@ class PlantNode(Node):
         missing += unreported_matches(
             peers, _reliable_writers(self.get_publishers_info_by_topic(STATE_TOPIC)),
             _reliable_writers(input_writers), _volatile_readers(input_readers))
+        return missing
+
+    def _missing_robot_peers(self):
+        """Return what the robot still waits for: its driver's (a ``dc_bridge``) matches."""
+        missing = []
+        if self._state_pub.get_subscription_count() < 1:
+            missing.append('a matched %s subscription' % self.config.joint_state_topic)
+        if self._input_sub.get_publisher_count() < 1:
+            missing.append('a matched %s publisher' % self.config.command_topic)
         return missing
 
     def _on_report(self, msg):
@@ -222,11 +254,38 @@ class PlantNode(Node):
 
     def _publish_state(self):
         msg = self._state_msg
+        if self.robot is not None:
+            # A robot's joint_state_broadcaster stamps with its clock, positions and
+            # velocities of its joints, no efforts.
+            msg.header.stamp = self.get_clock().now().to_msg()
+            position, velocity = self.robot.joint_state(self.stepper.published_state)
+            msg.position = array.array('d', position)
+            msg.velocity = array.array('d', velocity)
+            self._state_pub.publish(msg)
+            return
         msg.header.stamp.sec, msg.header.stamp.nanosec = self.stepper.stamp()
         msg.position = array.array('d', self.stepper.published_state.tolist())
         applied = self.stepper.applied_input
         msg.effort = array.array('d', () if applied is None else applied.tolist())
         self._state_pub.publish(msg)
+
+    def _on_command(self, msg):
+        if not self.started:
+            return
+        try:
+            u = self.robot.command_input(msg.data)
+        except CommandError as error:
+            self.stepper.refused_inputs += 1
+            self.get_logger().warning('refused %s: %s; %d refused so far'
+                                      % (self.config.command_topic, error,
+                                         self.stepper.refused_inputs),
+                                      throttle_duration_sec=REFUSAL_WARN_PERIOD_S)
+            return
+        taken, reason = self.stepper.take_command(u)
+        if not taken and reason in REFUSALS:
+            self.get_logger().warning('refused command (%s); %d refused so far'
+                                      % (reason, self.stepper.refused_inputs),
+                                      throttle_duration_sec=REFUSAL_WARN_PERIOD_S)
 
     def _on_input(self, msg):
         if not self.started:

@@ -278,6 +278,24 @@ class PlantStepper:
         self._fresh_input = u
         return True, TAKEN
 
+    def take_command(self, u):
+        """
+        Take a robot's command ``u`` (no stamp): applied by the next :meth:`step`.
+
+        The ``ros2_control`` interface's input (:mod:`dc_plant.robot`): a newer command
+        before that step replaces it, as a command interface holds the newest. Malformed
+        ones are counted in ``refused_inputs``. Returns ``(taken, reason)`` as
+        :meth:`offer_input`.
+        """
+        u, reason = self.check_input(u)
+        if u is None:
+            self.refused_inputs += 1
+            return False, reason
+        if not self.stepping:
+            return False, NOT_STEPPING
+        self._fresh_input = u
+        return True, TAKEN
+
     def step(self):
         """
         Advance one step with the fresh input of step ``k``, or the held one.

@@ -16,15 +16,18 @@ from dc_common.contract import INPUT_TOPIC, PLANT_DIAGNOSTICS, STATE_TOPIC
 from dc_common.parameters import ParameterError
 from dc_common.qos import LOOP_QOS
 from dc_common.ros_env import isolated_ros_env
+from dc_plant.config import plant_config
 from dc_plant.model.models import make_model
-from dc_plant.plant_node import PlantNode
+from dc_plant.plant_node import PlantNode, ROBOT_QOS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+import scipy.linalg
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 DEADLINE_S = 15.0
@@ -410,3 +413,75 @@ def test_diagnostics_carry_the_contract_keys(loop):
     plant = paper_plant(loop)
     keys = [value.key for value in plant.diagnostic_status().values]
     assert tuple(keys) == PLANT_DIAGNOSTICS
+
+
+def cartpole_lqr_gain(model):
+    """Return the LQR gain ``u = K x`` of the MuJoCo cart-pole's Jacobians at its keyframe."""
+    A, B = model.jacobians(np.zeros((1, 4)), np.zeros((1, 1)))
+    A, B = A[0], B[0]
+    P = scipy.linalg.solve_discrete_are(A, B, model.Q, model.R)
+    return -np.linalg.solve(model.R + B.T @ P @ B, B.T @ P @ A)
+
+
+def test_the_mujoco_cartpole_runs_in_the_node_lockstep(loop):
+    model = make_model('mujoco_cartpole')
+    gain = cartpole_lqr_gain(model)
+    x0 = [0.05, 0.1, 0.0, 0.0]
+    plant = loop.plant(model='mujoco_cartpole', W=[0.0] * 4, x0=x0, dt=model.dt,
+                       max_steps=50, wait_for_designer=False, input_timeout_s=5.0)
+    fake = loop.controller(answer_with(gain))
+    assert loop.spin_until(lambda: len(fake.states) == 51)
+    xs = [x for _, x, _ in fake.states]
+    np.testing.assert_array_equal(xs[0], x0)
+    for x, x_next in zip(xs, xs[1:]):
+        # The node steps the engine as the model's drift does: the same doubles.
+        np.testing.assert_array_equal(x_next, model.step(x, gain @ x))
+    assert abs(xs[-1][1]) < 0.5 * abs(x0[1])  # the LQR gain catches the pole
+    assert plant.stepper.late_inputs == 0 and not plant.stepper.diverged
+
+
+def test_a_fallen_pole_halts_the_node_and_says_which_limit(loop):
+    plant = loop.plant(model='mujoco_cartpole', W=[0.0] * 4, x0=[0.0, 0.05, 0.0, 0.0],
+                       wait_for_designer=False, input_timeout_s=5.0)
+    fake = loop.controller(answer_with(np.zeros((1, 4))))
+    assert loop.spin_until(lambda: plant.stepper.halted)
+    angles = [abs(x[1]) for _, x, _ in fake.states]
+    assert max(angles) <= 0.5 < abs(plant.stepper.x[1])  # the failed state is not published
+    values = {kv.key: kv.value for kv in plant.diagnostic_status().values}
+    assert values['diverged'] == 'true' and values['halted'] == 'true'
+    assert values['last_failure'].startswith('|x_2| = ') and 'limit 0.5' in \
+        values['last_failure']
+    assert float(values['max_abs_x']) < 100.0
+
+
+def test_the_mujoco_plant_plays_a_ros2_control_robot(loop):
+    plant = loop.plant(model='mujoco_cartpole', interface='ros2_control', mode='realtime',
+                       rate_hz=50.0, dt=0.04, W=[0.0] * 4, x0=[0.0, 0.02, 0.0, 0.0],
+                       command_controller='cart_effort', start_settle_s=0.0)
+    bridge = loop.add(Node('fake_bridge', context=loop.context))
+    joint_states = []
+    bridge.create_subscription(JointState, '/joint_states', joint_states.append, ROBOT_QOS)
+    commands = bridge.create_publisher(Float64MultiArray, '/cart_effort/commands', ROBOT_QOS)
+    assert loop.spin_until(lambda: len(joint_states) >= 3)
+    first = joint_states[0]
+    assert list(first.name) == ['cart', 'pole'] and len(first.effort) == 0
+    np.testing.assert_array_equal(first.position, [0.0, 0.02])  # the keyframe is all zero
+    np.testing.assert_array_equal(first.velocity, [0.0, 0.0])
+    commands.publish(Float64MultiArray(data=[3.0]))
+    assert loop.spin_until(lambda: plant.stepper.held_input.tolist() == [3.0])
+    commands.publish(Float64MultiArray(data=[1.0, 2.0]))  # two values for one actuator
+    assert loop.spin_until(lambda: plant.stepper.refused_inputs == 1)
+    assert plant.stepper.held_input.tolist() == [3.0]
+    assert plant.count_publishers('/dc/state') == 0 and plant.count_subscribers('/dc/input') == 0
+
+
+@pytest.mark.parametrize('parameters, name, words', [
+    ({'model': 'paper_example', 'interface': 'ros2_control', 'mode': 'realtime'}, 'interface',
+     'named joints and actuators'),
+    ({'model': 'mujoco_cartpole', 'interface': 'ros2_control'}, 'mode', "expected 'realtime'"),
+    ({'model': 'mujoco_cartpole', 'interface': 'ros2_control', 'mode': 'realtime',
+      'command_controller': 'a/b'}, 'command_controller', 'no /'),
+])
+def test_a_robot_interface_without_its_conditions_is_refused(parameters, name, words):
+    with pytest.raises(ParameterError, match=r'^%s: .*%s' % (name, words)):
+        plant_config(parameters)

@@ -19,7 +19,7 @@ import subprocess
 import sys
 import time
 
-from dc_common.contract import CONTROLLER_NODE, DESIGNER_NODE, PLANT_NODE
+from dc_common.contract import BRIDGE_NODE, CONTROLLER_NODE, DESIGNER_NODE, PLANT_NODE
 from dc_common.parameters import COMMON_PARAMETERS
 from dc_common.ros_env import allocate_domain_id, confine_to_localhost
 import numpy as np
@@ -30,6 +30,8 @@ NODES = {
     'controller': ('dc_controller', 'controller', CONTROLLER_NODE),
     'designer': ('dc_designer', 'designer', DESIGNER_NODE),
 }
+# In front of a ros2_control robot (a plant with interface: ros2_control), the loop's state.
+BRIDGE_NODES = {'bridge': ('dc_controller', 'bridge', BRIDGE_NODE)}
 # The managed (lifecycle) variants: the same nodes, brought up by transitions.
 MANAGED_NODES = {
     'controller_lifecycle': ('dc_controller', 'controller_lifecycle', CONTROLLER_NODE),
@@ -70,9 +72,17 @@ def find_install_root(env=None):
                             % (', '.join(PACKAGES), ', '.join(candidates)))
 
 
+def node_entry(role):
+    """Return ``(package, executable, node name)`` of a role of any of the node tables."""
+    for table in (NODES, MANAGED_NODES, BRIDGE_NODES):
+        if role in table:
+            return table[role]
+    raise KeyError('no node role %r' % (role,))
+
+
 def executable_path(role, install_root):
     """
-    Return the installed executable of a node role (:data:`NODES`, :data:`MANAGED_NODES`).
+    Return the installed executable of a node role (the tables of :func:`node_entry`).
 
     Raises
     ------
@@ -80,7 +90,7 @@ def executable_path(role, install_root):
         The executable is not installed.
 
     """
-    package, executable, _ = NODES[role] if role in NODES else MANAGED_NODES[role]
+    package, executable, _ = node_entry(role)
     path = os.path.join(install_root, package, 'lib', package, executable)
     if not os.path.isfile(path):
         raise FileNotFoundError('%s is not installed at %s; run `make build`' % (role, path))
@@ -129,9 +139,11 @@ def params_file_text(node_name, params):
     for name, value in params.items():
         if isinstance(value, np.ndarray):
             value = value.reshape(-1).tolist()
-        if isinstance(value, (list, tuple)):
+        names = all(isinstance(item, str) for item in value) if isinstance(
+            value, (list, tuple)) else False
+        if isinstance(value, (list, tuple)) and not names:
             # Every element a float, so that ROS reads a double array; the integer arrays
-            # (CPU indices) stay integers.
+            # (CPU indices) stay integers, and lists of names (the bridge's joints) strings.
             kind = int if name in INTEGER_ARRAY_PARAMETERS else float
             value = [kind(item) for item in value]
         lines.append('    %s: %s' % (name, json.dumps(value)))
@@ -252,7 +264,7 @@ def start_node(role, params, env, log_dir, install_root, python=None):
         The started process.
 
     """
-    node_name = (NODES[role] if role in NODES else MANAGED_NODES[role])[2]
+    node_name = node_entry(role)[2]
     os.makedirs(log_dir, exist_ok=True)
     params_path = os.path.join(log_dir, '%s.yaml' % role)
     with open(params_path, 'w') as handle:
@@ -384,7 +396,8 @@ def start_loop(params, env, log_dir, install_root, peers_ready, timeout_s=60.0,
     """
     Start the loop's nodes in the one order that loses no step; return them by role.
 
-    The designer (when ``params`` has one) and the controller first; once
+    The designer (when ``params`` has one), the controller and the bridge (when it has one:
+    the plant is then a ros2_control robot, which waits for the bridge) first; once
     ``peers_ready()`` holds (an observer sees their endpoints, or a reader of this process
     matched the controller's writer), ``settle_s`` for the matches the graph cannot show,
     then the plant, which waits for its own peers before its first step.
@@ -413,7 +426,7 @@ def start_loop(params, env, log_dir, install_root, peers_ready, timeout_s=60.0,
         started[role] = start_node(role, params[role], env, log_dir, install_root)
 
     if designer_last is None:
-        for role in ('designer', 'controller'):
+        for role in ('designer', 'controller', 'bridge'):
             if role in params:
                 start(role)
         wait_alive(peers_ready, list(started.values()), timeout_s,

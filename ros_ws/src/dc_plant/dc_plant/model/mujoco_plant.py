@@ -508,6 +508,18 @@ class MujocoPlant(PlantModel):
         return (A_all.reshape(batch + (self.n_x, self.n_x)),
                 B_all.reshape(batch + (self.n_x, self.n_u)))
 
+    # -- the robot's view ----------------------------------------------------------------
+
+    @property
+    def keyframe_state(self):
+        """Return the chosen joints' ``qpos`` then ``qvel`` at the operating point (absolute)."""
+        return np.concatenate([self.qpos_eq[self.qpos_index], self.qvel_eq[self.dof_index]])
+
+    @property
+    def keyframe_input(self):
+        """Return the chosen actuators' ``ctrl`` at the operating point (absolute)."""
+        return self.ctrl_eq[self.actuator_index].copy()
+
     # -- rebuilding -----------------------------------------------------------------------
 
     def arguments(self):
