@@ -4,37 +4,24 @@ A MuJoCo robot behind the ros2_control bridge: plant -> dc_bridge -> controller 
 The plant node plays the robot (``interface: ros2_control``: the engine's cart-pole
 publishes ``/joint_states`` at 25 Hz and takes ``/cart_effort/commands``), the bridge turns
 them into the loop's ``/dc/state`` and forwards ``/dc/input`` as commands, the controller
-starts from a cautious gain, and the designer, given the model's name, redesigns on the
-recorded data. The redesign is certified and published, the controller takes it, and the
-inputs the bridge forwards follow the new gain; the pole never passes its limit.
+starts from a cautious gain (LQR of the model's Jacobians at its keyframe with 100 R,
+:func:`dc_designer.core.identification.cautious_gain`), and the designer, given the model's
+name, redesigns on the recorded data. The redesign is certified and published, the
+controller takes it, and the inputs the bridge forwards follow the new gain; the pole never
+passes its limit.
 """
 
 from dc_common.contract import CONTROLLER_NODE
+from dc_designer.core.identification import cautious_gain
 from dc_plant.model.models import make_model
 import numpy as np
 from probes import controller_gain, counter, Probe
 import pytest
-import scipy.linalg
 
 RATE_HZ = 25.0  # the cart-pole's control period, 0.04 s of simulated time per step
 PAIRS_BEFORE_REDESIGN = 250
 RECORDING_S = 120.0  # 10 s at 25 Hz, with room for a loaded machine
 PAIRS_AFTER_SWITCH = 50
-
-
-def cautious_gain(model):
-    """
-    Return a cautious stabilising gain a user could have found without the designer.
-
-    The discrete LQR gain of the model's own Jacobians at its keyframe
-    (``mjd_transitionFD``) with the input weight ``R`` made 100 times larger: low gain, slow,
-    but it holds the pole.
-    """
-    A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
-    A, B = A[0], B[0]
-    R = 100.0 * model.R
-    P = scipy.linalg.solve_discrete_are(A, B, model.Q, R)
-    return -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
 
 
 def explained_by(K, X, U):

@@ -63,3 +63,33 @@ def test_a_gain_that_saturates_often_says_so():
                                             'limit on 35 % of the steps)')
     body['publish_validation'] = dict(VALIDATION, saturated=0.02, saturates_often=False)
     assert 'saturates' not in publish_statement(body)
+
+
+def test_another_model_brings_its_weights_period_and_cautious_gain():
+    from dc_designer.core.identification import cautious_gain
+    from dc_designer.harness.live_demo import build_parser, demo_parameters
+    from dc_plant.model.models import make_model
+    import numpy as np
+    shipped = {'plant': {'model': 'paper_example', 'dt': 0.1, 'W': [0.2, 0.0, 0.0, 0.1]},
+               'controller': {'n_x': 2, 'n_u': 1, 'K': [0.0, 0.0], 'V': [0.05]},
+               'designer': {'model': 'paper_example', 'Q': [1.0, 0.0, 0.0, 0.5], 'R': [1.0],
+                            'V': [0.05], 'W': [0.2, 0.0, 0.0, 0.1]}}
+    params = demo_parameters(build_parser().parse_args(['--model', 'mujoco_cartpole']),
+                             shipped, 'out')
+    model = make_model('mujoco_cartpole')
+    plant, controller, designer = params['plant'], params['controller'], params['designer']
+    assert plant['model'] == designer['model'] == 'mujoco_cartpole'
+    assert plant['dt'] == model.dt == 0.04 and 'W' not in plant
+    assert (controller['n_x'], controller['n_u']) == (4, 1)
+    np.testing.assert_array_equal(controller['K'], np.ravel(cautious_gain(model)))
+    for name in 'QRVW':
+        np.testing.assert_array_equal(designer[name], np.ravel(getattr(model, name)))
+    # The cautious gain stabilises the linearisation it was designed on.
+    A, B = model.jacobians(np.zeros((1, 4)), np.zeros((1, 1)))
+    K = np.reshape(controller['K'], (1, 4))
+    assert np.max(np.abs(np.linalg.eigvals(A[0] + B[0] @ K))) < 1.0
+    given = demo_parameters(build_parser().parse_args(['--model', 'mujoco_cartpole', '--K0',
+                                                       '1,30,2,7']), shipped, 'out')
+    assert given['controller']['K'] == [1.0, 30.0, 2.0, 7.0]
+    assert demo_parameters(build_parser().parse_args([]), shipped, 'out')['plant'] == \
+        shipped['plant']

@@ -640,3 +640,31 @@ def riccati_gain(A, B, Q, R):
     R = np.asarray(R, dtype=float)
     P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     return -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+# How much heavier than the model's own R the cautious gain weighs the input.
+CAUTIOUS_INPUT_SCALE = 100.0
+
+
+def cautious_gain(model, input_scale=CAUTIOUS_INPUT_SCALE):
+    """
+    Return a cautious stabilising gain of ``model``: LQR at its operating point, ``R`` heavy.
+
+    The gain a user could find with no designer: the Riccati gain (:func:`riccati_gain`) of
+    the model's own Jacobians at ``x = 0, u = 0`` (for a MuJoCo model, ``mjd_transitionFD``
+    at its keyframe) with the weights ``Q`` and ``input_scale * R``. A heavy ``R`` gives a
+    low, slow gain that still stabilises the linearisation: a start for the redesign, not
+    a good gain. Stabilises the plant only where the linearisation holds.
+
+    Raises
+    ------
+    ValueError
+        The linearisation has no stabilising Riccati solution.
+
+    """
+    A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
+    try:
+        return riccati_gain(A[0], B[0], model.Q, input_scale * np.asarray(model.R, dtype=float))
+    except (ValueError, np.linalg.LinAlgError) as error:
+        raise ValueError('cautious gain: the linearisation of %r at its operating point has no '
+                         'stabilising Riccati solution (%s)' % (model.name, error)) from None

@@ -30,6 +30,7 @@ from dc_common.contract import (APPROVE_SERVICE, CONTROLLER_NODE, DESIGNER_NODE,
                                 PROPOSAL_TOPIC)
 from dc_designer.core.acceptance import ACCEPT_MODES
 from dc_designer.core.config import VERTICES
+from dc_designer.core.identification import cautious_gain
 from dc_designer.core.redesign import publish_statement
 from dc_designer.core.relaxations import relaxation_names
 from dc_designer.experiments.plots import plot_live_run
@@ -37,7 +38,7 @@ from dc_designer.harness.observer import LoopError, observe_quiet_domain
 from dc_designer.harness.processes import (find_install_root, LoopStartError, NODES,
                                            start_loop, stop_all, wait_alive)
 from dc_designer.recording.datafiles import save_json
-from dc_plant.model.models import make_model
+from dc_plant.model.models import make_model, MODELS
 import numpy as np
 import yaml
 
@@ -92,6 +93,17 @@ def demo_parameters(args, shipped, designer_dir):
         # The safety net under every new gain: a revert before the plant's divergence bound.
         controller.update(supervise=True, supervise_state_bound=SUPERVISE_STATE_BOUND,
                           supervise_margin=0.5)
+    if getattr(args, 'model', None) is not None and args.model != plant['model']:
+        # Another plant: its own weights and noise for every node, its own control period,
+        # and (unless --K0) its cautious gain to start from.
+        model = make_model(args.model)
+        plant['model'] = designer['model'] = args.model
+        plant['dt'] = float(getattr(model, 'dt', plant['dt']))
+        plant.pop('W', None)  # the model's own
+        controller.update(n_x=model.n_x, n_u=model.n_u, V=np.ravel(model.V).tolist(),
+                          K=np.ravel(cautious_gain(model)).tolist())
+        designer.update(Q=np.ravel(model.Q).tolist(), R=np.ravel(model.R).tolist(),
+                        V=np.ravel(model.V).tolist(), W=np.ravel(model.W).tolist())
     if args.K0 is not None:
         controller['K'] = [float(value) for value in args.K0.split(',')]
     if args.seed is not None:
@@ -131,6 +143,11 @@ def build_parser():
     parser.add_argument('--iterations', type=int, default=6, help='redesigns (default 6)')
     parser.add_argument('--steps-per-iteration', type=int, default=500,
                         help='steps of each block before a redesign (default 500)')
+    parser.add_argument('--model', choices=sorted(name for name in MODELS if name != 'linear'),
+                        help="the plant model (shipped: paper_example); another model's own "
+                        'Q, R, V, W and period go to the nodes, and the controller starts '
+                        'from its cautious gain (LQR at the operating point with 100 R) '
+                        'unless --K0 is given')
     parser.add_argument('--K0', help='initial gain of the controller, row-major (shipped: 0,0)')
     parser.add_argument('--seed', type=int, help='seed of the plant noise; the controller '
                         'uses seed + 1 (shipped: 1)')
@@ -203,9 +220,10 @@ class Demo:
         env, self.observer = observe_quiet_domain(self.install_root)
         env['ROS_LOG_DIR'] = os.path.join(self.log_dir, 'ros_log')
         self.domain_id = int(env['ROS_DOMAIN_ID'])
-        self.say('live demo: paper example, lockstep, K0 = %s; designer %s, gamma %g, relax '
+        self.say('live demo: %s, lockstep, K0 = %s; designer %s, gamma %g, relax '
                  '%s, accept %s, window %s; ROS domain %s, discovery %s; logs in %s'
-                 % (format_gain(self.K0), self.designer['formulation'],
+                 % (self.params['plant']['model'], format_gain(self.K0),
+                    self.designer['formulation'],
                     self.designer['gamma'], self.designer['relax'], self.designer['accept'],
                     'the newest %d pairs' % self.window if self.window else 'all data',
                     env['ROS_DOMAIN_ID'], env['ROS_AUTOMATIC_DISCOVERY_RANGE'], self.log_dir))
@@ -245,9 +263,9 @@ class Demo:
         divergences = int(plant.get('divergences', 0) or 0)
         gaps = self.observer.gaps()
         if divergences > self.reported_divergences:
-            self.say('  !! the plant diverged (|x| reached the divergence bound 100); it '
-                     'restarted from x0 (on_divergence=reset); %d divergence(s) so far'
-                     % divergences)
+            self.say('  !! the plant failed (%s); it restarted from x0 (on_divergence=reset);'
+                     ' %d failure(s) so far' % (plant.get('last_failure') or 'diverged',
+                                                divergences))
             self.reported_divergences = divergences
         new = gaps[self.reported_gaps:]
         for before, after, x in new:
