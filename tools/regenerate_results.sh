@@ -22,7 +22,7 @@ FIGURES=docs/results
 mkdir -p "$DATA"
 topics=("$@")
 [ ${#topics[@]} -eq 0 ] && topics=(reproduction relaxations iterate speed live_demo soak learned second_plant bags robot
-                                affine cluster_studies)
+                                affine mujoco cluster_studies)
 
 say() { echo "[$(date +%H:%M:%S)] $*"; }
 
@@ -215,6 +215,24 @@ affine() {  # docs/results/affine.md: the two-stage u_bar against the linear des
     "$BIN/affine" --model paper_actuator --designs 20 \
         --yardstick-k=-0.2831,-3.1568,-2.0477,-1.6094 \
         --json "$DATA/affine_paper_actuator.json" --plot "$FIGURES/affine_paper_actuator.png"
+}
+
+mujoco() {  # docs/results/mujoco.md: the engine's cart-pole
+    say 'MuJoCo cart-pole: the fixed gains'
+    python tools/mujoco_baselines.py --json "$DATA/mujoco_baselines_cartpole.json"
+    local k0
+    k0=$(python -c 'import numpy as np
+from dc_designer.core.identification import cautious_gain
+from dc_plant.model.models import make_model
+print(",".join("%.17g" % v for v in np.ravel(cautious_gain(make_model("mujoco_cartpole")))))')
+    iterate_run mujoco_cartpole --model mujoco_cartpole --k0 "$k0" --seeds 10 --redesigns 10 \
+        --relax soft --window 2000 --accept simulate --plot "$FIGURES/mujoco_iterate_cartpole.png"
+    iterate_run mujoco_cartpole_ce --model mujoco_cartpole --k0 "$k0" --seeds 10 \
+        --redesigns 10 --baseline ce --accept none --window 2000
+    say 'live demo on the cart-pole'
+    python tools/run_demo.py --model mujoco_cartpole --json "$DATA/mujoco_live_demo.json" \
+        --plot "$FIGURES/mujoco_live_demo.png" --log-dir out/mujoco_demo_run \
+        | tee "$DATA/mujoco_live_demo.txt"
 }
 
 cluster_start() {  # a scheduler and 2 single-threaded workers, all on 127.0.0.1 (interfaces §9)

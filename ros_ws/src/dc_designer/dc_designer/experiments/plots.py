@@ -242,9 +242,9 @@ def plot_iterate(summary, path):
     fig.savefig(path, dpi=110)
 
 
-def plot_live_run(path, blocks, steps, states, redesign_steps, title=''):
+def plot_live_run(path, blocks, steps, states, redesign_steps, title='', scheduling=True):
     """
-    Write the live demo's figure: parameter scatter per block, state trajectory.
+    Write the live demo's figure: parameter (or state) scatter per block, state trajectory.
 
     Parameters
     ----------
@@ -260,6 +260,8 @@ def plot_live_run(path, blocks, steps, states, redesign_steps, title=''):
         Steps at which a redesign was called (vertical lines).
     title : str
         Figure title.
+    scheduling : bool
+        Scatter the paper example's scheduling parameters; else the first two states.
 
     """
     figure = Figure(figsize=(12, 4.8))
@@ -267,11 +269,16 @@ def plot_live_run(path, blocks, steps, states, redesign_steps, title=''):
     colours = colormaps['viridis'](np.linspace(0.0, 0.9, max(len(blocks), 1)))
     for (label, X), colour in zip(blocks, colours):
         if len(X):
-            a12, b21 = PaperExample.scheduling_parameters(X)
-            left.scatter(a12, b21, s=6, alpha=0.6, color=colour, label=label)
-    left.set_xlabel('A(1,2) = 0.1 + 0.5 x2')
-    left.set_ylabel('B(2,1) = 0.1 + 0.25 tanh x1')
-    left.set_title('parameters visited, per block')
+            a, b = PaperExample.scheduling_parameters(X) if scheduling else (X[:, 0], X[:, 1])
+            left.scatter(a, b, s=6, alpha=0.6, color=colour, label=label)
+    if scheduling:
+        left.set_xlabel('A(1,2) = 0.1 + 0.5 x2')
+        left.set_ylabel('B(2,1) = 0.1 + 0.25 tanh x1')
+        left.set_title('parameters visited, per block')
+    else:
+        left.set_xlabel('x1')
+        left.set_ylabel('x2')
+        left.set_title('states visited (x1, x2), per block')
     if blocks:
         left.legend(fontsize=8, markerscale=2)
     states = np.atleast_2d(states)

@@ -499,10 +499,12 @@ class Demo:
         args, designer = self.args, self.designer
         steps, X = self.observer.trajectory()
         if len(steps):
+            model_name = self.params['plant']['model']
             plot_live_run(args.plot, self.blocks, steps, X, self.redesign_steps,
-                          title='live loop, paper example: %s, gamma %g, relax %s, accept %s'
-                          % (designer['formulation'], designer['gamma'], designer['relax'],
-                             designer['accept']))
+                          title='live loop, %s: %s, gamma %g, relax %s, accept %s'
+                          % (model_name.replace('_', ' '), designer['formulation'],
+                             designer['gamma'], designer['relax'], designer['accept']),
+                          scheduling=model_name in ('paper_example', 'paper_actuator'))
             self.say('figure: %s' % args.plot)
         save_json(args.json, self.summary())
         self.say('summary: %s' % args.json)
