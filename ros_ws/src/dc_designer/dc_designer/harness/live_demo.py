@@ -216,8 +216,10 @@ class Demo:
         # A data set left there by an earlier run would be restored by the designer.
         shutil.rmtree(designer_dir, ignore_errors=True)
         os.makedirs(designer_dir)
-        # The observer subscribes first so it sees the plant's first state.
-        env, self.observer = observe_quiet_domain(self.install_root)
+        # The observer subscribes first so it sees the plant's first state; it numbers the
+        # states by the plant's step length.
+        env, self.observer = observe_quiet_domain(self.install_root,
+                                                  dt=float(self.params['plant']['dt']))
         env['ROS_LOG_DIR'] = os.path.join(self.log_dir, 'ros_log')
         self.domain_id = int(env['ROS_DOMAIN_ID'])
         self.say('live demo: %s, lockstep, K0 = %s; designer %s, gamma %g, relax '
