@@ -233,6 +233,16 @@ print(",".join("%.17g" % v for v in np.ravel(cautious_gain(make_model("mujoco_ca
     python tools/run_demo.py --model mujoco_cartpole --json "$DATA/mujoco_live_demo.json" \
         --plot "$FIGURES/mujoco_live_demo.png" --log-dir out/mujoco_demo_run \
         | tee "$DATA/mujoco_live_demo.txt"
+    say 'the two-link arm (two inputs) and the double pendulum: fixed gains; the arm live'
+    for model in arm2 double_pendulum; do
+        python tools/mujoco_baselines.py --model "mujoco_$model" \
+            --json "$DATA/mujoco_baselines_$model.json"
+    done
+    # A window of 500: with the shipped 2000 the arm's redesign outlasts the demo's 90 s.
+    python tools/run_demo.py --model mujoco_arm2 --iterations 3 --window 500 \
+        --service-timeout 300 --json "$DATA/mujoco_live_demo_arm2.json" \
+        --plot "$FIGURES/mujoco_live_demo_arm2.png" --log-dir out/mujoco_demo_arm2 \
+        | tee "$DATA/mujoco_live_demo_arm2.txt"
 }
 
 cluster_start() {  # a scheduler and 2 single-threaded workers, all on 127.0.0.1 (interfaces §9)
