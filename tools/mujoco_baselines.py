@@ -23,13 +23,13 @@ Prints a table; ``--json`` writes the figures::
 
 import argparse
 import inspect
-import json
 import sys
 import time
 
 from dc_common.failure import FailureSet
 from dc_designer.core.identification import cautious_gain, CAUTIOUS_INPUT_SCALE, riccati_gain
 from dc_designer.experiments.iterate import evaluate_final_gains
+from dc_designer.recording.datafiles import save_json
 from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
@@ -108,9 +108,7 @@ def main(argv=None):
                   'seed': args.seed, 'failure_set': failure.describe(),
                   'linear_tolerance': LINEAR_TOLERANCE, 'rows': rows,
                   'elapsed_s': time.perf_counter() - started}
-        with open(args.json, 'w') as handle:
-            json.dump(record, handle, indent=1)
-            handle.write('\n')
+        save_json(args.json, record)
     return 0
 
 

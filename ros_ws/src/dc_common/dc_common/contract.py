@@ -64,6 +64,11 @@ DESIGNER_DIAGNOSTICS = ('samples', 'unpaired', 'dropped_late', 'last_status', 'l
                         'matched_input_publishers')
 
 
+def command_topic(controller):
+    """Return ``/<controller>/commands``: a forward_command_controller's command topic."""
+    return '/%s/commands' % controller
+
+
 def entry_names(prefix, count):
     """Return the ``JointState.name`` entries ``[prefix1, prefix2, ...]`` of ``count`` values."""
     return ['%s%d' % (prefix, index + 1) for index in range(count)]

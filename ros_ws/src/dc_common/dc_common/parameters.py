@@ -130,6 +130,21 @@ def check_values(schema, values):
     return {spec.name: spec.validate(values.get(spec.name, spec.default)) for spec in schema}
 
 
+def check_absolute_topic(name, topic):
+    """
+    Return the topic name ``topic``, the value of parameter ``name``, if it is absolute.
+
+    Raises
+    ------
+    ParameterError
+        It does not start with ``/`` or holds a space.
+
+    """
+    if not topic.startswith('/') or ' ' in topic:
+        raise ParameterError(name, 'expected an absolute topic name but found %r' % topic)
+    return topic
+
+
 def limits_parameters(u_min, u_max, n_u):
     """
     Return the checked ``(low, high)`` of parameters ``u_min`` and ``u_max`` (any node).

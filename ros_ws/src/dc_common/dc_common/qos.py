@@ -8,7 +8,11 @@ The QoS profiles of the loop's topics (:mod:`dc_common.contract` holds their nam
   2 kHz loop) keeps those samples. History depth does not enter QoS matching, so it matches
   the :data:`LOOP_QOS` writers;
 - :data:`GAIN_QOS`: ``/dc/gain``, reliable, transient local, depth 1, so a controller that
-  starts late (or restarts) gets the latest gain.
+  starts late (or restarts) gets the latest gain;
+- :data:`ROBOT_QOS`: a ros2_control robot's ``JointState`` and its forward_command_controller's
+  commands (``dc_bridge``, and the plant with ``interface: ros2_control``): ros2_control's
+  broadcaster and forward_command_controller use the system default (reliable, volatile);
+  keep last 10 as they do.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -22,3 +26,5 @@ RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
 GAIN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ROBOT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE)

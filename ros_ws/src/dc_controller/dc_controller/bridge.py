@@ -19,7 +19,9 @@ state that is not the newest (stale, counted apart).
 from dataclasses import dataclass
 import math
 
-from dc_common.parameters import (check_values, number, ParameterError, strings, text)
+from dc_common.contract import command_topic
+from dc_common.parameters import (check_absolute_topic, check_values, number, ParameterError,
+                                  strings, text)
 import numpy as np
 
 STATE_FIELDS = ('position', 'velocity')
@@ -79,7 +81,7 @@ class BridgeConfig:
     @property
     def command_topic(self):
         """Return ``/<command_controller>/commands``."""
-        return '/%s/commands' % self.command_controller.strip('/')
+        return command_topic(self.command_controller)
 
 
 def _names(name, values, allowed=None):
@@ -114,10 +116,7 @@ def bridge_config(values):
     if not controller or '/' in controller or ' ' in controller:
         raise ParameterError('command_controller', 'expected a controller name (no /, no '
                              'spaces) but found %r' % p['command_controller'])
-    topic = p['joint_state_topic']
-    if not topic.startswith('/') or ' ' in topic:
-        raise ParameterError('joint_state_topic', 'expected an absolute topic name but '
-                             'found %r' % topic)
+    topic = check_absolute_topic('joint_state_topic', p['joint_state_topic'])
     if not math.isfinite(p['rate_hz']):
         raise ParameterError('rate_hz', 'expected a positive finite number but found %r'
                              % p['rate_hz'])

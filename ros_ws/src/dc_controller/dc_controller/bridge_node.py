@@ -25,20 +25,14 @@ from dc_common.contract import (BRIDGE_DIAGNOSTICS, BRIDGE_NODE, DIAGNOSTICS_DEP
                                 DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC, INPUT_TOPIC, stamp_ns,
                                 STATE_TOPIC)
 from dc_common.parameters import ParameterError
-from dc_common.qos import LOOP_QOS
+from dc_common.qos import LOOP_QOS, ROBOT_QOS
 from dc_common.runtime import declare_parameters, run_node
 from dc_controller.bridge import (bridge_config, BRIDGE_PARAMETERS, BridgeError,
                                   command_from_input, state_from_joints, state_names)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-
-# ros2_control's broadcaster and forward_command_controller use the system default QoS
-# (reliable, volatile); keep last 10 as they do.
-ROBOT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                       reliability=ReliabilityPolicy.RELIABLE)
 
 
 class BridgeNode(Node):

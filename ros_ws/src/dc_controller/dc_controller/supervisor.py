@@ -178,7 +178,7 @@ def supervisor_config(p, n_x, n_u):
     try:
         limits = check_state_limits('supervise_state_limits', limits, n_x)
     except NamedValueError as error:
-        raise ParameterError('supervise_state_limits', error.expectation) from None
+        raise ParameterError.of(error) from None
     return SupervisorConfig(enabled=p['supervise'], state_bound=p['supervise_state_bound'],
                             margin=p['supervise_margin'], cost_ratio=p['supervise_cost_ratio'],
                             window=p['supervise_window'], steps=p['supervise_steps'],

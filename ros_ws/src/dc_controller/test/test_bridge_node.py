@@ -9,8 +9,8 @@ import time
 
 from dc_common.contract import INPUT_TOPIC, stamp_ns, STATE_TOPIC
 from dc_common.parameters import ParameterError
-from dc_common.qos import LOOP_QOS
-from dc_controller.bridge_node import BridgeNode, ROBOT_QOS
+from dc_common.qos import LOOP_QOS, ROBOT_QOS
+from dc_controller.bridge_node import BridgeNode
 import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node

@@ -11,10 +11,11 @@ runs.
 from dataclasses import dataclass, field, replace
 import math
 
+from dc_common.contract import command_topic
 from dc_common.failure import check_state_limits, FailureSet
-from dc_common.parameters import (check_values, choice, flag, floats, integer,
-                                  limits_parameters, number, operating_point, ParameterError,
-                                  text)
+from dc_common.parameters import (check_absolute_topic, check_values, choice, flag, floats,
+                                  integer, limits_parameters, number, operating_point,
+                                  ParameterError, text)
 from dc_common.validation import check_psd, NamedValueError
 from dc_plant.model.models import make_model, parse_model_params
 from dc_plant.model.selection import model_parameters, user_model
@@ -116,7 +117,7 @@ class PlantConfig:
     @property
     def command_topic(self):
         """Return ``/<command_controller>/commands`` (interface ``ros2_control``)."""
-        return '/%s/commands' % self.command_controller
+        return command_topic(self.command_controller)
 
     def failure_set(self):
         """Return the plant's :class:`dc_common.failure.FailureSet`."""
@@ -197,7 +198,7 @@ def model_state_limits(model, given):
     try:
         return check_state_limits('state_limits', given, model.n_x)
     except NamedValueError as error:
-        raise ParameterError('state_limits', error.expectation) from None
+        raise ParameterError.of(error) from None
 
 
 def plant_config(values):
@@ -250,10 +251,7 @@ def plant_config(values):
             raise ParameterError('mode', "expected 'realtime' with interface 'ros2_control' "
                                  '(a robot steps at its own rate) but found %r'
                                  % checked['mode'])
-        topic = checked['joint_state_topic']
-        if not topic.startswith('/') or ' ' in topic:
-            raise ParameterError('joint_state_topic', 'expected an absolute topic name but '
-                                 'found %r' % topic)
+        check_absolute_topic('joint_state_topic', checked['joint_state_topic'])
         controller = checked['command_controller']
         if not controller or '/' in controller or ' ' in controller:
             raise ParameterError('command_controller', 'expected a controller name (no /, '

@@ -56,7 +56,7 @@ from dc_common.contract import (CONTROLLER_NODE, DESIGNER_NODE, DIAGNOSTICS_DEPT
                                 PLANT_NODE, PLANT_RESET_SERVICE, STATE_NAME_PREFIX, STATE_TOPIC)
 from dc_common.node_parameters import accepted, changes, refused
 from dc_common.parameters import ParameterError
-from dc_common.qos import LOOP_QOS
+from dc_common.qos import LOOP_QOS, ROBOT_QOS
 from dc_common.runtime import declare_parameters, run_node
 from dc_plant.config import (check_runtime_parameter, plant_config, PLANT_PARAMETERS,
                              RUNTIME_PARAMETERS)
@@ -65,16 +65,12 @@ from dc_plant.startup import unreported_matches
 from dc_plant.stepper import PlantStepper, REFUSALS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 PEER_CHECK_PERIOD_S = 0.05
-# interface ros2_control: the QoS of ros2_control's broadcaster and forward_command_controller
-# (the system default: reliable, volatile, keep last 10), as dc_bridge uses.
-ROBOT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                       reliability=ReliabilityPolicy.RELIABLE)
 REFUSAL_WARN_PERIOD_S = 5.0
 
 

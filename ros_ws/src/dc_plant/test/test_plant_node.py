@@ -14,11 +14,11 @@ import time
 
 from dc_common.contract import INPUT_TOPIC, PLANT_DIAGNOSTICS, STATE_TOPIC
 from dc_common.parameters import ParameterError
-from dc_common.qos import LOOP_QOS
+from dc_common.qos import LOOP_QOS, ROBOT_QOS
 from dc_common.ros_env import isolated_ros_env
 from dc_plant.config import plant_config
 from dc_plant.model.models import make_model
-from dc_plant.plant_node import PlantNode, ROBOT_QOS
+from dc_plant.plant_node import PlantNode
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import pytest

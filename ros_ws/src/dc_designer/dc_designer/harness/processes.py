@@ -139,9 +139,8 @@ def params_file_text(node_name, params):
     for name, value in params.items():
         if isinstance(value, np.ndarray):
             value = value.reshape(-1).tolist()
-        names = all(isinstance(item, str) for item in value) if isinstance(
-            value, (list, tuple)) else False
-        if isinstance(value, (list, tuple)) and not names:
+        is_list = isinstance(value, (list, tuple))
+        if is_list and not all(isinstance(item, str) for item in value):
             # Every element a float, so that ROS reads a double array; the integer arrays
             # (CPU indices) stay integers, and lists of names (the bridge's joints) strings.
             kind = int if name in INTEGER_ARRAY_PARAMETERS else float
