@@ -20,7 +20,7 @@ REQUIRED_KEYS = ('redesign_ms_median', 'redesign_ms_p90', 'cvxpy_ms_median',
                  'acceptance_worst_case_ms')
 TARGET_NAMES = ('redesign_median_ms', 'speedup_vs_cvxpy', 'loop_hz', 'loop_p99_ms',
                 'loop_p99_during_redesign', 'acceptance_test_worst_case',
-                'learned_redesign_median_ms', 'bag_design_100k_ms')
+                'learned_redesign_median_ms', 'bag_design_100k_ms', 'rollout_cartpole_ms')
 
 
 @pytest.fixture(scope='module')
@@ -194,3 +194,19 @@ def test_bags_only_quick_writes_the_bag_measurement(tmp_path, capsys):
     assert bags['status_soft'] == 'optimal'
     assert set(out['targets']) == {'bag_design_100k_ms'}
     assert 'design BAG median' in capsys.readouterr().out
+
+
+def test_rollouts_only_quick_times_the_engine_beside_the_paper_example(tmp_path, capsys):
+    path = tmp_path / 'rollouts.json'
+    assert bench.main(['--rollouts-only', '--quick', '--json', str(path)]) == 0
+    out = json.loads(path.read_text())
+    rollouts = out['rollouts']
+    assert rollouts['trials'] == bench.QUICK_ROLLOUT_TRIALS
+    assert rollouts['steps'] == bench.QUICK_ROLLOUT_STEPS
+    assert rollouts['threads_agree'] is True
+    for name, case in rollouts['cases'].items():
+        assert case['n'] == 1 and case['median'] > 0
+        assert case['stable_pct'] == 100.0, name
+    assert out['rollout_cartpole_ms_median'] == rollouts['cartpole_ms'] > 0
+    assert set(out['targets']) == {'rollout_cartpole_ms'}
+    assert 'MuJoCo cart-pole rollouts' in capsys.readouterr().out

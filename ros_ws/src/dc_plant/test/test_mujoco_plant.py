@@ -8,7 +8,8 @@ from dc_common.failure import FailureSet
 from dc_common.parameters import ParameterError
 from dc_plant.config import plant_config
 from dc_plant.model.models import check_model, make_model, MUJOCO_MODELS
-from dc_plant.model.mujoco_plant import BUILTIN_MODELS, MujocoPlant, START_TIME
+from dc_plant.model.mujoco_plant import (builtin_class_name, BUILTIN_CLASSES, BUILTIN_MODELS,
+                                         MujocoCartpole, MujocoPlant, START_TIME)
 from dc_plant.model.simulation import simulate_closed_loop
 from dc_plant.stepper import PlantStepper
 import mujoco
@@ -138,6 +139,22 @@ def test_batched_drift_is_mj_step_row_by_row_bit_for_bit(name, joints):
     # One row alone is the same as in the batch, and x = 0 broadcasts against a batch of u.
     assert np.array_equal(plant.drift(x[1, 2], u[1, 2]), batched[1, 2])
     assert plant.drift(np.zeros(plant.n_x), u).shape == (3, 5, plant.n_x)
+
+
+def test_a_threaded_batch_is_the_one_thread_batch_bit_for_bit(plants):
+    plant = plants['mujoco_cartpole']
+    threaded = MujocoPlant('mujoco_cartpole', threads=2)
+    assert threaded.threads == 2 and threaded.params() == {'mjcf': 'mujoco_cartpole',
+                                                           'threads': 2}
+    rng = np.random.default_rng(11)
+    x = rng.normal(scale=0.2, size=(257, plant.n_x))
+    u = rng.normal(scale=2.0, size=(257, plant.n_u))
+    x[3, 2] = 1e12  # a row MuJoCo resets: NaN on either path
+    one, two = plant.drift(x, u), threaded.drift(x, u)
+    assert np.isnan(one[3]).all() and np.array_equal(one, two, equal_nan=True)
+    assert np.array_equal(threaded.drift(x[5], u[5]), one[5])
+    copy = pickle.loads(pickle.dumps(threaded))
+    assert copy.threads == 2 and np.array_equal(copy.drift(x, u), two, equal_nan=True)
 
 
 def test_jacobians_are_central_differences_of_drift(plants):
@@ -344,6 +361,22 @@ def test_a_builtin_name_as_mjcf_takes_its_defaults_and_overrides():
     assert plant.params() == {'mjcf': 'mujoco_cartpole', 'substeps': 2, 'R': [0.5]}
 
 
+def test_each_shipped_model_is_a_class_that_builds_with_no_arguments(plants):
+    rng = np.random.default_rng(3)
+    for name, plant in plants.items():
+        cls = BUILTIN_CLASSES[name]
+        assert type(plant) is cls and isinstance(plant, MujocoPlant) and plant.name == name
+        module, _, attribute = builtin_class_name(name).partition(':')
+        assert getattr(__import__(module, fromlist=[attribute]), attribute) is cls
+        x = rng.normal(scale=0.1, size=(3, plant.n_x))
+        u = rng.normal(size=(3, plant.n_u))
+        assert np.array_equal(cls().drift(x, u), MujocoPlant(name).drift(x, u))
+    tuned = MujocoCartpole(substeps=2)
+    assert tuned.name == 'mujoco' and tuned.substeps == 2
+    with pytest.raises(ValueError, match="mjcf: expected 'mujoco_cartpole'"):
+        MujocoCartpole(mjcf='mujoco_arm2')
+
+
 def test_pickling_rebuilds_the_same_plant(plants, user_mjcf):
     rng = np.random.default_rng(5)
     for plant in (plants['mujoco_double_pendulum'], MujocoPlant(user_mjcf, keyframe='aside')):
@@ -383,6 +416,8 @@ def test_a_row_that_blows_up_is_nan_and_mujoco_writes_no_log(plants, tmp_path, m
     ({'mjcf': '{user}', 'substeps': 0}, 'substeps: expected an integer >= 1 but found 0'),
     ({'mjcf': '{user}', 'substeps': 2.5}, 'substeps: expected an integer >= 1'),
     ({'mjcf': '{user}', 'substeps': True}, 'substeps: expected an integer >= 1'),
+    ({'mjcf': '{user}', 'threads': 0}, 'threads: expected an integer >= 1 but found 0'),
+    ({'mjcf': '{user}', 'threads': 1.5}, 'threads: expected an integer >= 1'),
     ({'mjcf': '{user}', 'keyframe': 'up'}, "keyframe: no keyframe named 'up' (the model has "
                                            "'down', 'aside')"),
     ({'mjcf': '{user}', 'keyframe': 2}, 'keyframe: expected an index in [0, 2)'),

@@ -24,6 +24,11 @@ Measures, and prints as a table (progress goes to stderr):
 - the acceptance test at the node's defaults (300 rollouts of 1000 steps):
   :func:`dc_designer.harness.acceptance_timing.measure_acceptance`, one batch of rollouts,
   a whole test, and the worst case (six batches) against its 1 s target;
+- closed-loop rollouts of the MuJoCo cart-pole (:func:`measure_rollouts`): ``trials``
+  closed loops of ``steps`` control steps in one :func:`dc_plant.model.simulation.
+  simulate_closed_loop` call (one batched ``mujoco.rollout`` per control step), on one
+  thread and on every allowed CPU, beside the paper example's vectorised model in the same
+  run;
 - scaling rows: redesign time against the number of samples and against the state dimension
   (synthetic vertices, :func:`dc_designer.core.design.design_from_vertices`), both backends where
   cvxpy fits in :data:`CVXPY_BUDGET_S`.
@@ -61,6 +66,7 @@ from dc_common.ros_env import confine_to_localhost, isolated_ros_env
 from dc_designer.core.certificate import lyapunov_margins
 from dc_designer.core.design import design_from_vertices
 from dc_designer.core.full_design import design_from_data, DesignConfig
+from dc_designer.core.identification import cautious_gain
 from dc_designer.core.moments import data_statistics
 from dc_designer.harness.acceptance_timing import measure_acceptance
 from dc_designer.harness.processes import (find_install_root, LoopStartError, start_loop,
@@ -68,6 +74,8 @@ from dc_designer.harness.processes import (find_install_root, LoopStartError, st
 from dc_designer.recording.bags import dataset_from_bag, JOINT_STATE, write_bag
 from dc_designer.recording.datafiles import save_json
 from dc_plant.model.models import make_model
+from dc_plant.model.mujoco_plant import MujocoPlant
+from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 import rclpy
 from rclpy.context import Context
@@ -112,6 +120,15 @@ LEARNED_REPEATS = 20
 BAG_PAIRS = 100_000
 QUICK_BAG_PAIRS = 5_000
 BAG_REPEATS = 7
+# The engine's rollouts: 1000 closed loops of 500 control steps of the shipped cart-pole
+# (4 MuJoCo steps of 0.01 s each), under its cautious gain, the model's noise.
+ROLLOUT_MODEL = 'mujoco_cartpole'
+ROLLOUT_TRIALS = 1000
+ROLLOUT_STEPS = 500
+QUICK_ROLLOUT_TRIALS = 100
+QUICK_ROLLOUT_STEPS = 100
+ROLLOUT_REPEATS = 3
+ROLLOUT_SEED = 2024
 
 LOOP_STEPS = 20000
 QUICK_LOOP_STEPS = 6000
@@ -141,6 +158,9 @@ TARGETS = {
                                    'hull, DC SDP, certificate) median <= 30 ms'),
     'bag_design_100k_ms': ('bag_design_ms_median', '<=', 2000.0,
                            'design BAG, 100,000 pairs (read, pair, DC design) <= 2 s'),
+    'rollout_cartpole_ms': ('rollout_cartpole_ms_median', '<=', 3000.0,
+                            'MuJoCo cart-pole, 1000 closed loops x 500 steps, every CPU, '
+                            '<= 3 s'),
     'acceptance_test_worst_case': ('acceptance_worst_case_ms', '<=', 1000.0,
                                    'acceptance test (300 x 1000, incumbent + 4 steps + fresh '
                                    'validation) <= 1 s'),
@@ -447,6 +467,52 @@ def measure_bag_design(repeats, n_pairs=BAG_PAIRS):
              % (out['total']['median'], out['read_pair']['median'], out['design']['median'],
                 out['status'], out['floor']['median'], out['total_soft']['median'],
                 out['status_soft']))
+    return out
+
+
+def measure_rollouts(repeats, trials=ROLLOUT_TRIALS, steps=ROLLOUT_STEPS, seed=ROLLOUT_SEED):
+    """
+    Time ``trials`` closed loops of ``steps`` steps of the MuJoCo cart-pole and the paper example.
+
+    Each is one :func:`~dc_plant.model.simulation.simulate_closed_loop` call from ``x0 = 0``
+    with the model's noise and its cautious gain
+    (:func:`dc_designer.core.identification.cautious_gain`; the paper example's published
+    ``K0``), the batch stepped once per control step. The cart-pole runs on one thread
+    and on every CPU this process may use (``threads``, :class:`~dc_plant.model.mujoco_plant.
+    MujocoPlant`); both runs must give the same states bit for bit (``threads_agree``).
+    Returns medians and the ratios to the paper example.
+    """
+    threads = max(1, len(allowed_cpus()))
+    paper = make_model('paper_example')
+    cases = {'paper_example': (paper, np.array([[-0.1, -1.0]]))}
+    for count in sorted({1, threads}):
+        plant = MujocoPlant(ROLLOUT_MODEL, threads=count)
+        cases['%s_threads%d' % (ROLLOUT_MODEL, count)] = (plant, cautious_gain(plant))
+    out = {'model': ROLLOUT_MODEL, 'trials': trials, 'steps': steps, 'seed': seed,
+           'threads': threads, 'mujoco_steps_per_control_step': cases[
+               '%s_threads1' % ROLLOUT_MODEL][0].substeps, 'cases': {}}
+    states = {}
+    for name, (model, K) in cases.items():
+        progress('rollouts: %s, %d closed loops x %d steps' % (name, trials, steps))
+
+        def run(model=model, K=K, name=name):
+            result = simulate_closed_loop(model, K, steps, np.random.default_rng(seed),
+                                          trials=trials)
+            states[name] = result.X
+            return result
+
+        run()  # warm-up: the thread pool, first-call allocations
+        times, result = time_calls(run, repeats)
+        entry = summary(times)
+        entry['stable_pct'] = float(100.0 * np.mean(result.stable))
+        out['cases'][name] = entry
+    one, many = ('%s_threads%d' % (ROLLOUT_MODEL, count) for count in (1, threads))
+    out['threads_agree'] = bool(np.array_equal(states[one], states[many], equal_nan=True))
+    paper_ms = out['cases']['paper_example']['median']
+    out['cartpole_ms_one_thread'] = out['cases'][one]['median']
+    out['cartpole_ms'] = out['cases'][many]['median']
+    out['cartpole_over_paper_example'] = out['cartpole_ms'] / paper_ms
+    out['thread_speedup'] = out['cartpole_ms_one_thread'] / out['cartpole_ms']
     return out
 
 
@@ -953,6 +1019,10 @@ TABLE_ROWS = (
     ('bag_design_soft_ms_median', '  the same with relax soft (ms)', 0),
     ('bag_read_floor_ms_median', '  rosbags read + deserialise alone (ms)', 0),
     ('bag_over_floor', '  design BAG / read alone (x)', 2),
+    ('rollout_cartpole_ms_median', 'MuJoCo cart-pole rollouts, every CPU (ms)', 0),
+    ('rollout_cartpole_ms_one_thread', '  the same on one thread (ms)', 0),
+    ('rollout_paper_example_ms', '  paper example, vectorised (ms)', 1),
+    ('rollout_cartpole_over_paper_example', '  cart-pole / paper example (x)', 1),
     ('acceptance_batch_ms', 'acceptance: one batch 300 x 1000 (ms)', 1),
     ('acceptance_test_ms', 'acceptance: whole test, 2000 pairs (ms)', 1),
     ('acceptance_worst_case_ms', 'acceptance: worst case, 6 batches (ms)', 1),
@@ -1138,6 +1208,16 @@ def measure_loops(steps, executor, quick, log_dir, plan=None):
     return results
 
 
+def rollout_results(quick):
+    """Return the JSON entries of :func:`measure_rollouts` (quick: a small batch, once)."""
+    rollouts = (measure_rollouts(1, QUICK_ROLLOUT_TRIALS, QUICK_ROLLOUT_STEPS) if quick
+                else measure_rollouts(ROLLOUT_REPEATS))
+    return {'rollouts': rollouts, 'rollout_cartpole_ms_median': rollouts['cartpole_ms'],
+            'rollout_cartpole_ms_one_thread': rollouts['cartpole_ms_one_thread'],
+            'rollout_paper_example_ms': rollouts['cases']['paper_example']['median'],
+            'rollout_cartpole_over_paper_example': rollouts['cartpole_over_paper_example']}
+
+
 def run_bench(quick=False, loop=True, steps=None, log_dir=None, executor='events', pin=True):
     """
     Run every measurement; return the JSON object (see the module docstring).
@@ -1182,6 +1262,7 @@ def run_bench(quick=False, loop=True, steps=None, log_dir=None, executor='events
     results['bag_design_soft_ms_median'] = bags['total_soft']['median']
     results['bag_read_floor_ms_median'] = bags['floor']['median']
     results['bag_over_floor'] = bags['total_over_floor']
+    results.update(rollout_results(quick))
     acceptance = measure_acceptance(QUICK_REPEATS if quick else ACCEPTANCE_REPEATS)
     results['acceptance'] = acceptance
     for key in ('batch_ms', 'test_ms', 'worst_case_ms'):
@@ -1222,6 +1303,8 @@ def build_parser():
                         'temporary directory)')
     parser.add_argument('--bags-only', action='store_true',
                         help='only the design BAG measurement (100,000 pairs, 7 runs)')
+    parser.add_argument('--rollouts-only', action='store_true',
+                        help='only the MuJoCo cart-pole rollouts beside the paper example')
     parser.add_argument('--no-pin', action='store_true',
                         help='do not pin the loop to its own CPU (by default plant and '
                         'controller get the last CPU, the designer and the bench the others)')
@@ -1244,6 +1327,15 @@ def main(argv=None):
         results['targets'] = {name: value for name, value in
                               evaluate_targets(results).items() if name.startswith('bag')}
         print('\n'.join(_measurement_lines(results)))
+        if args.json:
+            save_json(args.json, results)
+        return 0
+    if args.rollouts_only:
+        results = {'quick': bool(args.quick), 'cpus': os.cpu_count(),
+                   **rollout_results(args.quick)}
+        results['targets'] = {name: value for name, value in
+                              evaluate_targets(results).items() if name.startswith('rollout')}
+        print('\n'.join(_measurement_lines(results) + _scaling_lines(results)))
         if args.json:
             save_json(args.json, results)
         return 0

@@ -15,8 +15,9 @@ keyframe. One control step is ``substeps`` MuJoCo steps (``mj_step``) with the i
 ``f(x, u)`` rebuilds the whole MuJoCo state from ``(x, u)`` alone (every joint that is not
 chosen at the keyframe, ``act`` at the keyframe's, ``qacc_warmstart`` zero, ``time`` 1 s),
 steps it and returns the chosen coordinates minus the keyframe's, so ``f`` is a pure
-function of ``(x, u)``, vectorised over batch rows with ``mujoco.rollout`` (one thread; the
-result equals stepping each row with ``mj_step``, bit for bit).
+function of ``(x, u)``, vectorised over batch rows with ``mujoco.rollout`` (on ``threads``
+threads; the rows are independent, so the result equals stepping each row with ``mj_step``,
+bit for bit, at any thread count).
 
 The Jacobians come from ``mujoco.mjd_transitionFD`` (centred differences), whose state is
 ``[qpos tangent (nv), qvel (nv), act (na)]``: chained over the substeps along the nominal
@@ -66,6 +67,9 @@ BUILTIN_MODELS = {
         'noise': [0.002, 0.002, 0.002, 0.02, 0.02, 0.02],
         'Q': [1.0, 10.0, 10.0, 0.1, 0.1, 0.1], 'R': [0.01], 'V': [1.0],
         'state_limits': [1.0, 0.5, 0.5, math.inf, math.inf, math.inf],
+        # With 100 R (dc_designer's cautious default) a pole passes its limit in about one
+        # trial of seven; with 10 R none of 1000 trials fails (docs/results/mujoco.md).
+        'cautious_input_scale': 10.0,
     },
     'mujoco_arm2': {
         'substeps': 4,
@@ -163,6 +167,9 @@ class MujocoPlant(PlantModel):
     state_limits : list of float, optional
         Per-state failure limits on ``|x_i|`` (``n_x`` positive values, ``inf`` where none;
         default ``inf`` everywhere, a built-in's own otherwise): :attr:`state_limits`.
+    threads : int, optional
+        Threads that step a batch in :meth:`drift` (``mujoco.rollout``'s pool, >= 1; default
+        1, the calling thread). The result does not depend on it.
 
     Attributes
     ----------
@@ -184,18 +191,22 @@ class MujocoPlant(PlantModel):
         ``u_min``/``u_max`` when those are left empty.
     state_limits : list of float
         Per-state failure limits on ``|x_i|`` (``inf``: none).
+    cautious_input_scale : float or None
+        A built-in's factor on ``R`` for its cautious starting gain
+        (``dc_designer.core.identification.cautious_gain``); None: that function's default.
 
     """
 
     name = 'mujoco'
 
     def __init__(self, mjcf, joints=None, actuators=None, keyframe=None, substeps=None,
-                 noise=None, Q=None, R=None, V=None, state_limits=None):
+                 noise=None, Q=None, R=None, V=None, state_limits=None, threads=None):
         self._arguments = {'mjcf': mjcf, 'joints': joints, 'actuators': actuators,
                            'keyframe': keyframe, 'substeps': substeps, 'noise': noise,
-                           'Q': Q, 'R': R, 'V': V, 'state_limits': state_limits}
+                           'Q': Q, 'R': R, 'V': V, 'state_limits': state_limits,
+                           'threads': threads}
         defaults = {'substeps': 1, 'noise': 0.001, 'Q': None, 'R': None, 'V': None,
-                    'state_limits': None}
+                    'state_limits': None, 'cautious_input_scale': None}
         if not isinstance(mjcf, (str, os.PathLike)):
             raise NamedValueError('mjcf', 'expected the path of an MJCF file or one of %s '
                                   'but found %r' % (', '.join(sorted(BUILTIN_MODELS)), mjcf))
@@ -232,8 +243,18 @@ class MujocoPlant(PlantModel):
             for key in ('R', 'V'):
                 defaults[key] = [defaults[key][i] for i in self.actuator_index]
         self._operating_point(keyframe)
+        threads = 1 if threads is None else threads
+        if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or \
+                threads < 1:
+            raise NamedValueError('threads', 'expected an integer >= 1 but found %r'
+                                  % (threads,))
+        self.threads = int(threads)
+        self.cautious_input_scale = defaults['cautious_input_scale']
         self._data = mujoco.MjData(model)
-        self._rollout = mujoco.rollout.Rollout(nthread=0)
+        # rollout wants one MjData per thread of its pool (0 threads: the calling one).
+        self._rollout_data = self._data if self.threads == 1 else \
+            [mujoco.MjData(model) for _ in range(self.threads)]
+        self._rollout = mujoco.rollout.Rollout(nthread=0 if self.threads == 1 else self.threads)
         self._state_template = self._full_state(self.qpos_eq, self.qvel_eq, self.act_eq)
         n_x, n_u = self.n_x, self.n_u
         self.W = self._noise_covariance(defaults['noise'] if noise is None else noise)
@@ -451,7 +472,8 @@ class MujocoPlant(PlantModel):
             states, ctrl = self._initial(x[good], u[good])
             with _collected_warnings([]):
                 trajectory, _ = self._rollout.rollout(
-                    self.mj_model, self._data, states, ctrl[:, None, :], nstep=self.substeps)
+                    self.mj_model, self._rollout_data, states, ctrl[:, None, :],
+                    nstep=self.substeps)
             final = trajectory[:, -1, :]
             half = len(self.qpos_index)
             rows = np.empty((final.shape[0], self.n_x))
@@ -547,11 +569,59 @@ def _rebuild(cls, name, arguments):
     return plant
 
 
+class BuiltinMujocoPlant(MujocoPlant):
+    """
+    A shipped model as a class that builds with no arguments (:attr:`builtin` names it).
+
+    So it can be named where a class is expected, as the controller's ``supervise_model``
+    (``'dc_plant.model.mujoco_plant:MujocoCartpole'``). Keyword arguments override the
+    shipped defaults as for :class:`MujocoPlant`; with none the plant is named after the
+    model, as ``make_model`` names it.
+    """
+
+    builtin = None
+
+    def __init__(self, **arguments):
+        arguments.setdefault('mjcf', self.builtin)
+        if arguments['mjcf'] != self.builtin:
+            raise NamedValueError('mjcf', 'expected %r (this class is that model) but found %r'
+                                  % (self.builtin, arguments['mjcf']))
+        super().__init__(**arguments)
+        if len(self.arguments()) == 1:
+            self.name = self.builtin
+
+
+class MujocoCartpole(BuiltinMujocoPlant):
+    """The shipped ``mujoco_cartpole`` (4 states, 1 input) as a class."""
+
+    builtin = 'mujoco_cartpole'
+
+
+class MujocoDoublePendulum(BuiltinMujocoPlant):
+    """The shipped ``mujoco_double_pendulum`` (6 states, 1 input) as a class."""
+
+    builtin = 'mujoco_double_pendulum'
+
+
+class MujocoArm2(BuiltinMujocoPlant):
+    """The shipped ``mujoco_arm2`` (4 states, 2 inputs) as a class."""
+
+    builtin = 'mujoco_arm2'
+
+
+# The shipped models' classes by name, e.g. for supervise_model.
+BUILTIN_CLASSES = {cls.builtin: cls for cls in (MujocoCartpole, MujocoDoublePendulum,
+                                                MujocoArm2)}
+
+
+def builtin_class_name(name):
+    """Return ``'dc_plant.model.mujoco_plant:Class'`` of the shipped model ``name``."""
+    return '%s:%s' % (__name__, BUILTIN_CLASSES[name].__name__)
+
+
 def builtin_plant(name):
     """Return the built-in MuJoCo plant ``name`` (a key of :data:`BUILTIN_MODELS`)."""
     if name not in BUILTIN_MODELS:
         raise ValueError('model: expected one of %s but found %r'
                          % (', '.join(sorted(BUILTIN_MODELS)), name))
-    plant = MujocoPlant(name)
-    plant.name = name
-    return plant
+    return BUILTIN_CLASSES[name]()
