@@ -16,9 +16,12 @@ common random numbers, the model's failure set (:mod:`dc_common.failure`). It al
 how far the loop under ``K0`` leaves the linear region: the fraction of its steps whose
 noise-free change of state the linearisation at the keyframe predicts with a relative
 error above 10 %, ``|f(x, u) - (A x + B u)| / |f(x, u) - x| > 0.1`` (Euclidean norms).
-Prints a table; ``--json`` writes the figures::
+``--noise-scale S`` multiplies the model's noise (its standard deviations) by ``S``, for
+the question how much noise takes the loop out of the linear region. Prints a table;
+``--json`` writes the figures::
 
     python tools/mujoco_baselines.py --json docs/results/data/mujoco_baselines_cartpole.json
+    python tools/mujoco_baselines.py --noise-scale 3 --json out/cartpole_noise3.json
 """
 
 import argparse
@@ -27,10 +30,11 @@ import sys
 import time
 
 from dc_common.failure import FailureSet
-from dc_designer.core.identification import cautious_gain, CAUTIOUS_INPUT_SCALE, riccati_gain
+from dc_designer.core.identification import cautious_gain, cautious_input_scale, riccati_gain
 from dc_designer.experiments.iterate import evaluate_final_gains
 from dc_designer.recording.datafiles import save_json
 from dc_plant.model.models import make_model
+from dc_plant.model.mujoco_plant import MujocoPlant
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
 
@@ -70,12 +74,17 @@ def main(argv=None):
     parser.add_argument('--seed', type=int, default=_FINAL['seed'].default)
     parser.add_argument('--gain', action='append', default=[], metavar='NAME=K',
                         help='another gain to evaluate, row-major, e.g. final=1,30,2,8')
+    parser.add_argument('--noise-scale', type=float, default=1.0,
+                        help="factor on the model's noise standard deviations (1)")
     parser.add_argument('--json', help='write the figures to this JSON file')
     args = parser.parse_args(argv)
     model = make_model(args.model)
+    if args.noise_scale != 1.0:
+        # W scales by the square; the gains below are the same (they do not depend on W).
+        model = MujocoPlant(args.model, noise=args.noise_scale * np.sqrt(np.diag(model.W)))
     A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
     A, B = A[0], B[0]
-    gains = {'K0 (cautious: LQR at the keyframe, %g R)' % CAUTIOUS_INPUT_SCALE:
+    gains = {'K0 (cautious: LQR at the keyframe, %g R)' % cautious_input_scale(model):
              cautious_gain(model),
              "origin's Riccati gain (LQR at the keyframe, R)":
              riccati_gain(A, B, model.Q, model.R)}
@@ -92,8 +101,9 @@ def main(argv=None):
             row.update(outside_linear_region=share, steps_judged=steps)
         rows.append(row)
     failure = FailureSet.of_model(model)
-    print('%s: %d trials of %d steps from x0 = 0, seed %d, failure %s'
-          % (args.model, args.trials, args.steps, args.seed, failure.describe()))
+    print('%s (noise x %g): %d trials of %d steps from x0 = 0, seed %d, failure %s'
+          % (args.model, args.noise_scale, args.trials, args.steps, args.seed,
+             failure.describe()))
     print('| gain | K | stable | median cost |')
     print('|---|---|---:|---:|')
     for row in rows:
@@ -104,7 +114,9 @@ def main(argv=None):
           % (100 * LINEAR_TOLERANCE, 100 * rows[0]['outside_linear_region'],
              rows[0]['steps_judged']))
     if args.json:
-        record = {'model': args.model, 'trials': args.trials, 'steps': args.steps,
+        record = {'model': args.model, 'noise_scale': args.noise_scale,
+                  'noise_std': np.sqrt(np.diag(model.W)).tolist(),
+                  'trials': args.trials, 'steps': args.steps,
                   'seed': args.seed, 'failure_set': failure.describe(),
                   'linear_tolerance': LINEAR_TOLERANCE, 'rows': rows,
                   'elapsed_s': time.perf_counter() - started}

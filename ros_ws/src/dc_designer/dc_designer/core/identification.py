@@ -646,7 +646,13 @@ def riccati_gain(A, B, Q, R):
 CAUTIOUS_INPUT_SCALE = 100.0
 
 
-def cautious_gain(model, input_scale=CAUTIOUS_INPUT_SCALE):
+def cautious_input_scale(model):
+    """Return the factor on ``R`` of ``model``'s cautious gain: its own, else the default."""
+    scale = getattr(model, 'cautious_input_scale', None)
+    return CAUTIOUS_INPUT_SCALE if scale is None else float(scale)
+
+
+def cautious_gain(model, input_scale=None):
     """
     Return a cautious stabilising gain of ``model``: LQR at its operating point, ``R`` heavy.
 
@@ -654,7 +660,9 @@ def cautious_gain(model, input_scale=CAUTIOUS_INPUT_SCALE):
     the model's own Jacobians at ``x = 0, u = 0`` (for a MuJoCo model, ``mjd_transitionFD``
     at its keyframe) with the weights ``Q`` and ``input_scale * R``. A heavy ``R`` gives a
     low, slow gain that still stabilises the linearisation: a start for the redesign, not
-    a good gain. Stabilises the plant only where the linearisation holds.
+    a good gain. Stabilises the plant only where the linearisation holds. ``input_scale``
+    defaults to :func:`cautious_input_scale` (a model may state its own: the heaviest
+    ``R`` whose gain kept its closed loop within its failure set).
 
     Raises
     ------
@@ -662,6 +670,8 @@ def cautious_gain(model, input_scale=CAUTIOUS_INPUT_SCALE):
         The linearisation has no stabilising Riccati solution.
 
     """
+    if input_scale is None:
+        input_scale = cautious_input_scale(model)
     A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
     try:
         return riccati_gain(A[0], B[0], model.Q, input_scale * np.asarray(model.R, dtype=float))

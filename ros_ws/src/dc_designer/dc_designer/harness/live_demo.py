@@ -146,7 +146,8 @@ def build_parser():
     parser.add_argument('--model', choices=sorted(name for name in MODELS if name != 'linear'),
                         help="the plant model (shipped: paper_example); another model's own "
                         'Q, R, V, W and period go to the nodes, and the controller starts '
-                        'from its cautious gain (LQR at the operating point with 100 R) '
+                        'from its cautious gain (LQR at the operating point with R x 100, or the '
+                        "model's own factor) "
                         'unless --K0 is given')
     parser.add_argument('--K0', help='initial gain of the controller, row-major (shipped: 0,0)')
     parser.add_argument('--seed', type=int, help='seed of the plant noise; the controller '
