@@ -182,3 +182,64 @@ class TestNonlinearRevert:
         assert float(plant['max_abs_x']) < 100.0
         assert plant['halted'] == 'false' and plant['diverged'] == 'false'
         assert counter(plant, 'divergences') == 0
+
+
+# -- the engine's cart-pole, the prediction rule and the failure set -----------------------------
+
+CARTPOLE_PROBATION = 200
+CARTPOLE_HORIZON = 100  # 4 s: the held gain's transient (tools/supervisor_study.py)
+CARTPOLE_DIMS = [('rows', 1, 4), ('cols', 4, 4)]
+
+
+@pytest.fixture(scope='class')
+def cartpole_run(start_loop):
+    """Push the cart-pole's Riccati gain (it holds), then its negative; wait for the revert."""
+    from dc_designer.core.identification import riccati_gain
+    from dc_plant.model.models import make_model
+    from dc_plant.model.mujoco_plant import builtin_class_name
+
+    model = make_model('mujoco_cartpole')
+    A, B = model.jacobians(np.zeros((1, 4)), np.zeros((1, 1)))
+    held = np.ravel(riccati_gain(A[0], B[0], model.Q, model.R)).tolist()
+    bad = [-value for value in held]  # a sign error: the pole falls within a second
+    loop = start_loop(
+        'supervisor_cartpole',
+        plant={'model': 'mujoco_cartpole', 'mode': 'lockstep', 'seed': 71},
+        controller={'n_x': 4, 'n_u': 1, 'K': held, 'V': [1.0], 'seed': 72,
+                    'u_min': [-20.0], 'u_max': [20.0], 'supervise': True,
+                    'supervise_model': builtin_class_name('mujoco_cartpole'),
+                    'supervise_horizon': CARTPOLE_HORIZON,
+                    'supervise_steps': CARTPOLE_PROBATION},
+        designer={'model': 'mujoco_cartpole', 'persist_every': 0},
+        probe=Probe)
+    plant_progress(loop, steps=50)
+
+    def events(kind):
+        return [e for e in loop.probe.supervisor_events() if e['kind'] == kind]
+
+    loop.probe.inject('/dc/gain', [gain_msg(held, CARTPOLE_DIMS)], readers=2)
+    wait_until(lambda: events('held'), 60.0, 'the pushed gain to hold')
+    loop.probe.inject('/dc/gain', [gain_msg(bad, CARTPOLE_DIMS)], readers=2)
+    wait_until(lambda: events('revert'), 60.0, 'the supervisor to revert')
+    plant_progress(loop, steps=200)
+    return {'events': loop.probe.supervisor_events(), 'held': held,
+            'plant': loop.diagnostics('dc_plant'),
+            'controller': loop.diagnostics('dc_controller')}
+
+
+class TestCartpoleRevert:
+    """The MuJoCo cart-pole: a sign error in the gain is reverted before the pole falls."""
+
+    def test_the_negated_gain_was_reverted_to_the_held_one(self, cartpole_run):
+        kinds = [(e['kind'], e['from_version']) for e in cartpole_run['events']]
+        assert kinds == [('held', 1), ('revert', 2)], cartpole_run['events']
+        revert = cartpole_run['events'][1]
+        np.testing.assert_allclose(revert['restored_gain'], [cartpole_run['held']],
+                                   rtol=1e-15)
+        assert revert['reason'].startswith('predicted'), revert['reason']
+        assert cartpole_run['controller']['gain_source'] == 'supervisor'
+
+    def test_no_state_left_the_failure_set(self, cartpole_run):
+        plant = cartpole_run['plant']
+        assert plant['halted'] == 'false' and plant['diverged'] == 'false'
+        assert counter(plant, 'divergences') == 0 and not plant.get('last_failure')

@@ -1,19 +1,30 @@
 #!/usr/bin/env python3
-"""
-The supervisor on the paper's nonlinear example, offline: does a revert keep the stated bound.
+r"""
+The supervisor on a nonlinear plant, offline: does a revert keep the stated bound.
 
 Each run simulates the loop with the controller's pure supervisor
 (:mod:`dc_controller.supervisor`, configured through :func:`dc_controller.config.
 controller_config` with its defaults: ``supervise_state_bound`` 100, ``supervise_margin`` 0.5,
-``supervise_steps`` 1000, ``supervise_horizon`` 30) and the plant
-``dc_plant.model.models.PaperExample`` with the paper's noise (``W = diag(.2, .1)`` on the
-state, ``V = .05`` exploration noise on the input):
+``supervise_steps`` 1000, ``supervise_horizon`` 30), the plant's noise-free step named as
+``supervise_model``, and the plant (``--model``) with its own noise (``W`` on the state, ``V``
+exploration noise on the input):
 
-1. the controller starts from a good gain (``--held``, default ``K_held = [-0.1, -2.0]``),
-   which is then pushed again as a new gain and lasts its 1000 steps of probation (it holds);
-2. 100 steps later a bad gain is switched in (``[0, 3]``, ``[2, 2]`` or ``[0.5, 1.5]``);
-3. the run goes on for ``--after`` steps, or ends when the plant halts: ``max |x_i|`` reaches
-   the plant's ``divergence_bound`` (its default, 100).
+- ``paper_example`` (the default): ``dc_plant.model.models.PaperExample``, ``W = diag(.2,
+  .1)``, ``V = .05``; held gain ``K_held = [-0.1, -2.0]``, bad gains ``[0, 3]``, ``[2, 2]``,
+  ``[0.5, 1.5]``; the plant halts when ``max |x_i|`` reaches its ``divergence_bound`` (100);
+- ``mujoco_cartpole``: the engine's cart-pole (``dc_plant.model.mujoco_plant:
+  MujocoCartpole``, its noise, ``V = 1`` N); held gain the Riccati gain ``K_r`` of its
+  linearisation at the keyframe (:func:`dc_designer.core.identification.riccati_gain`),
+  bad gains ``0`` (the motor off), ``-K_r`` (a sign error) and ``K_r`` with the cart's two
+  entries negated; the plant
+  halts when a state leaves its failure set (cart 1 m, pole 0.5 rad); the supervisor's
+  sizes are in units of the bound, ``100 phi(x)`` (the model's ``state_limits``), so it
+  triggers at half of each limit.
+
+1. the controller starts from the held gain (``--held``), which is then pushed again as a
+   new gain and lasts its 1000 steps of probation (it holds);
+2. 100 steps later a bad gain is switched in;
+3. the run goes on for ``--after`` steps, or ends when the plant halts.
 
 The paper's ``K0 = [-0.1, -1.0]`` (``--held -0.1 -1.0``) is not a good held gain under the
 paper's noise: alone, with no switch at all, it lets the plant halt in some runs (its region of
@@ -21,50 +32,81 @@ attraction is small in ``x1``: along ``x2 ~ -0.09 x1`` the ``0.25 x2^2`` term ou
 ``0.98`` decay of ``x1`` beyond ``x1 ~ 15``); ``--held-only`` measures that.
 
 Per run it records whether the bad gain was reverted (and when, and why), the largest
-``|x_i|`` of the whole run and whether the plant halted. ``--no-model`` runs the supervisor
-without ``supervise_model`` (the state rule alone, the defect of issue 26 item 6).
+``|x_i|`` of the whole run, the largest fraction of the way to failure ``phi(x)``
+(:meth:`dc_common.failure.FailureSet.fraction`; 1 on the failure set's boundary) and whether
+the plant halted. ``--no-model`` runs the supervisor without ``supervise_model`` (the state
+rule alone, the defect of issue 26 item 6).
 
 Run from a sourced workspace::
 
     python tools/supervisor_study.py --json docs/results/data/supervisor_nonlinear.json
+    python tools/supervisor_study.py --model mujoco_cartpole \
+        --json docs/results/data/supervisor_mujoco_cartpole.json
 """
 
 import argparse
 import json
 import platform
+import sys
 import time
 
+from dc_common.failure import FailureSet
 from dc_controller.config import controller_config
 from dc_controller.supervisor import Supervisor
+from dc_designer.core.identification import riccati_gain
 from dc_plant.config import PLANT_PARAMETERS
-from dc_plant.model.models import PaperExample
+from dc_plant.model.models import make_model
+from dc_plant.model.mujoco_plant import builtin_class_name
 import numpy as np
 
-K_HELD = [-0.1, -2.0]
-BAD_GAINS = ([[0.0, 3.0]], [[2.0, 2.0]], [[0.5, 1.5]])
-MODEL = 'dc_plant.model.models:PaperExample'
 HOLD_STEPS = 1000  # the default supervise_steps: the held gain's probation
 SETTLE_STEPS = 100  # steps under the held gain before the bad gain
 DIVERGENCE_BOUND = {spec.name: spec.default for spec in PLANT_PARAMETERS}['divergence_bound']
 
 
-def run_once(held_gain, bad_gain, seed, after, use_model, horizon=30):
-    """Simulate one run; return its record (a dict)."""
-    plant = PaperExample()
+def paper_study():
+    """Return the paper example's held gain, bad gains and step model."""
+    return {'held': [[-0.1, -2.0]], 'bad': ([[0.0, 3.0]], [[2.0, 2.0]], [[0.5, 1.5]]),
+            'model': 'dc_plant.model.models:PaperExample'}
+
+
+def cartpole_study():
+    """Return the MuJoCo cart-pole's held gain (its Riccati gain), bad gains and step model."""
+    plant = make_model('mujoco_cartpole')
+    A, B = plant.jacobians(np.zeros((1, plant.n_x)), np.zeros((1, plant.n_u)))
+    K = riccati_gain(A[0], B[0], plant.Q, plant.R)
+    return {'held': K.tolist(),
+            'bad': (np.zeros_like(K).tolist(), (-K).tolist(), (K * [-1, 1, -1, 1]).tolist()),
+            'model': builtin_class_name('mujoco_cartpole')}
+
+
+STUDIES = {'paper_example': paper_study, 'mujoco_cartpole': cartpole_study}
+
+
+def run_once(model_name, held_gain, bad_gain, seed, after, step_model, horizon=30):
+    """Simulate one run; return its record (a dict). ``step_model`` None: the state rule."""
+    plant = make_model(model_name)
     values = {'supervise': True, 'supervise_horizon': horizon}
-    if use_model:
-        values['supervise_model'] = MODEL
+    if step_model:
+        values['supervise_model'] = step_model
+    values.update(n_x=plant.n_x, n_u=plant.n_u, K=np.ravel(held_gain).tolist())
     config = controller_config(values).supervisor
-    sup = Supervisor(config, held_gain)
+    # The actuators' range (the MuJoCo plant clamps ctrl to it) bounds the predicted inputs.
+    bounds = [np.atleast_1d(np.asarray(getattr(plant, key, np.nan), dtype=float))
+              for key in ('u_min', 'u_max')]
+    limited = all(np.isfinite(b).any() for b in bounds)
+    sup = Supervisor(config, held_gain, input_limits=bounds if limited else None)
+    failure = FailureSet.of_model(plant, DIVERGENCE_BOUND)
     rng = np.random.default_rng(seed)
     w_factor = np.linalg.cholesky(plant.W)
-    v_sigma = float(np.sqrt(plant.V[0, 0]))
-    x = np.zeros(2)
+    v_factor = np.linalg.cholesky(plant.V)
+    x = np.zeros(plant.n_x)
     gain, version = np.array(held_gain), 0
     record = {'seed': seed, 'bad_gain': None if bad_gain is None else bad_gain[0],
               'held_gain_held': False, 'reverted': False,
               'revert_steps_after_switch': None, 'reason': None, 'halted': False,
               'halted_step': None, 'max_abs_x': 0.0, 'max_abs_x_after_switch': 0.0,
+              'max_failure_fraction': 0.0, 'max_failure_fraction_after_switch': 0.0,
               'held_gain_probation_reverts': 0}
     switch = HOLD_STEPS + SETTLE_STEPS
     for k in range(switch + after):
@@ -73,10 +115,14 @@ def run_once(held_gain, bad_gain, seed, after, use_model, horizon=30):
             version += 1
             sup.on_switch(version, gain)
         size = float(np.max(np.abs(x)))
+        fraction = float(failure.fraction(x))
         record['max_abs_x'] = max(record['max_abs_x'], size)
+        record['max_failure_fraction'] = max(record['max_failure_fraction'], fraction)
         if k >= switch:
             record['max_abs_x_after_switch'] = max(record['max_abs_x_after_switch'], size)
-        if size >= DIVERGENCE_BOUND:
+            record['max_failure_fraction_after_switch'] = max(
+                record['max_failure_fraction_after_switch'], fraction)
+        if failure.failed(x):
             record['halted'], record['halted_step'] = True, k
             break
         event = sup.check(x, k)
@@ -90,11 +136,11 @@ def run_once(held_gain, bad_gain, seed, after, use_model, horizon=30):
                 record['reason'] = event.reason
             else:
                 record['held_gain_probation_reverts'] += 1
-        u = gain @ x + v_sigma * rng.standard_normal(1)
+        u = gain @ x + v_factor @ rng.standard_normal(plant.n_u)
         held = sup.record(x, u, gain, version, k)
         if held is not None and k < switch:
             record['held_gain_held'] = True
-        x = plant.step(x, u, w_factor @ rng.standard_normal(2))
+        x = plant.step(x, u, w_factor @ rng.standard_normal(plant.n_x))
     return record
 
 
@@ -107,6 +153,9 @@ def summary(records):
         'halted': sum(r['halted'] for r in records),
         'past_bound': sum(r['max_abs_x'] >= DIVERGENCE_BOUND for r in records),
         'max_abs_x': max(r['max_abs_x'] for r in records),
+        'max_failure_fraction': max(r['max_failure_fraction'] for r in records),
+        'max_failure_fraction_after_switch': max(r['max_failure_fraction_after_switch']
+                                                 for r in records),
         'max_abs_x_after_switch': max(r['max_abs_x_after_switch'] for r in records),
         'revert_steps_after_switch': sorted({r['revert_steps_after_switch'] for r in records
                                              if r['reverted']}),
@@ -121,8 +170,10 @@ def main():
                         help='steps after the switch (300)')
     parser.add_argument('--no-model', action='store_true',
                         help='no supervise_model: the state rule alone')
-    parser.add_argument('--held', type=float, nargs=2, default=K_HELD,
-                        help='the good gain that holds (default %s)' % K_HELD)
+    parser.add_argument('--model', choices=sorted(STUDIES), default='paper_example',
+                        help='the plant (default paper_example)')
+    parser.add_argument('--held', type=float, nargs='+',
+                        help="the good gain that holds, row-major (default: the model's)")
     parser.add_argument('--held-only', action='store_true',
                         help='no bad gain: the held gain alone for as many steps')
     parser.add_argument('--horizon', type=int, default=30,
@@ -130,34 +181,45 @@ def main():
     parser.add_argument('--json', help='write the records and the table here')
     args = parser.parse_args()
     started = time.perf_counter()
+    study = STUDIES[args.model]()
+    plant = make_model(args.model)
+    held = study['held'] if args.held is None else \
+        np.reshape(args.held, (plant.n_u, plant.n_x)).tolist()
+    step_model = None if args.no_model else study['model']
     rows, records = [], []
-    held = [list(args.held)]
-    for index, bad in enumerate((None,) if args.held_only else BAD_GAINS):
-        runs = [run_once(held, bad, 1000 * index + seed, args.after, not args.no_model,
+    for index, bad in enumerate((None,) if args.held_only else study['bad']):
+        runs = [run_once(args.model, held, bad, 1000 * index + seed, args.after, step_model,
                          args.horizon)
                 for seed in range(args.runs)]
         records += runs
         rows.append(dict(summary(runs), bad_gain=None if bad is None else bad[0]))
+        print('bad gain %s: %d of %d reverted, %d halted' % (
+            rows[-1]['bad_gain'], rows[-1]['reverted'], len(runs), rows[-1]['halted']),
+            file=sys.stderr, flush=True)
     elapsed = time.perf_counter() - started
-    print('supervisor: state bound 100, margin 0.5, steps 1000, horizon %d, model %s; '
-          'held gain %s' % (args.horizon, 'none' if args.no_model else MODEL, held[0]))
-    print('| bad gain | runs | held gain held | reverted | largest max abs(x_i) | '
-          'plant halted (abs(x_i) >= %g) | steps switch -> revert |' % DIVERGENCE_BOUND)
-    print('|---|---|---|---|---|---|---|')
+    failure = FailureSet.of_model(plant, DIVERGENCE_BOUND)
+    print('%s: supervisor state bound 100, margin 0.5, steps 1000, horizon %d, model %s; '
+          'held gain %s; the plant halts on %s' % (
+              args.model, args.horizon, step_model or 'none', held[0], failure.describe()))
+    print('| bad gain | runs | held gain held | reverted | largest max abs(x_i) | largest '
+          'phi(x) | plant halted | steps switch -> revert |')
+    print('|---|---|---|---|---|---|---|---|')
     for row in rows:
         steps = row['revert_steps_after_switch']
-        print('| `%s` | %d | %d | %d | %.2f | %d | %s |'
-              % (row['bad_gain'], row['runs'], row['held_gain_held'], row['reverted'],
-                 row['max_abs_x'], row['halted'],
+        print('| `%s` | %d | %d | %d | %.2f | %.3f | %d | %s |'
+              % (['%.4g' % v for v in row['bad_gain']] if row['bad_gain'] else None,
+                 row['runs'], row['held_gain_held'], row['reverted'], row['max_abs_x'],
+                 row['max_failure_fraction'], row['halted'],
                  '%d-%d' % (steps[0], steps[-1]) if steps else '-'))
     print('%.1f s' % elapsed)
     if args.json:
         with open(args.json, 'w') as handle:
-            json.dump({'model': None if args.no_model else MODEL, 'held_gain': held[0],
+            json.dump({'plant': args.model, 'model': step_model, 'held_gain': held[0],
                        'state_bound': 100.0, 'margin': 0.5, 'horizon': args.horizon,
                        'hold_steps': HOLD_STEPS,
                        'settle_steps': SETTLE_STEPS, 'after_steps': args.after,
-                       'divergence_bound': DIVERGENCE_BOUND, 'rows': rows,
+                       'divergence_bound': DIVERGENCE_BOUND,
+                       'failure_set': failure.describe(), 'rows': rows,
                        'records': records, 'seconds': elapsed,
                        'python': platform.python_version()}, handle, indent=1)
             handle.write('\n')
