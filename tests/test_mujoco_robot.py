@@ -1,8 +1,10 @@
 """
 A MuJoCo robot behind the ros2_control bridge: plant -> dc_bridge -> controller -> designer.
 
-The plant node plays the robot (``interface: ros2_control``: the engine's cart-pole
-publishes ``/joint_states`` at 25 Hz and takes ``/cart_effort/commands``), the bridge turns
+Two robots: the engine's cart-pole (one input; the robust design) and the two-link arm
+holding a pose against gravity (two inputs, ``n_u = 2``; the data-conforming design).
+The plant node plays the robot (``interface: ros2_control``: it
+publishes ``/joint_states`` at 25 Hz and takes ``/<controller>/commands``), the bridge turns
 them into the loop's ``/dc/state`` and forwards ``/dc/input`` as commands, the controller
 starts from a cautious gain (LQR of the model's Jacobians at its keyframe with 100 R,
 :func:`dc_designer.core.identification.cautious_gain`), and the designer, given the model's
@@ -10,6 +12,8 @@ name, redesigns on the recorded data. The redesign is certified and published, t
 controller takes it, and the inputs the bridge forwards follow the new gain; the pole never
 passes its limit.
 """
+
+import json
 
 from dc_common.contract import CONTROLLER_NODE
 from dc_designer.core.identification import cautious_gain
@@ -22,6 +26,7 @@ RATE_HZ = 25.0  # the cart-pole's control period, 0.04 s of simulated time per s
 PAIRS_BEFORE_REDESIGN = 250
 RECORDING_S = 120.0  # 10 s at 25 Hz, with room for a loaded machine
 PAIRS_AFTER_SWITCH = 50
+QUIET_PAIRS = 20  # inputs exactly K0 x once the exploration noise is off
 
 
 def explained_by(K, X, U):
@@ -29,43 +34,84 @@ def explained_by(K, X, U):
     return np.all(np.isclose(U, X @ K.T, rtol=1e-9, atol=1e-12), axis=1)
 
 
-@pytest.fixture(scope='class')
-def robot_run(start_loop):
-    model = make_model('mujoco_cartpole')
+# model: (joints, commanded joints, command controller, formulation, relaxation, seed)
+ROBOTS = {
+    'mujoco_cartpole': (['cart', 'pole'], ['cart'], 'cart_effort', 'robust', 'none', 31),
+    'mujoco_arm2': (['shoulder', 'elbow'], ['shoulder', 'elbow'], 'arm_effort', 'dc', 'soft',
+                    41),
+}
+
+
+def deviations(run, pairs):
+    """Return the observer's ``(steps, X, U)`` as deviations from the operating point."""
+    steps, X, U = pairs
+    if not len(X):
+        return pairs
+    return steps, np.asarray(X) - run['x_eq'], np.asarray(U) - run['u_eq']
+
+
+@pytest.fixture(scope='class', params=sorted(ROBOTS))
+def robot_run(request, start_loop):
+    name = request.param
+    joints, commanded, controller_name, formulation, relax, seed = ROBOTS[name]
+    model = make_model(name)
     K0 = cautious_gain(model)
+    # The robot's joint states and commands are absolute: the loop works about the keyframe.
+    x_eq, u_eq = model.keyframe_state.tolist(), model.keyframe_input.tolist()
     loop = start_loop(
-        'mujoco_robot',
-        plant={'model': 'mujoco_cartpole', 'interface': 'ros2_control', 'mode': 'realtime',
-               'rate_hz': RATE_HZ, 'dt': model.dt, 'seed': 31, 'on_divergence': 'halt',
-               'command_controller': 'cart_effort'},
-        bridge={'joints': ['cart', 'pole'], 'command_joints': ['cart'],
-                'command_controller': 'cart_effort', 'rate_hz': RATE_HZ},
-        # No exploration noise: every forwarded input is exactly K x of its state.
-        controller={'n_x': 4, 'n_u': 1, 'K': K0.ravel().tolist(), 'V': [0.0], 'seed': 32},
-        designer={'model': 'mujoco_cartpole', 'formulation': 'robust', 'relax': 'none',
-                  'accept': 'none', 'min_samples': 100},
+        'robot_' + name,
+        plant={'model': name, 'interface': 'ros2_control', 'mode': 'realtime',
+               'rate_hz': RATE_HZ, 'dt': model.dt, 'seed': seed, 'on_divergence': 'halt',
+               'command_controller': controller_name},
+        bridge={'joints': joints, 'command_joints': commanded,
+                'command_controller': controller_name, 'rate_hz': RATE_HZ},
+        # The model's exploration noise while the data are recorded (the DC design needs
+        # inputs that are not a function of the state), switched off before the redesign.
+        controller={'n_x': model.n_x, 'n_u': model.n_u, 'K': K0.ravel().tolist(),
+                    'V': np.diag(model.V).tolist(), 'seed': seed + 1, 'x_eq': x_eq,
+                    'u_eq': u_eq},
+        designer={'model': name, 'formulation': formulation, 'relax': relax,
+                  'accept': 'none', 'min_samples': 100, 'x_eq': x_eq, 'u_eq': u_eq},
         probe=Probe)
-    run = {'loop': loop, 'K0': K0, 'model': model}
+    run = {'loop': loop, 'K0': K0, 'model': model, 'x_eq': np.array(x_eq),
+           'u_eq': np.array(u_eq)}
 
     def samples():
         return int((loop.observer.diagnostics('dc_designer') or {}).get('samples', 0))
 
     loop.wait_for(lambda: samples() >= PAIRS_BEFORE_REDESIGN, RECORDING_S,
                   '%d pairs recorded from the bridge' % PAIRS_BEFORE_REDESIGN)
+    ok, reason = loop.probe.set_parameter(CONTROLLER_NODE, 'V', [0.0] * model.n_u)
+    assert ok, reason
+
+    def quiet_from():
+        """Return the step from which every observed input is K0 x (no noise), or None."""
+        steps, X, U = deviations(run, loop.observer.pairs())
+        exact = explained_by(K0, X, U) if len(X) else np.zeros(0, bool)
+        if exact.size < QUIET_PAIRS or not np.all(exact[-QUIET_PAIRS:]):
+            return None
+        first = exact.size - int(np.argmin(exact[::-1])) if not np.all(exact) else 0
+        return int(steps[first])
+
+    loop.wait_for(lambda: quiet_from() is not None, RECORDING_S,
+                  '%d inputs without exploration noise' % QUIET_PAIRS)
+    run['quiet_from'] = quiet_from()
     version = controller_gain(loop.diagnostics(CONTROLLER_NODE))[0]
     run['success'], run['body'] = loop.probe.redesign(timeout_s=120.0)
+    assert run['success'] and run['body'].get('published'), json.dumps(run['body'])
     loop.wait_for(lambda: controller_gain(loop.diagnostics(CONTROLLER_NODE))[0] > version,
                   30.0, 'the controller to take the new gain')
     run['controller'] = loop.diagnostics(CONTROLLER_NODE)
-    K_new = np.array(run['body']['K'], dtype=float).reshape(1, 4) if run['success'] else K0
+    K_new = np.array(run['body']['K'], dtype=float).reshape(K0.shape) if run['success'] \
+        else K0
 
     def new_gain_pairs():
-        _, X, U = loop.observer.pairs()
+        _, X, U = deviations(run, loop.observer.pairs())
         return int(np.sum(explained_by(K_new, X, U))) if len(X) else 0
 
     loop.wait_for(lambda: new_gain_pairs() >= PAIRS_AFTER_SWITCH, RECORDING_S,
                   '%d pairs under the new gain' % PAIRS_AFTER_SWITCH)
-    run['pairs'] = loop.observer.pairs()
+    run['pairs'] = deviations(run, loop.observer.pairs())
     run['K_new'] = K_new
     run['plant'] = loop.diagnostics('dc_plant')
     run['bridge'] = loop.diagnostics('dc_bridge')
@@ -73,7 +119,7 @@ def robot_run(start_loop):
 
 
 class TestMujocoRobot:
-    """The engine's cart-pole as a ros2_control robot, redesigned live through the bridge."""
+    """A MuJoCo robot behind ros2_control's interface, redesigned live through the bridge."""
 
     def test_the_redesign_is_certified_and_published(self, robot_run):
         body = robot_run['body']
@@ -85,17 +131,20 @@ class TestMujocoRobot:
     def test_the_controller_follows_the_new_gain(self, robot_run):
         version, gains = controller_gain(robot_run['controller'])
         assert version >= 1
-        K_new = np.array(robot_run['body']['K'], dtype=float).reshape(1, 4)
-        np.testing.assert_allclose(np.array(gains[0]).reshape(1, 4), K_new, rtol=1e-12)
+        shape = robot_run['K0'].shape
+        K_new = np.array(robot_run['body']['K'], dtype=float).reshape(shape)
+        np.testing.assert_allclose(np.array(gains).reshape(shape), K_new, rtol=1e-12)
         assert not np.allclose(K_new, robot_run['K0'], rtol=1e-3)
-        # Every input the bridge forwarded answered its state with the gain in force: the
-        # cautious one, then the new one from one step on.
+        # Once the exploration noise was off, every input the bridge forwarded answered its
+        # state with the gain in force: the cautious one, then the new one from one step on.
         steps, X, U = robot_run['pairs']
+        quiet = np.asarray(steps) >= robot_run['quiet_from']
+        steps, X, U = np.asarray(steps)[quiet], X[quiet], U[quiet]
         old, new = explained_by(robot_run['K0'], X, U), explained_by(K_new, X, U)
         assert np.all(old | new), steps[~(old | new)]
         first_new = int(np.argmax(new & ~old))  # (a state of zeros fits both)
         assert np.all(old[:first_new]) and np.all(new[first_new:])
-        assert first_new >= PAIRS_BEFORE_REDESIGN * 0.5 and np.sum(new) >= PAIRS_AFTER_SWITCH
+        assert first_new >= QUIET_PAIRS and np.sum(new) >= PAIRS_AFTER_SWITCH
 
     def test_the_robot_ran_through_the_bridge_without_a_failure(self, robot_run):
         plant, bridge = robot_run['plant'], robot_run['bridge']
