@@ -16,7 +16,7 @@ LINEAR = {'A': [[1.02, 0.1], [0.0, 0.95]], 'B': [[0.0], [0.5]]}
 LINEAR_K0 = [[-0.2, -0.5]]  # stabilising: spectral radius of A + B K0 is about 0.92
 
 # Outputs that are wall times (or the worker count) and may differ between equal runs.
-TIMING_KEYS = ('elapsed_s', 'design_time_s')
+TIMING_KEYS = ('elapsed_s', 'design_time_s', 'acceptance_time_s')
 
 
 def linear_settings(**overrides):

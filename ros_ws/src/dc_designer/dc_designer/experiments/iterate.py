@@ -462,6 +462,13 @@ def _column_statistics(costs):
     return median, p10, p90, survivors
 
 
+def _time_statistics(times):
+    """Return the total, median and largest of wall times in seconds (None if there are none)."""
+    return {'total': float(np.sum(times)) if times else 0.0,
+            'median': float(np.median(times)) if times else None,
+            'max': float(np.max(times)) if times else None}
+
+
 def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
     """
     Return the ``--json`` object of a run.
@@ -500,6 +507,9 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
                 by_acceptance += 1
             status_counts[record['status']] = status_counts.get(record['status'], 0) + 1
     times = [t for outcome in outcomes for t in outcome.design_times_s]
+    # The acceptance test's share of each redesign's wall time (design_time_s holds both).
+    accept_times = [record['accept']['elapsed_s'] for outcome in outcomes
+                    for record in outcome.designs if record.get('accept')]
     final_median = median[-1] if median else None
     summary = {
         'seeds': settings.seeds,
@@ -530,9 +540,8 @@ def summarise(settings, outcomes, yardstick, elapsed_s, workers=1):
         'yardstick': yardstick,
         'target': _target(len(diverged), final_median, yardstick),
         'settings': dict(asdict(settings), workers=workers),
-        'design_time_s': {'total': float(np.sum(times)) if times else 0.0,
-                          'median': float(np.median(times)) if times else None,
-                          'max': float(np.max(times)) if times else None},
+        'design_time_s': _time_statistics(times),
+        'acceptance_time_s': _time_statistics(accept_times),
         'elapsed_s': float(elapsed_s),
     }
     return summary
