@@ -217,18 +217,35 @@ affine() {  # docs/results/affine.md: the two-stage u_bar against the linear des
         --json "$DATA/affine_paper_actuator.json" --plot "$FIGURES/affine_paper_actuator.png"
 }
 
-mujoco() {  # docs/results/mujoco.md: the engine's cart-pole
-    say 'MuJoCo cart-pole: the fixed gains'
+mujoco() {  # docs/results/mujoco.md: the engine's cart-pole, the arm, the double pendulum
+    say 'MuJoCo cart-pole: the fixed gains, and with 2, 3 and 5 times its noise'
     python tools/mujoco_baselines.py --json "$DATA/mujoco_baselines_cartpole.json"
+    for scale in 2 3 5; do
+        python tools/mujoco_baselines.py --noise-scale "$scale" \
+            --json "$DATA/mujoco_baselines_cartpole_noise$scale.json"
+    done
     local k0
     k0=$(python -c 'import numpy as np
 from dc_designer.core.identification import cautious_gain
 from dc_plant.model.models import make_model
 print(",".join("%.17g" % v for v in np.ravel(cautious_gain(make_model("mujoco_cartpole")))))')
-    iterate_run mujoco_cartpole --model mujoco_cartpole --k0 "$k0" --seeds 10 --redesigns 10 \
-        --relax soft --window 2000 --accept simulate --plot "$FIGURES/mujoco_iterate_cartpole.png"
-    iterate_run mujoco_cartpole_ce --model mujoco_cartpole --k0 "$k0" --seeds 10 \
-        --redesigns 10 --baseline ce --accept none --window 2000
+    iterate_run mujoco_cartpole --model mujoco_cartpole --k0 "$k0" --relax soft --window 2000 \
+        --accept simulate --plot "$FIGURES/mujoco_iterate_cartpole.png"
+    iterate_run mujoco_cartpole_learned --model mujoco_cartpole --k0 "$k0" --relax soft \
+        --window 2000 --accept simulate --vertices learned \
+        --plot "$FIGURES/mujoco_iterate_cartpole_learned.png"
+    iterate_run mujoco_cartpole_ce --model mujoco_cartpole --k0 "$k0" --baseline ce \
+        --accept none --window 2000
+    say 'cart-pole frames under K0, K = 0 and the final gain (OSMesa)'
+    python tools/render_frames.py --iterate-json "$DATA/iterate_mujoco_cartpole.json" \
+        --out "$FIGURES/mujoco_cartpole_frames.png"
+    say 'the supervisor on the cart-pole (horizon 100, and the default 30)'
+    python tools/supervisor_study.py --model mujoco_cartpole --horizon 100 \
+        --json "$DATA/supervisor_mujoco_cartpole.json"
+    python tools/supervisor_study.py --model mujoco_cartpole \
+        --json "$DATA/supervisor_mujoco_cartpole_h30.json"
+    say 'the rollout benchmark: 1000 closed loops of 500 steps'
+    "$BIN/bench" --rollouts-only --json "$DATA/bench_rollouts.json"
     say 'live demo on the cart-pole'
     python tools/run_demo.py --model mujoco_cartpole --json "$DATA/mujoco_live_demo.json" \
         --plot "$FIGURES/mujoco_live_demo.png" --log-dir out/mujoco_demo_run \
