@@ -1,15 +1,18 @@
 """
 A MuJoCo robot behind the ros2_control bridge: plant -> dc_bridge -> controller -> designer.
 
-Two robots: the engine's cart-pole (one input; the robust design) and the two-link arm
-holding a pose against gravity (two inputs, ``n_u = 2``; the data-conforming design).
+Three robots: the engine's cart-pole (one input; the robust design), the two-link arm
+holding a pose against gravity (two inputs, ``n_u = 2``; the data-conforming design) and a
+user's MJCF through ``model_params``, three pendulums with a motor each (``n_u = 3``; the
+robust design). The controller's supervisor watches each new gain, with the shipped
+model's step as its prediction where there is one; none is reverted.
 The plant node plays the robot (``interface: ros2_control``: it
 publishes ``/joint_states`` at 25 Hz and takes ``/<controller>/commands``), the bridge turns
 them into the loop's ``/dc/state`` and forwards ``/dc/input`` as commands, the controller
-starts from a cautious gain (LQR of the model's Jacobians at its keyframe with 100 R,
+starts from a cautious gain (LQR of the model's Jacobians at its keyframe with heavy R,
 :func:`dc_designer.core.identification.cautious_gain`), and the designer, given the model's
 name, redesigns on the recorded data. The redesign is certified and published, the
-controller takes it, and the inputs the bridge forwards follow the new gain; the pole never
+controller takes it, and the inputs the bridge forwards follow the new gain; no state
 passes its limit.
 """
 
@@ -18,6 +21,7 @@ import json
 from dc_common.contract import CONTROLLER_NODE
 from dc_designer.core.identification import cautious_gain
 from dc_plant.model.models import make_model
+from dc_plant.model.mujoco_plant import builtin_class_name
 import numpy as np
 from probes import controller_gain, counter, Probe
 import pytest
@@ -34,11 +38,41 @@ def explained_by(K, X, U):
     return np.all(np.isclose(U, X @ K.T, rtol=1e-9, atol=1e-12), axis=1)
 
 
-# model: (joints, commanded joints, command controller, formulation, relaxation, seed)
+# A user's robot with three inputs, through model_params: three pendulums hanging from a
+# bar, each with its own motor (n_x = 6, n_u = 3).
+THREE_PENDULUMS = """
+<mujoco model="three_pendulums">
+  <option timestep="0.01"/>
+  <default>
+    <joint type="hinge" axis="0 1 0" damping="0.02"/>
+    <geom type="capsule" size="0.02" mass="0.2"/>
+    <motor gear="1" ctrllimited="true" ctrlrange="-2 2"/>
+  </default>
+  <worldbody>
+    <body name="left" pos="-0.5 0 1"><joint name="left"/>
+      <geom fromto="0 0 0 0 0 -0.3"/></body>
+    <body name="middle" pos="0 0 1"><joint name="middle"/>
+      <geom fromto="0 0 0 0 0 -0.4"/></body>
+    <body name="right" pos="0.5 0 1"><joint name="right"/>
+      <geom fromto="0 0 0 0 0 -0.5"/></body>
+  </worldbody>
+  <actuator>
+    <motor name="left" joint="left"/><motor name="middle" joint="middle"/>
+    <motor name="right" joint="right"/>
+  </actuator>
+</mujoco>
+"""
+USER_CLASS = 'dc_plant.model.mujoco_plant:MujocoPlant'
+JOINTS = ['left', 'middle', 'right']
+
+# model: (joints, commanded joints, command controller, formulation, relaxation, seed,
+# supervise_model: the prediction on the shipped models)
 ROBOTS = {
-    'mujoco_cartpole': (['cart', 'pole'], ['cart'], 'cart_effort', 'robust', 'none', 31),
+    'mujoco_cartpole': (['cart', 'pole'], ['cart'], 'cart_effort', 'robust', 'none', 31,
+                        builtin_class_name('mujoco_cartpole')),
     'mujoco_arm2': (['shoulder', 'elbow'], ['shoulder', 'elbow'], 'arm_effort', 'dc', 'soft',
-                    41),
+                    41, builtin_class_name('mujoco_arm2')),
+    'three_pendulums': (JOINTS, JOINTS, 'bar_effort', 'robust', 'none', 51, ''),
 }
 
 
@@ -51,27 +85,37 @@ def deviations(run, pairs):
 
 
 @pytest.fixture(scope='class', params=sorted(ROBOTS))
-def robot_run(request, start_loop):
+def robot_run(request, start_loop, tmp_path_factory):
     name = request.param
-    joints, commanded, controller_name, formulation, relax, seed = ROBOTS[name]
-    model = make_model(name)
+    joints, commanded, controller_name, formulation, relax, seed, step_model = ROBOTS[name]
+    chosen = {'model': name}
+    if name == 'three_pendulums':
+        path = tmp_path_factory.mktemp('robot') / 'three_pendulums.xml'
+        path.write_text(THREE_PENDULUMS)
+        model = make_model(USER_CLASS, mjcf=str(path), substeps=4)
+        chosen = {'model': USER_CLASS, 'model_params': '{mjcf: %s, substeps: 4}' % path}
+    else:
+        model = make_model(name)
     K0 = cautious_gain(model)
+    # The supervisor watches the new gain (the one-step prediction where the model is
+    # shipped); a good gain is not reverted. Horizon 0: the gain that held is K0, whose slow
+    # transient (spectral radius 0.97 on the cart-pole) no short rollout sees come back.
+    supervisor = {'supervise': True, 'supervise_model': step_model, 'supervise_horizon': 0}
     # The robot's joint states and commands are absolute: the loop works about the keyframe.
     x_eq, u_eq = model.keyframe_state.tolist(), model.keyframe_input.tolist()
     loop = start_loop(
         'robot_' + name,
-        plant={'model': name, 'interface': 'ros2_control', 'mode': 'realtime',
-               'rate_hz': RATE_HZ, 'dt': model.dt, 'seed': seed, 'on_divergence': 'halt',
-               'command_controller': controller_name},
+        plant=dict(chosen, interface='ros2_control', mode='realtime', rate_hz=RATE_HZ,
+                   dt=model.dt, seed=seed, on_divergence='halt',
+                   command_controller=controller_name),
         bridge={'joints': joints, 'command_joints': commanded,
                 'command_controller': controller_name, 'rate_hz': RATE_HZ},
         # The model's exploration noise while the data are recorded (the DC design needs
         # inputs that are not a function of the state), switched off before the redesign.
-        controller={'n_x': model.n_x, 'n_u': model.n_u, 'K': K0.ravel().tolist(),
-                    'V': np.diag(model.V).tolist(), 'seed': seed + 1, 'x_eq': x_eq,
-                    'u_eq': u_eq},
-        designer={'model': name, 'formulation': formulation, 'relax': relax,
-                  'accept': 'none', 'min_samples': 100, 'x_eq': x_eq, 'u_eq': u_eq},
+        controller=dict(supervisor, n_x=model.n_x, n_u=model.n_u, K=K0.ravel().tolist(),
+                        V=np.diag(model.V).tolist(), seed=seed + 1, x_eq=x_eq, u_eq=u_eq),
+        designer=dict(chosen, formulation=formulation, relax=relax, accept='none',
+                      min_samples=100, x_eq=x_eq, u_eq=u_eq),
         probe=Probe)
     run = {'loop': loop, 'K0': K0, 'model': model, 'x_eq': np.array(x_eq),
            'u_eq': np.array(u_eq)}
@@ -115,6 +159,7 @@ def robot_run(request, start_loop):
     run['K_new'] = K_new
     run['plant'] = loop.diagnostics('dc_plant')
     run['bridge'] = loop.diagnostics('dc_bridge')
+    run['controller_end'] = loop.diagnostics(CONTROLLER_NODE)
     return run
 
 
@@ -153,5 +198,6 @@ class TestMujocoRobot:
         assert counter(bridge, 'commands_forwarded') >= PAIRS_BEFORE_REDESIGN
         assert counter(bridge, 'refused_joint_states') == 0
         assert counter(bridge, 'refused_inputs') == 0
+        assert counter(robot_run['controller_end'], 'reverts') == 0
         _, X, _ = robot_run['pairs']
         assert np.all(np.abs(X) <= np.array(robot_run['model'].state_limits))
