@@ -218,8 +218,23 @@ affine() {  # docs/results/affine.md: the two-stage u_bar against the linear des
 }
 
 mujoco() {  # docs/results/mujoco.md: the engine's cart-pole, the arm, the double pendulum
-    say 'MuJoCo cart-pole: the fixed gains, and with 2, 3 and 5 times its noise'
-    python tools/mujoco_baselines.py --json "$DATA/mujoco_baselines_cartpole.json"
+    say 'the yardstick of the cart-pole (multi-start from the Riccati gain)'
+    local kr
+    kr=$(python -c 'import numpy as np
+from dc_designer.core.identification import riccati_gain
+from dc_plant.model.models import make_model
+m = make_model("mujoco_cartpole")
+A, B = m.jacobians(np.zeros(4), np.zeros(1))
+print(",".join("%.17g" % v for v in np.ravel(riccati_gain(A, B, m.Q, m.R))))')
+    python tools/yardstick.py --model mujoco_cartpole --k0 "$kr" --workers 2 --quiet \
+        --json "$DATA/yardstick_mujoco_cartpole.json"
+    say 'MuJoCo cart-pole: the fixed gains with the yardstick, and with 2, 3 and 5 times its noise'
+    local yardstick
+    yardstick=$(python -c 'import json, sys
+print(",".join("%.17g" % v for v in json.load(open(sys.argv[1]))["K"][0]))' \
+        "$DATA/yardstick_mujoco_cartpole.json")
+    python tools/mujoco_baselines.py --gain "yardstick=$yardstick" \
+        --json "$DATA/mujoco_baselines_cartpole.json"
     for scale in 2 3 5; do
         python tools/mujoco_baselines.py --noise-scale "$scale" \
             --json "$DATA/mujoco_baselines_cartpole_noise$scale.json"
@@ -244,16 +259,6 @@ print(",".join("%.17g" % v for v in np.ravel(cautious_gain(make_model("mujoco_ca
         --json "$DATA/supervisor_mujoco_cartpole.json"
     python tools/supervisor_study.py --model mujoco_cartpole \
         --json "$DATA/supervisor_mujoco_cartpole_h30.json"
-    say 'the yardstick of the cart-pole (multi-start from the Riccati gain)'
-    local kr
-    kr=$(python -c 'import numpy as np
-from dc_designer.core.identification import riccati_gain
-from dc_plant.model.models import make_model
-m = make_model("mujoco_cartpole")
-A, B = m.jacobians(np.zeros(4), np.zeros(1))
-print(",".join("%.17g" % v for v in np.ravel(riccati_gain(A, B, m.Q, m.R))))')
-    python tools/yardstick.py --model mujoco_cartpole --k0 "$kr" --workers 2 --quiet \
-        --json "$DATA/yardstick_mujoco_cartpole.json"
     say 'the rollout benchmark: 1000 closed loops of 500 steps'
     "$BIN/bench" --rollouts-only --json "$DATA/bench_rollouts.json"
     say 'live demo on the cart-pole'
