@@ -11,7 +11,6 @@ The recording keeps the input as applied.
   and records all others.
 """
 
-import time
 
 from dc_common.contract import EXPORT_BAG_SERVICE
 from dc_designer.recording.bags import dataset_from_bag
@@ -39,7 +38,12 @@ def limits_loop(start_loop, name, controller_limits, plant_limits):
     loop.wait_for(lambda: (loop.observer.diagnostics('dc_plant') or {}).get('finished')
                   == 'true', 60.0, 'the plant to finish')
     wait_until(lambda: len(loop.probe.node_inputs()) > STEPS, 10.0, 'the last input')
-    time.sleep(1.0)  # the designer's readers drain
+    # The designer's readers drain: every pair the plant applied as sent is recorded before
+    # the export (a fixed second was too short for a loaded designer).
+    expected = STEPS - counter(loop.diagnostics('dc_plant'), 'saturated_steps')
+    loop.wait_for(lambda: int((loop.observer.diagnostics('dc_designer') or {})
+                              .get('samples', 0)) >= expected, 60.0,
+                  'the designer to record the %d pairs applied as sent' % expected)
     exported, reply = loop.probe.trigger(EXPORT_BAG_SERVICE, 60.0)
     assert exported, reply
     data, _ = dataset_from_bag(reply['path'])
