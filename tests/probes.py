@@ -238,6 +238,28 @@ def controller_gain(values):
     return int(values['gain_version']), json.loads(values['gain'])
 
 
+def designer_samples(observer):
+    """Return the designer's recorded pairs from its newest diagnostics (0 before any)."""
+    return int((observer.diagnostics('dc_designer') or {}).get('samples', 0))
+
+
+def redesign_and_await_gain(loop, run, timeout_s, gain_timeout_s=10.0):
+    """
+    Call the redesign; if it succeeded, wait for the controller to report the new gain.
+
+    Fills ``run`` with ``controller_before``, ``success``, ``body`` and, after a published
+    gain, ``controller_after``. ``gain_timeout_s`` bounds the wait for the controller.
+    """
+    observer = loop.observer
+    run['controller_before'] = loop.diagnostics('dc_controller')
+    run['success'], run['body'] = observer.redesign(timeout_s=timeout_s)
+    version_before = controller_gain(run['controller_before'])[0]
+    if run['success']:
+        loop.wait_for(lambda: controller_gain(observer.diagnostics('dc_controller'))[0]
+                      > version_before, gain_timeout_s, 'the controller to report the new gain')
+        run['controller_after'] = observer.diagnostics('dc_controller')
+
+
 def log_lines(process, pattern):
     """Return the lines of a node's log that match ``pattern`` (a regex)."""
     return [line for line in process.log_text().splitlines() if re.search(pattern, line)]

@@ -15,7 +15,7 @@ The recording keeps the input as applied.
 from dc_common.contract import EXPORT_BAG_SERVICE
 from dc_designer.recording.bags import dataset_from_bag
 import numpy as np
-from probes import counter, Probe, wait_until
+from probes import counter, designer_samples, Probe, wait_until
 import pytest
 
 STABLE = {'linear.A': [0.9, 0.2, 0.0, 0.8], 'linear.B': [0.0, 1.0]}
@@ -41,8 +41,7 @@ def limits_loop(start_loop, name, controller_limits, plant_limits):
     # The designer's readers drain: every pair the plant applied as sent is recorded before
     # the export (a fixed second was too short for a loaded designer).
     expected = STEPS - counter(loop.diagnostics('dc_plant'), 'saturated_steps')
-    loop.wait_for(lambda: int((loop.observer.diagnostics('dc_designer') or {})
-                              .get('samples', 0)) >= expected, 60.0,
+    loop.wait_for(lambda: designer_samples(loop.observer) >= expected, 60.0,
                   'the designer to record the %d pairs applied as sent' % expected)
     exported, reply = loop.probe.trigger(EXPORT_BAG_SERVICE, 60.0)
     assert exported, reply

@@ -37,7 +37,8 @@ from dc_designer.harness.processes import descendants, find_install_root, read_e
 from dc_plant.model.models import make_model
 from dc_plant.model.simulation import simulate_closed_loop
 import numpy as np
-from probes import controller_gain, K_START, LINEAR, LINEAR_W, PAPER_K0, PROGRESS_TIMEOUT_S
+from probes import (controller_gain, designer_samples, K_START, LINEAR, LINEAR_W, PAPER_K0,
+                    PROGRESS_TIMEOUT_S, redesign_and_await_gain)
 import pytest
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
@@ -96,28 +97,6 @@ def gain_fit(X, U, K, covariance):
     return {'n': n, 'mean': float(np.mean(residual)), 'var': float(np.var(residual, ddof=1)),
             'mean_tol': Z * math.sqrt(covariance / n), 'var_tol': Z * math.sqrt(2.0 / n),
             'K_hat': K_hat.tolist(), 'chi2': float(delta @ (X.T @ X) @ delta / covariance)}
-
-
-def designer_samples(observer):
-    """Return the designer's recorded pairs from its newest diagnostics (0 before any)."""
-    return int((observer.diagnostics('dc_designer') or {}).get('samples', 0))
-
-
-def redesign_and_await_gain(loop, run, timeout_s):
-    """
-    Call the redesign; if it published, wait for the controller to report the new gain.
-
-    Fills ``run`` with ``controller_before``, ``success``, ``body`` and, after a published
-    gain, ``controller_after``.
-    """
-    observer = loop.observer
-    run['controller_before'] = loop.diagnostics('dc_controller')
-    run['success'], run['body'] = observer.redesign(timeout_s=timeout_s)
-    version_before = controller_gain(run['controller_before'])[0]
-    if run['success']:
-        loop.wait_for(lambda: controller_gain(observer.diagnostics('dc_controller'))[0]
-                      > version_before, 10.0, 'the controller to report the new gain')
-        run['controller_after'] = observer.diagnostics('dc_controller')
 
 
 def wait_for_observed_pairs(loop, first, count):

@@ -23,7 +23,7 @@ from dc_designer.core.identification import cautious_gain
 from dc_plant.model.models import make_model
 from dc_plant.model.mujoco_plant import builtin_class_name
 import numpy as np
-from probes import controller_gain, counter, Probe
+from probes import controller_gain, counter, designer_samples, Probe, redesign_and_await_gain
 import pytest
 
 RATE_HZ = 25.0  # the cart-pole's control period, 0.04 s of simulated time per step
@@ -125,10 +125,7 @@ def robot_run(request, start_loop, tmp_path_factory):
     run = {'loop': loop, 'K0': K0, 'model': model, 'x_eq': np.array(x_eq),
            'u_eq': np.array(u_eq)}
 
-    def samples():
-        return int((loop.observer.diagnostics('dc_designer') or {}).get('samples', 0))
-
-    loop.wait_for(lambda: samples() >= PAIRS_BEFORE_REDESIGN, RECORDING_S,
+    loop.wait_for(lambda: designer_samples(loop.observer) >= PAIRS_BEFORE_REDESIGN, RECORDING_S,
                   '%d pairs recorded from the bridge' % PAIRS_BEFORE_REDESIGN)
     ok, reason = loop.probe.set_parameter(CONTROLLER_NODE, 'V', [0.0] * model.n_u)
     assert ok, reason
@@ -145,14 +142,9 @@ def robot_run(request, start_loop, tmp_path_factory):
     loop.wait_for(lambda: quiet_from() is not None, RECORDING_S,
                   '%d inputs without exploration noise' % QUIET_PAIRS)
     run['quiet_from'] = quiet_from()
-    version = controller_gain(loop.diagnostics(CONTROLLER_NODE))[0]
-    run['success'], run['body'] = loop.probe.redesign(timeout_s=120.0)
-    assert run['success'] and run['body'].get('published'), json.dumps(run['body'])
-    loop.wait_for(lambda: controller_gain(loop.diagnostics(CONTROLLER_NODE))[0] > version,
-                  30.0, 'the controller to take the new gain')
-    run['controller'] = loop.diagnostics(CONTROLLER_NODE)
-    K_new = np.array(run['body']['K'], dtype=float).reshape(K0.shape) if run['success'] \
-        else K0
+    redesign_and_await_gain(loop, run, timeout_s=120.0, gain_timeout_s=30.0)
+    assert run['success'], json.dumps(run['body'])  # success: the gain was published
+    K_new = np.array(run['body']['K'], dtype=float).reshape(K0.shape)
 
     def new_gain_pairs():
         _, X, U = deviations(run, loop.observer.pairs())
@@ -179,7 +171,7 @@ class TestMujocoRobot:
         assert body['samples'] >= PAIRS_BEFORE_REDESIGN, body
 
     def test_the_controller_follows_the_new_gain(self, robot_run):
-        version, gains = controller_gain(robot_run['controller'])
+        version, gains = controller_gain(robot_run['controller_after'])
         assert version >= 1
         shape = robot_run['K0'].shape
         K_new = np.array(robot_run['body']['K'], dtype=float).reshape(shape)

@@ -12,7 +12,8 @@ arm.)
 
 from dc_common.contract import CONTROLLER_NODE
 import numpy as np
-from probes import controller_gain, counter, gain_msg, Probe, wait_until
+from probes import (controller_gain, counter, designer_samples, gain_msg, Probe,
+                    redesign_and_await_gain, wait_until)
 import pytest
 import scipy.linalg
 
@@ -62,21 +63,14 @@ def three_input_run(start_loop):
         probe=Probe)
     run = {'loop': loop}
 
-    def samples():
-        return int((loop.observer.diagnostics('dc_designer') or {}).get('samples', 0))
-
     def events(kind):
         return [e for e in loop.probe.supervisor_events() if e['kind'] == kind]
 
-    loop.wait_for(lambda: samples() >= PAIRS_BEFORE_REDESIGN, 120.0,
+    loop.wait_for(lambda: designer_samples(loop.observer) >= PAIRS_BEFORE_REDESIGN, 120.0,
                   '%d pairs recorded' % PAIRS_BEFORE_REDESIGN)
-    version = controller_gain(loop.diagnostics(CONTROLLER_NODE))[0]
-    run['success'], run['body'] = loop.probe.redesign(timeout_s=120.0)
-    assert run['success'] and run['body'].get('published'), run['body']
+    redesign_and_await_gain(loop, run, timeout_s=120.0, gain_timeout_s=30.0)
+    assert run['success'], run['body']  # success: the gain was published
     K_new = np.array(run['body']['K'], dtype=float).reshape(N_U, N_X)
-    loop.wait_for(lambda: controller_gain(loop.diagnostics(CONTROLLER_NODE))[0] > version,
-                  30.0, 'the controller to take the new gain')
-    run['controller_after_redesign'] = loop.diagnostics(CONTROLLER_NODE)
     wait_until(lambda: events('held'), 120.0, 'the new gain to hold')
     run['pairs_before_push'] = loop.observer.pairs()
     loop.probe.inject('/dc/gain', [gain_msg(K_BAD.ravel(), GAIN_DIMS)], readers=2)
@@ -99,7 +93,7 @@ class TestThreeInputs:
         expected = riccati(np.eye(N_X), np.eye(N_U))
         np.testing.assert_allclose(three_input_run['K_new'], expected,
                                    atol=1e-4 * np.max(np.abs(expected)))
-        _, gains = controller_gain(three_input_run['controller_after_redesign'])
+        _, gains = controller_gain(three_input_run['controller_after'])
         np.testing.assert_allclose(np.array(gains), three_input_run['K_new'], rtol=1e-12)
 
     def test_every_input_is_the_gain_in_force_times_the_state(self, three_input_run):

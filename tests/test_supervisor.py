@@ -141,6 +141,28 @@ PAPER_PROBATION = 200
 PAPER_STEPS_AFTER = 200
 
 
+def held_then_bad(loop, held, bad, dims, steps_after):
+    """
+    Push ``held`` on ``/dc/gain`` until it holds, then ``bad`` until it is reverted.
+
+    Returns the supervisor's events, and the plant's and the controller's diagnostics
+    ``steps_after`` plant steps after the revert.
+    """
+    plant_progress(loop, steps=50)
+
+    def events(kind):
+        return [e for e in loop.probe.supervisor_events() if e['kind'] == kind]
+
+    loop.probe.inject('/dc/gain', [gain_msg(held, dims)], readers=2)
+    wait_until(lambda: events('held'), 60.0, 'the pushed gain to hold')
+    loop.probe.inject('/dc/gain', [gain_msg(bad, dims)], readers=2)
+    wait_until(lambda: events('revert'), 60.0, 'the supervisor to revert')
+    plant_progress(loop, steps=steps_after)
+    return {'events': loop.probe.supervisor_events(),
+            'plant': loop.diagnostics('dc_plant'),
+            'controller': loop.diagnostics('dc_controller')}
+
+
 @pytest.fixture(scope='class')
 def paper_run(start_loop):
     """Push PAPER_HELD (it holds), then PAPER_BAD; wait for the revert and 200 more steps."""
@@ -150,19 +172,7 @@ def paper_run(start_loop):
         controller={'K': PAPER_HELD, 'seed': 62, 'supervise': True,
                     'supervise_model': PAPER_MODEL, 'supervise_steps': PAPER_PROBATION},
         designer={'model': 'paper_example', 'persist_every': 0}, probe=Probe)
-    plant_progress(loop, steps=50)
-
-    def events(kind):
-        return [e for e in loop.probe.supervisor_events() if e['kind'] == kind]
-
-    loop.probe.inject('/dc/gain', [gain_msg(PAPER_HELD, GAIN_DIMS)], readers=2)
-    wait_until(lambda: events('held'), 60.0, 'the pushed gain to hold')
-    loop.probe.inject('/dc/gain', [gain_msg(PAPER_BAD, GAIN_DIMS)], readers=2)
-    wait_until(lambda: events('revert'), 60.0, 'the supervisor to revert')
-    plant_progress(loop, steps=PAPER_STEPS_AFTER)
-    return {'events': loop.probe.supervisor_events(),
-            'plant': loop.diagnostics('dc_plant'),
-            'controller': loop.diagnostics('dc_controller')}
+    return held_then_bad(loop, PAPER_HELD, PAPER_BAD, GAIN_DIMS, PAPER_STEPS_AFTER)
 
 
 class TestNonlinearRevert:
@@ -194,13 +204,11 @@ CARTPOLE_DIMS = [('rows', 1, 4), ('cols', 4, 4)]
 @pytest.fixture(scope='class')
 def cartpole_run(start_loop):
     """Push the cart-pole's Riccati gain (it holds), then its negative; wait for the revert."""
-    from dc_designer.core.identification import riccati_gain
+    from dc_designer.core.identification import origin_riccati_gain
     from dc_plant.model.models import make_model
     from dc_plant.model.mujoco_plant import builtin_class_name
 
-    model = make_model('mujoco_cartpole')
-    A, B = model.jacobians(np.zeros((1, 4)), np.zeros((1, 1)))
-    held = np.ravel(riccati_gain(A[0], B[0], model.Q, model.R)).tolist()
+    held = np.ravel(origin_riccati_gain(make_model('mujoco_cartpole'))).tolist()
     bad = [-value for value in held]  # a sign error: the pole falls within a second
     loop = start_loop(
         'supervisor_cartpole',
@@ -212,19 +220,7 @@ def cartpole_run(start_loop):
                     'supervise_steps': CARTPOLE_PROBATION},
         designer={'model': 'mujoco_cartpole', 'persist_every': 0},
         probe=Probe)
-    plant_progress(loop, steps=50)
-
-    def events(kind):
-        return [e for e in loop.probe.supervisor_events() if e['kind'] == kind]
-
-    loop.probe.inject('/dc/gain', [gain_msg(held, CARTPOLE_DIMS)], readers=2)
-    wait_until(lambda: events('held'), 60.0, 'the pushed gain to hold')
-    loop.probe.inject('/dc/gain', [gain_msg(bad, CARTPOLE_DIMS)], readers=2)
-    wait_until(lambda: events('revert'), 60.0, 'the supervisor to revert')
-    plant_progress(loop, steps=200)
-    return {'events': loop.probe.supervisor_events(), 'held': held,
-            'plant': loop.diagnostics('dc_plant'),
-            'controller': loop.diagnostics('dc_controller')}
+    return dict(held_then_bad(loop, held, bad, CARTPOLE_DIMS, 200), held=held)
 
 
 class TestCartpoleRevert:

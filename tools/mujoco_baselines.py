@@ -30,7 +30,8 @@ import sys
 import time
 
 from dc_common.failure import FailureSet
-from dc_designer.core.identification import cautious_gain, cautious_input_scale, riccati_gain
+from dc_designer.core.identification import (cautious_gain, cautious_input_scale,
+                                             origin_riccati_gain)
 from dc_designer.experiments.iterate import evaluate_final_gains
 from dc_designer.recording.datafiles import save_json
 from dc_plant.model.models import make_model
@@ -86,8 +87,7 @@ def main(argv=None):
     A, B = A[0], B[0]
     gains = {'K0 (cautious: LQR at the keyframe, %g R)' % cautious_input_scale(model):
              cautious_gain(model),
-             "origin's Riccati gain (LQR at the keyframe, R)":
-             riccati_gain(A, B, model.Q, model.R)}
+             "origin's Riccati gain (LQR at the keyframe, R)": origin_riccati_gain(model)}
     for item in args.gain:
         name, _, values = item.partition('=')
         values = [float(v) for v in values.split(',')]

@@ -221,11 +221,10 @@ mujoco() {  # docs/results/mujoco.md: the engine's cart-pole, the arm, the doubl
     say 'the yardstick of the cart-pole (multi-start from the Riccati gain)'
     local kr
     kr=$(python -c 'import numpy as np
-from dc_designer.core.identification import riccati_gain
+from dc_designer.core.identification import origin_riccati_gain
 from dc_plant.model.models import make_model
-m = make_model("mujoco_cartpole")
-A, B = m.jacobians(np.zeros(4), np.zeros(1))
-print(",".join("%.17g" % v for v in np.ravel(riccati_gain(A, B, m.Q, m.R))))')
+K = origin_riccati_gain(make_model("mujoco_cartpole"))
+print(",".join("%.17g" % v for v in np.ravel(K)))')
     python tools/yardstick.py --model mujoco_cartpole --k0 "$kr" --workers 2 --quiet \
         --json "$DATA/yardstick_mujoco_cartpole.json"
     say 'MuJoCo cart-pole: the fixed gains with the yardstick, and with 2, 3 and 5 times its noise'

@@ -14,7 +14,7 @@ exploration noise on the input):
   ``[0.5, 1.5]``; the plant halts when ``max |x_i|`` reaches its ``divergence_bound`` (100);
 - ``mujoco_cartpole``: the engine's cart-pole (``dc_plant.model.mujoco_plant:
   MujocoCartpole``, its noise, ``V = 1`` N); held gain the Riccati gain ``K_r`` of its
-  linearisation at the keyframe (:func:`dc_designer.core.identification.riccati_gain`),
+  linearisation at the keyframe (:func:`dc_designer.core.identification.origin_riccati_gain`),
   bad gains ``0`` (the motor off), ``-K_r`` (a sign error) and ``K_r`` with the cart's two
   entries negated; the plant
   halts when a state leaves its failure set (cart 1 m, pole 0.5 rad); the supervisor's
@@ -53,7 +53,7 @@ import time
 from dc_common.failure import FailureSet
 from dc_controller.config import controller_config
 from dc_controller.supervisor import Supervisor
-from dc_designer.core.identification import riccati_gain
+from dc_designer.core.identification import origin_riccati_gain
 from dc_plant.config import PLANT_PARAMETERS
 from dc_plant.model.models import make_model
 from dc_plant.model.mujoco_plant import builtin_class_name
@@ -72,9 +72,7 @@ def paper_study():
 
 def cartpole_study():
     """Return the MuJoCo cart-pole's held gain (its Riccati gain), bad gains and step model."""
-    plant = make_model('mujoco_cartpole')
-    A, B = plant.jacobians(np.zeros((1, plant.n_x)), np.zeros((1, plant.n_u)))
-    K = riccati_gain(A[0], B[0], plant.Q, plant.R)
+    K = origin_riccati_gain(make_model('mujoco_cartpole'))
     return {'held': K.tolist(),
             'bad': (np.zeros_like(K).tolist(), (-K).tolist(), (K * [-1, 1, -1, 1]).tolist()),
             'model': builtin_class_name('mujoco_cartpole')}

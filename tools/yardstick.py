@@ -17,19 +17,13 @@ import argparse
 import json
 import sys
 
-from dc_designer.core.identification import riccati_gain
+from dc_designer.core.identification import origin_riccati_gain
 from dc_designer.experiments.progress import Progress
 from dc_designer.experiments.scheduler import scheduler_address, SCHEDULER_ENV, SchedulerError
 from dc_designer.experiments.yardstick import (find_yardstick, find_yardstick_multistart,
                                                gain_stability)
 from dc_plant.model.models import make_model, MODELS
 import numpy as np
-
-
-def origin_riccati_gain(model):
-    """Return the LQR gain of the linearisation at ``x = 0, u = 0`` (``u = K x``)."""
-    A, B = model.jacobians(np.zeros(model.n_x), np.zeros(model.n_u))
-    return riccati_gain(A, B, model.Q, model.R)
 
 
 def main():

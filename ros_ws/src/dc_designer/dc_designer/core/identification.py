@@ -652,17 +652,13 @@ def cautious_input_scale(model):
     return CAUTIOUS_INPUT_SCALE if scale is None else float(scale)
 
 
-def cautious_gain(model, input_scale=None):
+def origin_riccati_gain(model, input_scale=1.0):
     """
-    Return a cautious stabilising gain of ``model``: LQR at its operating point, ``R`` heavy.
+    Return the Riccati gain of ``model``'s linearisation at ``x = 0, u = 0`` (``u = K x``).
 
-    The gain a user could find with no designer: the Riccati gain (:func:`riccati_gain`) of
-    the model's own Jacobians at ``x = 0, u = 0`` (for a MuJoCo model, ``mjd_transitionFD``
-    at its keyframe) with the weights ``Q`` and ``input_scale * R``. A heavy ``R`` gives a
-    low, slow gain that still stabilises the linearisation: a start for the redesign, not
-    a good gain. Stabilises the plant only where the linearisation holds. ``input_scale``
-    defaults to :func:`cautious_input_scale` (a model may state its own: the heaviest
-    ``R`` whose gain kept its closed loop within its failure set).
+    :func:`riccati_gain` of the model's own Jacobians at its operating point (for a MuJoCo
+    model, ``mjd_transitionFD`` at its keyframe) with the weights ``Q`` and
+    ``input_scale * R``.
 
     Raises
     ------
@@ -670,11 +666,33 @@ def cautious_gain(model, input_scale=None):
         The linearisation has no stabilising Riccati solution.
 
     """
-    if input_scale is None:
-        input_scale = cautious_input_scale(model)
     A, B = model.jacobians(np.zeros((1, model.n_x)), np.zeros((1, model.n_u)))
     try:
         return riccati_gain(A[0], B[0], model.Q, input_scale * np.asarray(model.R, dtype=float))
     except (ValueError, np.linalg.LinAlgError) as error:
-        raise ValueError('cautious gain: the linearisation of %r at its operating point has no '
-                         'stabilising Riccati solution (%s)' % (model.name, error)) from None
+        raise ValueError('the linearisation of %r at its operating point has no stabilising '
+                         'Riccati solution (%s)' % (model.name, error)) from None
+
+
+def cautious_gain(model, input_scale=None):
+    """
+    Return a cautious stabilising gain of ``model``: LQR at its operating point, ``R`` heavy.
+
+    The gain a user could find with no designer: :func:`origin_riccati_gain` with the
+    input weighted ``input_scale`` times. A heavy ``R`` gives a low, slow gain that still
+    stabilises the linearisation: a start for the redesign, not a good gain. Stabilises the
+    plant only where the linearisation holds. ``input_scale`` defaults to
+    :func:`cautious_input_scale` (a model may state its own: the heaviest ``R`` whose gain
+    kept its closed loop within its failure set).
+
+    Raises
+    ------
+    ValueError
+        The linearisation has no stabilising Riccati solution.
+
+    """
+    try:
+        return origin_riccati_gain(model, cautious_input_scale(model) if input_scale is None
+                                   else input_scale)
+    except ValueError as error:
+        raise ValueError('cautious gain: %s' % error) from None
